@@ -1,0 +1,232 @@
+//! iceoryx2 plumbing shared by every process: the run's domain, nodes, and each
+//! channel's service with the one set of quality-of-service settings every
+//! participant must agree on.
+
+use core::fmt::Debug;
+
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::*;
+use iceoryx2::service::port_factory::publish_subscribe::PortFactory;
+
+use crate::msg::FrameHeader;
+use crate::names::{self, Channel};
+
+/// An iceoryx2 call failed; `what` says which.
+#[derive(Debug, thiserror::Error)]
+#[error("iceoryx2: {what}: {detail}")]
+pub struct IpcError {
+    /// The operation, with the service or node it was on.
+    pub what: String,
+    /// iceoryx2's own description.
+    pub detail: String,
+}
+
+/// Turn any iceoryx2 error into an [`IpcError`] naming the operation.
+pub fn ctx<T, E: Debug>(r: Result<T, E>, what: impl FnOnce() -> String) -> Result<T, IpcError> {
+    r.map_err(|e| IpcError {
+        what: what(),
+        detail: format!("{e:?}"),
+    })
+}
+
+/// The iceoryx2 config of run `run_id`: its own file prefix, so that its shared
+/// memory and records are separate from every other run's and can be found by name.
+pub fn run_config(run_id: &str) -> Result<Config, IpcError> {
+    let mut cfg = Config::default();
+    let prefix = names::domain_prefix(run_id);
+    cfg.global.prefix = ctx(FileName::new(prefix.as_bytes()), || {
+        format!("domain prefix {prefix:?}")
+    })?;
+    Ok(cfg)
+}
+
+/// Quiet iceoryx2's own logger (it prints to stderr) unless IOX2_LOG_LEVEL is set.
+pub fn quiet_logs() {
+    set_log_level_from_env_or(LogLevel::Error);
+}
+
+/// Create a node named `name` in run `run_id`'s domain. Signal handling is left to
+/// the process.
+pub fn node(run_id: &str, name: &str) -> Result<Node<ipc::Service>, IpcError> {
+    let cfg = run_config(run_id)?;
+    let node_name = ctx(NodeName::new(name), || format!("node name {name:?}"))?;
+    ctx(
+        NodeBuilder::new()
+            .name(&node_name)
+            .config(&cfg)
+            .signal_handling_mode(SignalHandlingMode::Disabled)
+            .create::<ipc::Service>(),
+        || format!("create node {name:?}"),
+    )
+}
+
+/// Quality of service of one publish-subscribe service.
+#[derive(Debug, Clone, Copy)]
+pub struct Qos {
+    /// Samples a late subscriber receives on connecting.
+    pub history: usize,
+    /// Largest subscriber buffer.
+    pub buffer: usize,
+    /// Publishers at most (two so that a replacement can attach before the old one leaves).
+    pub max_publishers: usize,
+    /// Subscribers at most.
+    pub max_subscribers: usize,
+}
+
+/// The settings of each data channel.
+pub const fn qos(channel: Channel) -> Qos {
+    let (history, buffer, max_subscribers) = match channel {
+        Channel::Display => (1, 16, 8),
+        Channel::Frames => (0, 2, 4),
+        Channel::Measurement => (0, 64, 8),
+        Channel::Setpoint => (1, 64, 8),
+        // The recorder drains telemetry every few ms in realtime mode.
+        Channel::Telemetry => (0, 4096, 4),
+        Channel::StageTruth => (1, 64, 4),
+        Channel::PlantModel => (1, 8, 4),
+    };
+    Qos {
+        history,
+        buffer,
+        max_publishers: 2,
+        max_subscribers,
+    }
+}
+
+/// Open (or create) the fixed-size publish-subscribe service of `channel`.
+pub fn pubsub<T: Debug + ZeroCopySend>(
+    node: &Node<ipc::Service>,
+    run_id: &str,
+    channel: Channel,
+) -> Result<PortFactory<ipc::Service, T, ()>, IpcError> {
+    let name = names::service_name(run_id, channel);
+    open_typed(node, &name, qos(channel))
+}
+
+/// Open (or create) a fixed-size publish-subscribe service by name.
+pub fn open_typed<T: Debug + ZeroCopySend>(
+    node: &Node<ipc::Service>,
+    name: &str,
+    q: Qos,
+) -> Result<PortFactory<ipc::Service, T, ()>, IpcError> {
+    let sn = ctx(ServiceName::new(name), || format!("service name {name:?}"))?;
+    ctx(
+        node.service_builder(&sn)
+            .publish_subscribe::<T>()
+            .history_size(q.history)
+            .subscriber_max_buffer_size(q.buffer)
+            .max_publishers(q.max_publishers)
+            .max_subscribers(q.max_subscribers)
+            .enable_safe_overflow(true)
+            .open_or_create(),
+        || format!("open service {name:?}"),
+    )
+}
+
+/// Open (or create) the frame service: `[u8]` pixels with a [`FrameHeader`].
+pub fn frames(
+    node: &Node<ipc::Service>,
+    run_id: &str,
+) -> Result<PortFactory<ipc::Service, [u8], FrameHeader>, IpcError> {
+    let name = names::service_name(run_id, Channel::Frames);
+    let q = qos(Channel::Frames);
+    let sn = ctx(ServiceName::new(&name), || format!("service name {name:?}"))?;
+    ctx(
+        node.service_builder(&sn)
+            .publish_subscribe::<[u8]>()
+            .user_header::<FrameHeader>()
+            .history_size(q.history)
+            .subscriber_max_buffer_size(q.buffer)
+            .subscriber_max_borrowed_samples(2)
+            .max_publishers(q.max_publishers)
+            .max_subscribers(q.max_subscribers)
+            .enable_safe_overflow(true)
+            .open_or_create(),
+        || format!("open service {name:?}"),
+    )
+}
+
+/// Open (or create) an event service by name.
+pub fn event(
+    node: &Node<ipc::Service>,
+    name: &str,
+) -> Result<iceoryx2::service::port_factory::event::PortFactory<ipc::Service>, IpcError> {
+    let sn = ctx(ServiceName::new(name), || format!("service name {name:?}"))?;
+    ctx(
+        node.service_builder(&sn)
+            .event()
+            .max_notifiers(16)
+            .max_listeners(4)
+            .open_or_create(),
+        || format!("open event service {name:?}"),
+    )
+}
+
+/// The iceoryx2 service flavour every pixelstage process uses (inter-process).
+pub type Svc = ipc::Service;
+
+/// A publisher of fixed-size messages.
+pub type Pub<T> = Publisher<ipc::Service, T, ()>;
+/// A subscriber of fixed-size messages.
+pub type Sub<T> = Subscriber<ipc::Service, T, ()>;
+
+/// Publish one fixed-size message by copying it into a loaned sample.
+pub fn send<T: Debug + ZeroCopySend + Copy>(publisher: &Pub<T>, value: T) -> Result<(), IpcError> {
+    let sample = ctx(publisher.loan_uninit(), || "loan sample".to_string())?;
+    ctx(sample.write_payload(value).send(), || {
+        "send sample".to_string()
+    })?;
+    Ok(())
+}
+
+/// Remove the stale resources of every dead node in run `run_id`'s domain; returns
+/// how many dead nodes were found.
+pub fn cleanup_dead_nodes(run_id: &str) -> Result<usize, IpcError> {
+    let cfg = run_config(run_id)?;
+    let mut dead = 0;
+    ctx(
+        Node::<ipc::Service>::list(&cfg, |state| {
+            if let NodeState::Dead(view) = state {
+                dead += 1;
+                let _ = view.try_remove_stale_resources();
+            }
+            CallbackProgression::Continue
+        }),
+        || "list nodes".to_string(),
+    )?;
+    Ok(dead)
+}
+
+/// How many nodes (alive or dead) run `run_id`'s domain still has.
+pub fn node_count(run_id: &str) -> Result<usize, IpcError> {
+    let cfg = run_config(run_id)?;
+    let mut n = 0;
+    ctx(
+        Node::<ipc::Service>::list(&cfg, |_| {
+            n += 1;
+            CallbackProgression::Continue
+        }),
+        || "list nodes".to_string(),
+    )?;
+    Ok(n)
+}
+
+/// Remove what is left of run `run_id`'s domain once no node is left in it: stale
+/// resources of dead nodes, then the domain's node-counter segment (which iceoryx2
+/// keeps for the life of a domain; a run's domain ends with the run). Returns true
+/// if the domain is now empty.
+pub fn remove_domain_if_empty(run_id: &str) -> Result<bool, IpcError> {
+    cleanup_dead_nodes(run_id)?;
+    if node_count(run_id)? > 0 {
+        return Ok(false);
+    }
+    let cfg = run_config(run_id)?;
+    // SAFETY: the domain is this run's alone and no node is left in it, so no other
+    // process is using the segment.
+    ctx(
+        unsafe { iceoryx2::testing::remove_global_mgmt_segment::<Svc>(&cfg) },
+        || format!("remove the management segment of domain {run_id}"),
+    )?;
+    Ok(true)
+}

@@ -1,0 +1,750 @@
+//! The launch file: a TOML document that says which processes to start and every
+//! parameter of the experiment. `deploy/sim.toml` is the default and documents each
+//! field.
+//!
+//! A launch file is parsed and validated whole before anything starts; every error
+//! names the file, the line and the field.
+//!
+//! ```
+//! use pixelstage_interfaces::launch::Launch;
+//! let text = r#"
+//! [[process]]
+//! name = "motion"
+//! role = "motion"
+//! "#;
+//! let err = Launch::parse(text, "x.toml").unwrap_err().to_string();
+//! assert!(err.contains("x.toml"), "{err}");
+//! ```
+
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+use crate::time::{NS_PER_MS, NS_PER_US};
+
+/// A launch file could not be used; the message names file, line and field.
+#[derive(Debug, thiserror::Error)]
+pub enum LaunchError {
+    /// The file could not be read.
+    #[error("{file}: cannot read: {source}")]
+    Read {
+        /// The file.
+        file: String,
+        /// Why.
+        source: std::io::Error,
+    },
+    /// The TOML did not parse or did not match the schema (unknown field, wrong type).
+    #[error("{file}:{line}:{column}: {message}")]
+    Syntax {
+        /// The file.
+        file: String,
+        /// 1-based line.
+        line: usize,
+        /// 1-based column.
+        column: usize,
+        /// What was wrong.
+        message: String,
+    },
+    /// A value is out of its range or inconsistent with another.
+    #[error("{file}:{line}: {field} = {value}: {message}")]
+    Invalid {
+        /// The file.
+        file: String,
+        /// 1-based line of the field (0 when the field is absent and its default is at fault).
+        line: usize,
+        /// `section.key` of the field.
+        field: String,
+        /// The value found.
+        value: String,
+        /// What is wrong with it.
+        message: String,
+    },
+}
+
+/// The clock the run uses.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ClockMode {
+    /// The orchestrator steps every process through simulated ticks: reproducible.
+    Lockstep,
+    /// Every process runs on CLOCK_MONOTONIC at its own period.
+    Realtime,
+}
+
+/// `[run]`: the run as a whole.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RunSection {
+    /// Simulated (lockstep) or wall-clock (realtime) duration, s.
+    pub duration_s: f64,
+    /// Clock mode.
+    pub clock: ClockMode,
+    /// Servo tick, us: the quantum of simulated time.
+    pub tick_us: u64,
+    /// Seed of every random number (sensor noise).
+    pub seed: u64,
+    /// How long a waiting process busy-polls before it blocks on an event, us.
+    pub spin_us: u64,
+    /// How long the orchestrator waits for a process to attach or acknowledge, ms.
+    pub ack_timeout_ms: u64,
+}
+
+impl Default for RunSection {
+    fn default() -> Self {
+        Self {
+            duration_s: 10.0,
+            clock: ClockMode::Lockstep,
+            tick_us: 1000,
+            seed: 1,
+            spin_us: 50,
+            ack_timeout_ms: 10_000,
+        }
+    }
+}
+
+/// The path kinds the supervisor can follow.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum PathKind {
+    /// A square of side `size_mm` starting at the origin, counter-clockwise.
+    Square,
+    /// A circle of diameter `size_mm` through the origin.
+    Circle,
+    /// A step from the origin to (`x_mm`, `y_mm`) at t = 0.
+    Step,
+    /// Points t,x,y from the CSV file `file`.
+    Csv,
+}
+
+/// `[path]`: what the stage should do.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PathSection {
+    /// Kind of path.
+    pub kind: PathKind,
+    /// Square side or circle diameter, mm.
+    pub size_mm: f64,
+    /// Feed rate along the path, mm/s.
+    pub speed_mm_s: f64,
+    /// Acceleration limit, mm/s^2.
+    pub accel_mm_s2: f64,
+    /// Step target, mm.
+    pub x_mm: f64,
+    /// Step target, mm.
+    pub y_mm: f64,
+    /// Time before the path starts, s.
+    pub start_s: f64,
+    /// CSV file (`kind = "csv"`), relative to the launch file's folder.
+    pub file: Option<PathBuf>,
+}
+
+impl Default for PathSection {
+    fn default() -> Self {
+        Self {
+            kind: PathKind::Square,
+            size_mm: 2.0,
+            speed_mm_s: 1.0,
+            accel_mm_s2: 20.0,
+            x_mm: 0.5,
+            y_mm: 0.5,
+            start_s: 0.2,
+            file: None,
+        }
+    }
+}
+
+/// `[display]`: the LCD carried by the stage.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct DisplaySection {
+    /// LCD pixel pitch along x, um.
+    pub pixel_w_um: f64,
+    /// LCD pixel pitch along y, um.
+    pub pixel_h_um: f64,
+    /// Crosshair line width, LCD pixels.
+    pub line_px: u32,
+    /// Crosshair arm half-length, LCD pixels.
+    pub arm_px: u32,
+    /// Display update period, ms.
+    pub update_ms: f64,
+    /// Displayable area, mm (width, height): bounds the travel.
+    pub size_mm: [f64; 2],
+}
+
+impl Default for DisplaySection {
+    fn default() -> Self {
+        Self {
+            pixel_w_um: 294.0,
+            pixel_h_um: 292.0,
+            line_px: 1,
+            arm_px: 10,
+            update_ms: 10.0,
+            size_mm: [300.0, 225.0],
+        }
+    }
+}
+
+/// `[camera]`: the fixed camera under the stage.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct CameraSection {
+    /// Frame width, px.
+    pub width: u32,
+    /// Frame height, px.
+    pub height: u32,
+    /// Sensor pixel pitch, um.
+    pub pixel_um: f64,
+    /// Thin-lens magnification f/Z.
+    pub magnification: f64,
+    /// Gaussian lens PSF sigma, px.
+    pub psf_sigma_px: f64,
+    /// Frame period, ms.
+    pub frame_period_ms: f64,
+    /// Exposure time, us.
+    pub exposure_us: f64,
+    /// Dark level, DN.
+    pub black_dn: f64,
+    /// Signal of a fully lit LCD stripe above the dark level, DN.
+    pub signal_dn: f64,
+    /// Conversion gain, electrons per DN (sets the shot noise).
+    pub gain_e_per_dn: f64,
+    /// Read noise, DN rms.
+    pub read_noise_dn: f64,
+}
+
+impl Default for CameraSection {
+    fn default() -> Self {
+        Self {
+            width: 640,
+            height: 480,
+            pixel_um: 5.6,
+            magnification: 0.25,
+            psf_sigma_px: 1.0,
+            frame_period_ms: 20.0,
+            exposure_us: 2000.0,
+            black_dn: 10.0,
+            signal_dn: 200.0,
+            gain_e_per_dn: 40.0,
+            read_noise_dn: 1.0,
+        }
+    }
+}
+
+impl CameraSection {
+    /// Object-side size of one camera pixel, um/px.
+    pub fn um_per_px(&self) -> f64 {
+        self.pixel_um / self.magnification
+    }
+}
+
+/// Locators the vision process offers.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum LocatorKind {
+    /// Intensity-weighted centroids across the lines and a perpendicular line fit.
+    Crosshair,
+}
+
+/// `[vision]`: the locator.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct VisionSection {
+    /// Processing delay tau from exposure to the measurement's release, ms.
+    pub tau_ms: f64,
+    /// The locator.
+    pub locator: LocatorKind,
+}
+
+impl Default for VisionSection {
+    fn default() -> Self {
+        Self {
+            tau_ms: 100.0,
+            locator: LocatorKind::Crosshair,
+        }
+    }
+}
+
+/// Plant models of an axis.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum PlantKind {
+    /// Eq. 12 with its unstable pole moved onto the integrator (z = 1).
+    Corrected,
+    /// Eq. 12 exactly as printed (unstable; for comparison).
+    Printed,
+}
+
+/// `[motion]`: the servo loop.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct MotionSection {
+    /// Plant model of each axis.
+    pub plant: PlantKind,
+    /// Proportional gain, V per mm of error.
+    pub kp: f64,
+    /// Integral time, minutes (LabVIEW PID form: Ki = kp / (60 ti_min) per s).
+    pub ti_min: f64,
+    /// Drive saturation, V.
+    pub drive_limit_v: f64,
+    /// Feed forward the setpoint's velocity and acceleration through the plant model.
+    pub feedforward: bool,
+}
+
+impl Default for MotionSection {
+    fn default() -> Self {
+        Self {
+            plant: PlantKind::Corrected,
+            kp: 4.2,
+            ti_min: 0.5,
+            drive_limit_v: 12.0,
+            feedforward: true,
+        }
+    }
+}
+
+/// What a process is for.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Role {
+    /// Servo loop and plant.
+    Motion,
+    /// Frame acquisition (simulated camera).
+    Camera,
+    /// Target localisation.
+    Locator,
+    /// Path, display and planning.
+    Supervisor,
+}
+
+impl Role {
+    /// Every role a run needs, in start order.
+    pub const ALL: [Role; 4] = [Role::Motion, Role::Supervisor, Role::Camera, Role::Locator];
+
+    /// The role's name as written in launch files.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Role::Motion => "motion",
+            Role::Camera => "camera",
+            Role::Locator => "locator",
+            Role::Supervisor => "supervisor",
+        }
+    }
+}
+
+/// `[[process]]`: one process to start.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ProcessEntry {
+    /// Unique name (also its iceoryx2 node name).
+    pub name: String,
+    /// What it does.
+    pub role: Role,
+    /// `"builtin"` (the service compiled into `pixelstage`) or the path of a program
+    /// (relative paths are taken from the working directory; a bare name is looked up
+    /// on PATH).
+    #[serde(default = "builtin")]
+    pub binary: String,
+    /// Extra arguments.
+    #[serde(default)]
+    pub args: Vec<String>,
+    /// Extra environment variables.
+    #[serde(default)]
+    pub env: std::collections::BTreeMap<String, String>,
+}
+
+fn builtin() -> String {
+    BUILTIN.to_string()
+}
+
+/// The `binary` value that selects the service compiled into `pixelstage`.
+pub const BUILTIN: &str = "builtin";
+
+/// A whole launch file.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Launch {
+    /// `[run]`.
+    #[serde(default)]
+    pub run: RunSection,
+    /// `[path]`.
+    #[serde(default)]
+    pub path: PathSection,
+    /// `[display]`.
+    #[serde(default)]
+    pub display: DisplaySection,
+    /// `[camera]`.
+    #[serde(default)]
+    pub camera: CameraSection,
+    /// `[vision]`.
+    #[serde(default)]
+    pub vision: VisionSection,
+    /// `[motion]`.
+    #[serde(default)]
+    pub motion: MotionSection,
+    /// `[[process]]`, in start order.
+    #[serde(default, rename = "process")]
+    pub processes: Vec<ProcessEntry>,
+}
+
+/// Checks of one field, with the line it stands on.
+struct Checker<'a> {
+    text: &'a str,
+    file: &'a str,
+}
+
+impl Checker<'_> {
+    fn fail(&self, section: &str, key: &str, value: impl ToString, message: &str) -> LaunchError {
+        LaunchError::Invalid {
+            file: self.file.to_string(),
+            line: find_line(self.text, section, key),
+            field: if section.is_empty() {
+                key.to_string()
+            } else {
+                format!("{section}.{key}")
+            },
+            value: value.to_string(),
+            message: message.to_string(),
+        }
+    }
+
+    fn positive(&self, section: &str, key: &str, v: f64) -> Result<(), LaunchError> {
+        if v.is_finite() && v > 0.0 {
+            Ok(())
+        } else {
+            Err(self.fail(section, key, v, "must be a finite number > 0"))
+        }
+    }
+
+    fn non_negative(&self, section: &str, key: &str, v: f64) -> Result<(), LaunchError> {
+        if v.is_finite() && v >= 0.0 {
+            Ok(())
+        } else {
+            Err(self.fail(section, key, v, "must be a finite number >= 0"))
+        }
+    }
+
+    /// `v_ms` must be a whole number (>= min) of ticks.
+    fn ticks(
+        &self,
+        section: &str,
+        key: &str,
+        v_ms: f64,
+        tick_ns: u64,
+        min: u64,
+    ) -> Result<u64, LaunchError> {
+        self.positive(section, key, v_ms)?;
+        let ns = v_ms * NS_PER_MS as f64;
+        let n = (ns / tick_ns as f64).round();
+        if (n * tick_ns as f64 - ns).abs() > 1.0 || (n as u64) < min {
+            return Err(self.fail(
+                section,
+                key,
+                v_ms,
+                &format!(
+                    "must be a whole number (at least {min}) of servo ticks of {} us",
+                    tick_ns / NS_PER_US
+                ),
+            ));
+        }
+        Ok(n as u64)
+    }
+}
+
+/// 1-based line of `key = ...` inside table `[section]` (or `[[section]]`), or 0.
+pub fn find_line(text: &str, section: &str, key: &str) -> usize {
+    let mut current = String::new();
+    let mut fallback = 0;
+    for (i, raw) in text.lines().enumerate() {
+        let line = raw.trim();
+        if let Some(rest) = line.strip_prefix('[') {
+            current = rest
+                .trim_start_matches('[')
+                .split(']')
+                .next()
+                .unwrap_or("")
+                .trim()
+                .to_string();
+            if current == section && key.is_empty() {
+                return i + 1;
+            }
+            if current == section && fallback == 0 {
+                fallback = i + 1;
+            }
+            continue;
+        }
+        if current == section {
+            if let Some((k, _)) = line.split_once('=') {
+                if k.trim() == key {
+                    return i + 1;
+                }
+            }
+        }
+    }
+    fallback
+}
+
+impl Launch {
+    /// The default launch file (deploy/sim.toml), compiled in.
+    pub const DEFAULT_TEXT: &'static str = include_str!("../../deploy/sim.toml");
+
+    /// Parse and validate `text`; `file` names it in errors.
+    pub fn parse(text: &str, file: &str) -> Result<Launch, LaunchError> {
+        let launch: Launch = toml::from_str(text).map_err(|e| {
+            let (line, column) = e.span().map(|s| line_col(text, s.start)).unwrap_or((0, 0));
+            LaunchError::Syntax {
+                file: file.to_string(),
+                line,
+                column,
+                message: e.message().to_string(),
+            }
+        })?;
+        launch.validate(text, file)?;
+        Ok(launch)
+    }
+
+    /// Read, parse and validate a launch file. Relative paths inside it (the CSV path)
+    /// are resolved against the file's folder.
+    pub fn load(path: &Path) -> Result<Launch, LaunchError> {
+        let file = path.display().to_string();
+        let text = std::fs::read_to_string(path).map_err(|source| LaunchError::Read {
+            file: file.clone(),
+            source,
+        })?;
+        let mut launch = Launch::parse(&text, &file)?;
+        if let Some(csv) = &launch.path.file {
+            if csv.is_relative() {
+                let base = path.parent().unwrap_or(Path::new("."));
+                launch.path.file = Some(base.join(csv));
+            }
+        }
+        Ok(launch)
+    }
+
+    /// Servo tick, ns.
+    pub fn tick_ns(&self) -> u64 {
+        self.run.tick_us * NS_PER_US
+    }
+
+    /// Ticks in the run.
+    pub fn total_ticks(&self) -> u64 {
+        (self.run.duration_s * 1e9 / self.tick_ns() as f64).round() as u64
+    }
+
+    /// Vision delay, ticks.
+    pub fn tau_ticks(&self) -> u64 {
+        ms_to_ticks(self.vision.tau_ms, self.tick_ns())
+    }
+
+    /// Camera frame period, ticks.
+    pub fn frame_ticks(&self) -> u64 {
+        ms_to_ticks(self.camera.frame_period_ms, self.tick_ns())
+    }
+
+    /// Display update period, ticks.
+    pub fn display_ticks(&self) -> u64 {
+        ms_to_ticks(self.display.update_ms, self.tick_ns())
+    }
+
+    fn validate(&self, text: &str, file: &str) -> Result<(), LaunchError> {
+        let c = Checker { text, file };
+        let r = &self.run;
+        c.positive("run", "duration_s", r.duration_s)?;
+        if r.duration_s > 86_400.0 {
+            return Err(c.fail("run", "duration_s", r.duration_s, "must be at most one day"));
+        }
+        if !(10..=100_000).contains(&r.tick_us) {
+            return Err(c.fail("run", "tick_us", r.tick_us, "must be 10 to 100000 us"));
+        }
+        if r.ack_timeout_ms < 100 {
+            return Err(c.fail("run", "ack_timeout_ms", r.ack_timeout_ms, "must be >= 100"));
+        }
+        let tick_ns = self.tick_ns();
+        // A measurement is computed on the tick after its exposure and released on a
+        // later one, so tau is at least two ticks.
+        c.ticks("vision", "tau_ms", self.vision.tau_ms, tick_ns, 2)?;
+        c.ticks(
+            "camera",
+            "frame_period_ms",
+            self.camera.frame_period_ms,
+            tick_ns,
+            1,
+        )?;
+        c.ticks("display", "update_ms", self.display.update_ms, tick_ns, 1)?;
+
+        let p = &self.path;
+        c.positive("path", "size_mm", p.size_mm)?;
+        c.positive("path", "speed_mm_s", p.speed_mm_s)?;
+        c.positive("path", "accel_mm_s2", p.accel_mm_s2)?;
+        c.non_negative("path", "start_s", p.start_s)?;
+        for (k, v) in [("x_mm", p.x_mm), ("y_mm", p.y_mm)] {
+            if !v.is_finite() {
+                return Err(c.fail("path", k, v, "must be finite"));
+            }
+        }
+        if p.kind == PathKind::Csv && p.file.is_none() {
+            return Err(c.fail("path", "kind", "\"csv\"", "needs path.file"));
+        }
+
+        let d = &self.display;
+        c.positive("display", "pixel_w_um", d.pixel_w_um)?;
+        c.positive("display", "pixel_h_um", d.pixel_h_um)?;
+        c.positive("display", "size_mm", d.size_mm[0].min(d.size_mm[1]))?;
+        if d.line_px == 0 || d.line_px > 64 {
+            return Err(c.fail("display", "line_px", d.line_px, "must be 1 to 64"));
+        }
+        if d.arm_px < d.line_px * 2 {
+            return Err(c.fail(
+                "display",
+                "arm_px",
+                d.arm_px,
+                "must be at least 2 x line_px",
+            ));
+        }
+
+        let cam = &self.camera;
+        if !(16..=8192).contains(&cam.width) {
+            return Err(c.fail("camera", "width", cam.width, "must be 16 to 8192 px"));
+        }
+        if !(16..=8192).contains(&cam.height) {
+            return Err(c.fail("camera", "height", cam.height, "must be 16 to 8192 px"));
+        }
+        c.positive("camera", "pixel_um", cam.pixel_um)?;
+        c.positive("camera", "magnification", cam.magnification)?;
+        c.non_negative("camera", "psf_sigma_px", cam.psf_sigma_px)?;
+        c.non_negative("camera", "exposure_us", cam.exposure_us)?;
+        c.non_negative("camera", "black_dn", cam.black_dn)?;
+        c.positive("camera", "signal_dn", cam.signal_dn)?;
+        c.positive("camera", "gain_e_per_dn", cam.gain_e_per_dn)?;
+        c.non_negative("camera", "read_noise_dn", cam.read_noise_dn)?;
+        if cam.black_dn + cam.signal_dn > 255.0 {
+            return Err(c.fail(
+                "camera",
+                "signal_dn",
+                cam.signal_dn,
+                "black_dn + signal_dn must fit in 8 bits (<= 255)",
+            ));
+        }
+
+        let m = &self.motion;
+        c.positive("motion", "kp", m.kp)?;
+        c.positive("motion", "ti_min", m.ti_min)?;
+        c.positive("motion", "drive_limit_v", m.drive_limit_v)?;
+
+        self.validate_processes(&c)
+    }
+
+    fn validate_processes(&self, c: &Checker) -> Result<(), LaunchError> {
+        if self.processes.is_empty() {
+            return Err(c.fail("process", "", "(none)", "the launch file starts no process"));
+        }
+        let mut seen = std::collections::BTreeSet::new();
+        for p in &self.processes {
+            let ok_name = !p.name.is_empty()
+                && p.name.len() <= 32
+                && p.name
+                    .chars()
+                    .all(|ch| ch.is_ascii_alphanumeric() || ch == '-' || ch == '_');
+            if !ok_name {
+                return Err(c.fail(
+                    "process",
+                    "name",
+                    format!("{:?}", p.name),
+                    "must be 1-32 characters of a-z, 0-9, '-' or '_'",
+                ));
+            }
+            if !seen.insert(p.name.clone()) {
+                return Err(c.fail("process", "name", format!("{:?}", p.name), "is used twice"));
+            }
+        }
+        for role in Role::ALL {
+            let n = self.processes.iter().filter(|p| p.role == role).count();
+            if n != 1 {
+                return Err(c.fail(
+                    "process",
+                    "role",
+                    format!("\"{}\"", role.as_str()),
+                    &format!(
+                        "a run needs exactly one {} process, found {n}",
+                        role.as_str()
+                    ),
+                ));
+            }
+        }
+        Ok(())
+    }
+}
+
+fn ms_to_ticks(ms: f64, tick_ns: u64) -> u64 {
+    (ms * NS_PER_MS as f64 / tick_ns as f64).round() as u64
+}
+
+/// 1-based (line, column) of byte offset `pos` in `text`.
+fn line_col(text: &str, pos: usize) -> (usize, usize) {
+    let before = &text[..pos.min(text.len())];
+    let line = before.matches('\n').count() + 1;
+    let column = before.len() - before.rfind('\n').map(|i| i + 1).unwrap_or(0) + 1;
+    (line, column)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn default_launch_file_is_valid() {
+        let l = Launch::parse(Launch::DEFAULT_TEXT, "deploy/sim.toml").expect("valid");
+        assert_eq!(l.processes.len(), 4);
+        assert_eq!(l.tau_ticks(), 100);
+    }
+
+    #[test]
+    fn unknown_field_names_line_and_field() {
+        let text = Launch::DEFAULT_TEXT.replace("tau_ms = 100", "tau_ms = 100\nbogus = 1");
+        let e = Launch::parse(&text, "f.toml").unwrap_err().to_string();
+        let line = text.lines().position(|l| l.starts_with("bogus")).unwrap() + 1;
+        assert!(e.starts_with(&format!("f.toml:{line}:")), "{e}");
+        assert!(e.contains("bogus"), "{e}");
+    }
+
+    #[test]
+    fn bad_value_names_its_line() {
+        let text = Launch::DEFAULT_TEXT.replace("tau_ms = 100.0", "tau_ms = 100.5");
+        let e = Launch::parse(&text, "f.toml").unwrap_err().to_string();
+        let line = text.lines().position(|l| l.starts_with("tau_ms")).unwrap() + 1;
+        assert!(
+            e.starts_with(&format!("f.toml:{line}: vision.tau_ms = 100.5")),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn unknown_role_is_rejected() {
+        let text = Launch::DEFAULT_TEXT.replace("role = \"camera\"", "role = \"kamera\"");
+        let e = Launch::parse(&text, "f.toml").unwrap_err().to_string();
+        assert!(e.contains("kamera"), "{e}");
+    }
+
+    #[test]
+    fn missing_role_is_rejected() {
+        let l = Launch::parse(Launch::DEFAULT_TEXT, "f").unwrap();
+        let mut text = String::new();
+        for p in l.processes.iter().filter(|p| p.role != Role::Locator) {
+            text += &format!(
+                "[[process]]\nname = \"{}\"\nrole = \"{}\"\n",
+                p.name,
+                p.role.as_str()
+            );
+        }
+        let e = Launch::parse(&text, "f.toml").unwrap_err().to_string();
+        assert!(e.contains("exactly one locator"), "{e}");
+    }
+
+    #[test]
+    fn find_line_finds_key_in_its_table() {
+        let t = "[a]\nx = 1\n[b]\nx = 2\n";
+        assert_eq!(find_line(t, "b", "x"), 4);
+        assert_eq!(find_line(t, "a", "x"), 2);
+        assert_eq!(find_line(t, "b", "y"), 3);
+        assert_eq!(find_line(t, "c", "x"), 0);
+    }
+}

@@ -1,0 +1,286 @@
+//! Every message that crosses a process boundary.
+//!
+//! All types are `#[repr(C)]`, plain old data and [`ZeroCopySend`], so iceoryx2
+//! moves them through shared memory without serialisation. Each one starts with a
+//! [`Stamp`]: the time it is valid for, when it was published, a sequence number
+//! and the generation of the process that wrote it.
+//!
+//! ```
+//! use pixelstage_interfaces::msg::{Stamp, Setpoint};
+//! let sp = Setpoint { stamp: Stamp { t_ns: 1_000_000, ..Stamp::default() }, x_um: 5.0, ..Setpoint::default() };
+//! assert_eq!(sp.stamp.t_ns, 1_000_000);
+//! ```
+
+use iceoryx2::prelude::ZeroCopySend;
+
+/// Header carried by every message.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[repr(C)]
+pub struct Stamp {
+    /// Time the content is valid for, ns on the run's time base (exposure time for a
+    /// frame and for the measurement made from it).
+    pub t_ns: u64,
+    /// Time the message was published, ns on the run's time base. In lockstep mode
+    /// this is the simulated time of the tick during which it was written; receivers
+    /// use it to consume only what was published before the tick they handle.
+    pub pub_ns: u64,
+    /// Per-publisher sequence number, starting at 0.
+    pub seq: u64,
+    /// Generation of the publishing process (0 for the first start; raised on each
+    /// restart or swap) so that receivers can drop a replaced process's late messages.
+    pub generation: u32,
+    /// Reserved, zero.
+    pub reserved: u32,
+}
+
+/// Clock master -> worker: handle tick `tick` (lockstep mode only).
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("pixelstage::Tick")]
+#[repr(C)]
+pub struct Tick {
+    /// `stamp.t_ns` is the simulated time of the tick.
+    pub stamp: Stamp,
+    /// Tick index; `t_ns = tick * tick_ns`.
+    pub tick: u64,
+    /// Non-zero: the run is over; acknowledge and exit.
+    pub stop: u32,
+    /// Reserved, zero.
+    pub reserved: u32,
+}
+
+/// Worker -> clock master: the tick is handled (or, with `tick == READY`, the worker
+/// has created all its ports and is ready for tick 0).
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("pixelstage::Ack")]
+#[repr(C)]
+pub struct Ack {
+    /// Header.
+    pub stamp: Stamp,
+    /// Index of the worker in the launch file's process list.
+    pub worker: u32,
+    /// Reserved, zero.
+    pub reserved: u32,
+    /// The tick acknowledged, or [`Ack::READY`].
+    pub tick: u64,
+    /// The next tick at which this worker must run on its own schedule
+    /// (`u64::MAX`: only when woken by data).
+    pub next_due: u64,
+    /// Bit mask of [`crate::names::Channel`]s this worker published on during the tick.
+    pub published: u64,
+    /// Bit mask of channels whose publication should wake this worker on the next
+    /// tick (sent with the ready acknowledgement).
+    pub wake_on: u64,
+}
+
+impl Ack {
+    /// Tick value of the ready acknowledgement sent once before tick 0.
+    pub const READY: u64 = u64::MAX;
+}
+
+/// Orchestrator -> all (realtime mode): start at `epoch_ns` on CLOCK_MONOTONIC, or stop.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("pixelstage::Control")]
+#[repr(C)]
+pub struct Control {
+    /// Header.
+    pub stamp: Stamp,
+    /// CLOCK_MONOTONIC time, ns, that is t = 0 of the run.
+    pub epoch_ns: u64,
+    /// Non-zero: stop now.
+    pub stop: u32,
+    /// Reserved, zero.
+    pub reserved: u32,
+}
+
+/// Pattern shown on the display.
+pub mod pattern {
+    /// The crosshair target (two perpendicular bright lines on black).
+    pub const CROSSHAIR: u32 = 0;
+    /// The checkered target (four grey areas meeting at a corner).
+    pub const CHECKER: u32 = 1;
+}
+
+/// Supervisor -> vision: what the LCD shows from `stamp.t_ns` on.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("pixelstage::Display")]
+#[repr(C)]
+pub struct Display {
+    /// `stamp.t_ns`: the time from which the LCD shows this state.
+    pub stamp: Stamp,
+    /// Target centre on the LCD, um, in stage coordinates (x right, y up), relative to
+    /// the point of the LCD that sits on the camera's axis when the stage is at 0.
+    pub target_x_um: f64,
+    /// See `target_x_um`.
+    pub target_y_um: f64,
+    /// One of [`pattern`].
+    pub pattern: u32,
+    /// Reserved, zero.
+    pub reserved: u32,
+}
+
+/// Supervisor -> motion: the desired stage motion over one display period, as the
+/// positions and velocities at its two ends (`stamp.t_ns` and `end_ns`); the servo
+/// loop interpolates between them (cubic Hermite) every tick and feeds forward the
+/// interpolant's velocity and acceleration.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("pixelstage::Setpoint")]
+#[repr(C)]
+pub struct Setpoint {
+    /// `stamp.t_ns`: the start of the segment.
+    pub stamp: Stamp,
+    /// End of the segment, ns.
+    pub end_ns: u64,
+    /// Desired stage position at the start, um.
+    pub x_um: f64,
+    /// Desired stage position at the start, um.
+    pub y_um: f64,
+    /// Desired velocity at the start, um/s.
+    pub vx_um_s: f64,
+    /// Desired velocity at the start, um/s.
+    pub vy_um_s: f64,
+    /// Desired position at the end, um.
+    pub end_x_um: f64,
+    /// Desired position at the end, um.
+    pub end_y_um: f64,
+    /// Desired velocity at the end, um/s.
+    pub end_vx_um_s: f64,
+    /// Desired velocity at the end, um/s.
+    pub end_vy_um_s: f64,
+}
+
+/// Pixel formats of [`FrameHeader::format`].
+pub mod pixel_format {
+    /// 8-bit monochrome, one byte per pixel.
+    pub const MONO8: u32 = 0;
+}
+
+/// Camera -> locator, recorder: header of a frame; the pixels follow as the `[u8]`
+/// payload of the same sample (`stride * height` bytes).
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("pixelstage::FrameHeader")]
+#[repr(C)]
+pub struct FrameHeader {
+    /// `stamp.t_ns`: the middle of the exposure; `stamp.seq`: the frame number.
+    pub stamp: Stamp,
+    /// Exposure time, ns.
+    pub exposure_ns: u64,
+    /// Width, px.
+    pub width: u32,
+    /// Height, px.
+    pub height: u32,
+    /// Bytes from one row to the next.
+    pub stride: u32,
+    /// One of [`pixel_format`].
+    pub format: u32,
+    /// What the LCD showed during the exposure (the display state's target, um), so
+    /// the locator can turn the image position into a stage position.
+    pub display_x_um: f64,
+    /// See `display_x_um`.
+    pub display_y_um: f64,
+    /// Sequence number of the display state shown.
+    pub display_seq: u64,
+}
+
+/// Status of a [`Measurement`].
+pub mod status {
+    /// Target found; the measurement is valid.
+    pub const OK: u32 = 0;
+    /// No target in the frame.
+    pub const NOT_FOUND: u32 = 1;
+    /// A target-like structure, but too little contrast to trust.
+    pub const LOW_CONTRAST: u32 = 2;
+    /// The line fit did not converge or too few edge points.
+    pub const FIT_FAILED: u32 = 3;
+}
+
+/// Vision -> motion, supervisor: where the camera saw the target.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("pixelstage::Measurement")]
+#[repr(C)]
+pub struct Measurement {
+    /// `stamp.t_ns`: the exposure time of the frame; `stamp.seq`: measurement number.
+    pub stamp: Stamp,
+    /// Sequence number of the frame measured.
+    pub frame_seq: u64,
+    /// Earliest time, ns, at which the servo loop may act on it (exposure + tau).
+    pub release_ns: u64,
+    /// Stage move that brings the target onto the principal point, um (x right, y up).
+    pub err_x_um: f64,
+    /// See `err_x_um`.
+    pub err_y_um: f64,
+    /// Measured stage position, um: the target's position on the camera minus where
+    /// the display showed it.
+    pub pos_x_um: f64,
+    /// See `pos_x_um`.
+    pub pos_y_um: f64,
+    /// Target position in the image, px (origin at the centre of the top-left pixel,
+    /// x right, y down).
+    pub x_px: f64,
+    /// See `x_px`.
+    pub y_px: f64,
+    /// Target rotation, rad (positive: the horizontal line's right end goes up).
+    pub theta_rad: f64,
+    /// Object-side size of one camera pixel, um/px.
+    pub um_per_px: f64,
+    /// Covariance of (pos_x, pos_y), um^2: [xx, xy, yy].
+    pub cov_um2: [f64; 3],
+    /// One of [`status`].
+    pub status: u32,
+    /// Reserved, zero.
+    pub reserved: u32,
+}
+
+/// Motion -> supervisor, recorder: one servo tick.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("pixelstage::Telemetry")]
+#[repr(C)]
+pub struct Telemetry {
+    /// `stamp.t_ns`: the tick's time; `stamp.seq`: the tick index.
+    pub stamp: Stamp,
+    /// Commanded stage position at this tick, um.
+    pub cmd_x_um: f64,
+    /// See `cmd_x_um`.
+    pub cmd_y_um: f64,
+    /// True stage position (simulation only; NaN on hardware), um.
+    pub true_x_um: f64,
+    /// See `true_x_um`.
+    pub true_y_um: f64,
+    /// Latest measured stage position the loop acts on, um (NaN before the first).
+    pub meas_x_um: f64,
+    /// See `meas_x_um`.
+    pub meas_y_um: f64,
+    /// Encoder reading of each axis, um.
+    pub enc_x_um: f64,
+    /// See `enc_x_um`.
+    pub enc_y_um: f64,
+    /// Error the controller acts on, um.
+    pub ctrl_err_x_um: f64,
+    /// See `ctrl_err_x_um`.
+    pub ctrl_err_y_um: f64,
+    /// Drive command applied, V.
+    pub u_x_v: f64,
+    /// See `u_x_v`.
+    pub u_y_v: f64,
+    /// Valid measurements received so far.
+    pub measurements: u64,
+    /// Measurements rejected so far (bad status, stale, out of range).
+    pub rejected: u64,
+    /// Servo ticks missed so far (realtime mode: the loop woke too late); the plant
+    /// kept moving under the held drive command through them.
+    pub missed_ticks: u64,
+}
+
+/// Motion (plant) -> camera: the true stage pose (simulation only).
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("pixelstage::StageTruth")]
+#[repr(C)]
+pub struct StageTruth {
+    /// `stamp.t_ns`: the time the pose is valid for.
+    pub stamp: Stamp,
+    /// Stage position, um.
+    pub x_um: f64,
+    /// Stage position, um.
+    pub y_um: f64,
+    /// Stage rotation about Z, rad.
+    pub theta_rad: f64,
+}

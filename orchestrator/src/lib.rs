@@ -1,0 +1,382 @@
+//! The `pixelstage` command: starts a run from a launch file, is its clock master in
+//! lockstep mode, records it and reports on it.
+//!
+//! `pixelstage run` with no arguments runs the default simulation (deploy/sim.toml,
+//! compiled in). The service processes it starts are this same executable with the
+//! hidden `service ROLE` subcommand, or any program a launch file names.
+
+pub mod clock;
+pub mod procs;
+pub mod record;
+pub mod report;
+
+use std::io::IsTerminal;
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use std::time::{Duration, Instant};
+
+use anyhow::{bail, Context, Result};
+use clap::{Parser, Subcommand};
+use pixelstage_interfaces::launch::{ClockMode, Launch, Role};
+use pixelstage_interfaces::{ipc, names};
+use serde::Serialize;
+
+use crate::clock::{Master, Stop};
+use crate::record::{Recorder, Tracking};
+
+/// Vision-feedback positioning of a two-axis stage.
+#[derive(Debug, Parser)]
+#[command(name = "pixelstage", version, about)]
+pub struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Run an experiment: start every process of the launch file, drive the clock,
+    /// record trace.csv, summary.json and plots into the output folder.
+    Run(RunArgs),
+    /// Run one service in this process (used by `run` for builtin processes).
+    #[command(hide = true)]
+    Service {
+        /// motion | camera | locator | supervisor
+        role: String,
+    },
+}
+
+/// Arguments of `pixelstage run`.
+#[derive(Debug, clap::Args)]
+pub struct RunArgs {
+    /// Launch file (TOML); default: the built-in deploy/sim.toml.
+    #[arg(long)]
+    launch: Option<PathBuf>,
+    /// Override run.duration_s, s.
+    #[arg(long)]
+    duration: Option<f64>,
+    /// Output folder; default: out/<date>-<time>-<run id> (and out/latest points to it).
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Override run.clock.
+    #[arg(long, value_enum)]
+    clock: Option<ClockArg>,
+    /// Run id (prefix of every service name and of the iceoryx2 domain); default: random.
+    #[arg(long)]
+    run_id: Option<String>,
+    /// Print no progress.
+    #[arg(long, short)]
+    quiet: bool,
+}
+
+#[derive(Debug, Clone, Copy, clap::ValueEnum)]
+enum ClockArg {
+    Lockstep,
+    Realtime,
+}
+
+/// Entry point of the `pixelstage` executable.
+pub fn main_entry() -> ExitCode {
+    let cli = Cli::parse();
+    match cli.command {
+        Command::Service { role } => {
+            let f = match role.as_str() {
+                "motion" => pixelstage_motion::service::run,
+                "camera" => pixelstage_vision::camera::run,
+                "locator" => pixelstage_vision::locator::run,
+                "supervisor" => pixelstage_supervisor::service::run,
+                other => {
+                    eprintln!("error: unknown service role {other:?} (motion, camera, locator, supervisor)");
+                    return ExitCode::from(2);
+                }
+            };
+            pixelstage_node::service_main(f)
+        }
+        Command::Run(args) => {
+            pixelstage_node::init_logging();
+            pixelstage_node::install_termination_handler();
+            match run(args) {
+                Ok(Outcome::Completed) => ExitCode::SUCCESS,
+                Ok(Outcome::Interrupted) => ExitCode::from(130),
+                Err(e) => {
+                    eprintln!("error: {e:#}");
+                    ExitCode::FAILURE
+                }
+            }
+        }
+    }
+}
+
+/// How `run` ended.
+enum Outcome {
+    Completed,
+    Interrupted,
+}
+
+#[derive(Serialize)]
+struct ProcessInfo {
+    name: String,
+    role: Role,
+    pid: u32,
+    program: String,
+    exit: String,
+}
+
+#[derive(Serialize)]
+struct Summary {
+    run_id: String,
+    launch: String,
+    status: &'static str,
+    clock: ClockMode,
+    tick_us: u64,
+    duration_s: f64,
+    ticks_run: u64,
+    simulated_s: f64,
+    wall_s: f64,
+    sim_s_per_wall_s: f64,
+    path: String,
+    tau_ms: f64,
+    processes: Vec<ProcessInfo>,
+    measurements_received: u64,
+    measurements_rejected: u64,
+    missed_ticks: u64,
+    tracking_error_um: Tracking,
+    final_error_um: [f64; 2],
+    outputs: Vec<String>,
+}
+
+fn new_run_id() -> String {
+    let t = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_nanos() as u64)
+        .unwrap_or(0);
+    let x = (std::process::id() as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ t;
+    format!("{:08x}", (x ^ (x >> 32)) as u32)
+}
+
+/// UTC "YYYYmmdd-HHMMSS" of now.
+fn utc_stamp() -> String {
+    let secs = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_secs() as i64)
+        .unwrap_or(0);
+    let (days, rem) = (secs.div_euclid(86_400), secs.rem_euclid(86_400));
+    // Civil from days (Howard Hinnant's algorithm).
+    let z = days + 719_468;
+    let era = z.div_euclid(146_097);
+    let doe = z - era * 146_097;
+    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
+    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
+    let mp = (5 * doy + 2) / 153;
+    let d = doy - (153 * mp + 2) / 5 + 1;
+    let m = if mp < 10 { mp + 3 } else { mp - 9 };
+    let y = yoe + era * 400 + i64::from(m <= 2);
+    format!(
+        "{y:04}{m:02}{d:02}-{:02}{:02}{:02}",
+        rem / 3600,
+        rem / 60 % 60,
+        rem % 60
+    )
+}
+
+fn load_launch(args: &RunArgs) -> Result<(Launch, String, String)> {
+    let (text, name) = match &args.launch {
+        Some(p) => (
+            std::fs::read_to_string(p).with_context(|| format!("{}: cannot read", p.display()))?,
+            p.display().to_string(),
+        ),
+        None => (
+            Launch::DEFAULT_TEXT.to_string(),
+            "deploy/sim.toml (built in)".to_string(),
+        ),
+    };
+    let mut launch = match &args.launch {
+        Some(p) => Launch::load(p)?,
+        None => Launch::parse(&text, &name)?,
+    };
+    if let Some(d) = args.duration {
+        if !(d.is_finite() && d > 0.0 && d <= 86_400.0) {
+            bail!("--duration {d}: must be a number of seconds > 0 and <= 86400");
+        }
+        launch.run.duration_s = d;
+    }
+    match args.clock {
+        Some(ClockArg::Lockstep) => launch.run.clock = ClockMode::Lockstep,
+        Some(ClockArg::Realtime) => launch.run.clock = ClockMode::Realtime,
+        None => {}
+    }
+    Ok((launch, text, name))
+}
+
+fn run(args: RunArgs) -> Result<Outcome> {
+    let (launch, text, launch_name) = load_launch(&args)?;
+    // Validate the whole experiment before anything starts.
+    let path = pixelstage_supervisor::trajectory(&launch)?;
+    pixelstage_supervisor::check_travel(&launch, &path)
+        .with_context(|| format!("{launch_name}: [path]"))?;
+    let plans = procs::plan(&launch, &text, &launch_name)?;
+
+    let run_id = match &args.run_id {
+        Some(id) => {
+            if id.is_empty() || id.len() > 16 || !id.chars().all(|c| c.is_ascii_alphanumeric()) {
+                bail!("--run-id {id:?}: must be 1-16 letters or digits");
+            }
+            id.clone()
+        }
+        None => new_run_id(),
+    };
+    let out = match &args.out {
+        Some(o) => o.clone(),
+        None => PathBuf::from("out").join(format!("{}-{run_id}", utc_stamp())),
+    };
+    std::fs::create_dir_all(&out).with_context(|| format!("cannot create {}", out.display()))?;
+    if args.out.is_none() {
+        let latest = Path::new("out/latest");
+        let _ = std::fs::remove_file(latest);
+        let _ = std::os::unix::fs::symlink(out.file_name().unwrap_or_default(), latest);
+    }
+    std::fs::write(out.join("launch.toml"), &text)?;
+
+    ipc::quiet_logs();
+    let spec_json = serde_json::to_string(&launch)?;
+    let mut master = Master::new(&run_id, &launch)?;
+    let mut procs = procs::spawn_all(&plans, &run_id, &spec_json, &out.join("logs"))?;
+    let mut rec = Recorder::create(&out, launch.total_ticks(), launch.run.duration_s)?;
+
+    let total = launch.total_ticks();
+    let show = !args.quiet;
+    let bar = if show && std::io::stderr().is_terminal() {
+        let b = indicatif::ProgressBar::new(total);
+        b.set_style(
+            indicatif::ProgressStyle::with_template(
+                "{spinner} [{elapsed_precise}] {bar:40} {pos}/{len} ticks ({per_sec}, eta {eta})",
+            )
+            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+        );
+        Some(b)
+    } else {
+        None
+    };
+    let mut last_pct = 0;
+    let mut progress = |k: u64| {
+        if let Some(b) = &bar {
+            b.set_position(k);
+        } else if show && total > 0 {
+            let pct = k * 100 / total;
+            if pct >= last_pct + 25 {
+                last_pct = pct - pct % 25;
+                eprintln!("pixelstage: {pct}% ({k}/{total} ticks)");
+            }
+        }
+    };
+
+    let wall0 = Instant::now();
+    let result = master
+        .wait_ready(&mut procs)
+        .and_then(|_| match launch.run.clock {
+            ClockMode::Lockstep => {
+                master.run_lockstep(&launch, &mut procs, &mut rec, &mut progress)
+            }
+            ClockMode::Realtime => {
+                master.run_realtime(&launch, &mut procs, &mut rec, &mut progress)
+            }
+        });
+    let wall_s = wall0.elapsed().as_secs_f64();
+    if let Some(b) = &bar {
+        b.finish_and_clear();
+    }
+    master.stop_workers(&launch, &mut procs);
+    procs::stop_all(&mut procs, Duration::from_secs(5));
+    rec.finish()?;
+    drop(master);
+    if !matches!(ipc::remove_domain_if_empty(&run_id), Ok(true)) {
+        eprintln!("warning: iceoryx2 domain of run {run_id} is not empty after the run");
+    }
+
+    let stop = result?;
+    let status = match stop {
+        Stop::Done => "completed",
+        Stop::Interrupted => "interrupted",
+    };
+    let mut outputs = vec!["trace.csv".to_string(), "summary.json".to_string()];
+    if !rec.rows.is_empty() {
+        report::plot_path(&rec.rows, &out.join("path.png"))?;
+        report::plot_error(&rec.rows, &out.join("error.png"))?;
+        outputs.extend(["path.png".to_string(), "error.png".to_string()]);
+    }
+    let last = rec.rows.last();
+    let summary = Summary {
+        run_id: run_id.clone(),
+        launch: launch_name,
+        status,
+        clock: launch.run.clock,
+        tick_us: launch.run.tick_us,
+        duration_s: launch.run.duration_s,
+        ticks_run: rec.ticks,
+        simulated_s: rec.ticks as f64 * launch.tick_ns() as f64 * 1e-9,
+        wall_s,
+        sim_s_per_wall_s: rec.ticks as f64 * launch.tick_ns() as f64 * 1e-9 / wall_s,
+        path: format!("{:?}", launch.path.kind).to_lowercase(),
+        tau_ms: launch.vision.tau_ms,
+        processes: procs
+            .iter()
+            .map(|p| ProcessInfo {
+                name: p.plan.entry.name.clone(),
+                role: p.plan.entry.role,
+                pid: p.child.id(),
+                program: p.plan.program.display().to_string(),
+                exit: p.exited.map_or("running".to_string(), |s| s.to_string()),
+            })
+            .collect(),
+        measurements_received: rec.measurements,
+        measurements_rejected: rec.rejected,
+        missed_ticks: rec.missed_ticks,
+        tracking_error_um: rec.tracking,
+        final_error_um: last.map_or([f64::NAN; 2], |r| {
+            [r.cmd[0] - r.truth[0], r.cmd[1] - r.truth[1]]
+        }),
+        outputs,
+    };
+    std::fs::write(
+        out.join("summary.json"),
+        serde_json::to_string_pretty(&summary)?,
+    )?;
+    print_summary(&summary, &out);
+    Ok(match stop {
+        Stop::Done => Outcome::Completed,
+        Stop::Interrupted => Outcome::Interrupted,
+    })
+}
+
+fn print_summary(s: &Summary, out: &Path) {
+    let t = &s.tracking_error_um;
+    println!(
+        "pixelstage run {} {} ({:?} clock)",
+        s.run_id, s.status, s.clock
+    );
+    println!(
+        "  {} path, tau {} ms: {:.3} s simulated in {:.3} s wall ({:.1}x real time)",
+        s.path, s.tau_ms, s.simulated_s, s.wall_s, s.sim_s_per_wall_s
+    );
+    println!(
+        "  processes: {}",
+        s.processes
+            .iter()
+            .map(|p| format!("{} (pid {})", p.name, p.pid))
+            .collect::<Vec<_>>()
+            .join(", ")
+    );
+    println!(
+        "  measurements: {} received, {} rejected; servo ticks missed: {}",
+        s.measurements_received, s.measurements_rejected, s.missed_ticks
+    );
+    println!(
+        "  tracking error (commanded - true): RMS {:.3} um, max {:.3} um; last second RMS {:.3} um; final ({:.3}, {:.3}) um",
+        t.radial.rms_um, t.radial.max_um, t.radial_last_second.rms_um, s.final_error_um[0], s.final_error_um[1]
+    );
+    println!("  outputs in {}: {}", out.display(), s.outputs.join(", "));
+}
+
+/// The iceoryx2 file prefix of a run (for tools and tests that check for leftovers).
+pub fn domain_prefix(run_id: &str) -> String {
+    names::domain_prefix(run_id)
+}

@@ -1,0 +1,4 @@
+//! The `pixelstage` command.
+fn main() -> std::process::ExitCode {
+    pixelstage::main_entry()
+}

@@ -1,0 +1,248 @@
+//! Starting, watching and stopping the service processes.
+//!
+//! Each child gets its own process group (so a Ctrl-C in the terminal reaches only the
+//! orchestrator, which then stops the children in order) and a parent-death signal
+//! (so that if the orchestrator is killed outright, the children get SIGTERM, exit
+//! cleanly and remove what the orchestrator left in shared memory).
+
+use std::fs::File;
+use std::os::unix::process::CommandExt;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use anyhow::{bail, Context, Result};
+use pixelstage_interfaces::launch::{find_line, Launch, ProcessEntry, BUILTIN};
+use pixelstage_interfaces::names;
+
+/// How to start one process.
+#[derive(Debug, Clone)]
+pub struct Plan {
+    /// Its launch entry.
+    pub entry: ProcessEntry,
+    /// The program.
+    pub program: PathBuf,
+    /// Its arguments.
+    pub args: Vec<String>,
+}
+
+/// Resolve every process's program before anything starts; a missing binary is an
+/// error naming the launch file's line.
+pub fn plan(launch: &Launch, launch_text: &str, launch_name: &str) -> Result<Vec<Plan>> {
+    let me = std::env::current_exe().context("cannot find the pixelstage executable")?;
+    let mut plans = Vec::new();
+    for (i, p) in launch.processes.iter().enumerate() {
+        let (program, mut args) = if p.binary == BUILTIN {
+            (
+                me.clone(),
+                vec!["service".to_string(), p.role.as_str().to_string()],
+            )
+        } else {
+            match resolve_binary(&p.binary) {
+                Some(path) => (path, Vec::new()),
+                None => {
+                    let line = nth_process_line(launch_text, i, "binary");
+                    bail!(
+                        "{launch_name}:{line}: process.binary = {:?} (process {:?}): no such executable file",
+                        p.binary,
+                        p.name
+                    );
+                }
+            }
+        };
+        args.extend(p.args.iter().cloned());
+        plans.push(Plan {
+            entry: p.clone(),
+            program,
+            args,
+        });
+    }
+    Ok(plans)
+}
+
+/// Line of `key` in the `i`-th `[[process]]` table (0 if not found).
+fn nth_process_line(text: &str, i: usize, key: &str) -> usize {
+    let mut seen = 0;
+    let mut start = 0;
+    for (n, l) in text.lines().enumerate() {
+        if l.trim() == "[[process]]" {
+            if seen == i {
+                start = n;
+                break;
+            }
+            seen += 1;
+        }
+    }
+    let tail: String = text.lines().skip(start).collect::<Vec<_>>().join("\n");
+    let rel = find_line(&tail, "process", key);
+    if rel == 0 {
+        0
+    } else {
+        start + rel
+    }
+}
+
+fn is_executable(p: &Path) -> bool {
+    use std::os::unix::fs::PermissionsExt;
+    p.metadata()
+        .map(|m| m.is_file() && m.permissions().mode() & 0o111 != 0)
+        .unwrap_or(false)
+}
+
+/// A path with a '/' is taken as it is; a bare name is looked up on PATH.
+fn resolve_binary(b: &str) -> Option<PathBuf> {
+    if b.contains('/') {
+        let p = PathBuf::from(b);
+        return is_executable(&p).then_some(p);
+    }
+    std::env::var_os("PATH")?
+        .to_str()?
+        .split(':')
+        .map(|d| Path::new(d).join(b))
+        .find(|p| is_executable(p))
+}
+
+/// A running child.
+pub struct Running {
+    /// What it is.
+    pub plan: Plan,
+    /// The process.
+    pub child: Child,
+    /// Where its stdout and stderr go.
+    pub log: PathBuf,
+    /// Its exit status once it exited.
+    pub exited: Option<std::process::ExitStatus>,
+}
+
+/// Start every planned process, in order.
+pub fn spawn_all(
+    plans: &[Plan],
+    run_id: &str,
+    spec_json: &str,
+    log_dir: &Path,
+) -> Result<Vec<Running>> {
+    std::fs::create_dir_all(log_dir)
+        .with_context(|| format!("cannot create {}", log_dir.display()))?;
+    let mut out = Vec::new();
+    // SAFETY: getpid has no preconditions.
+    let parent = unsafe { libc::getpid() };
+    for (i, plan) in plans.iter().enumerate() {
+        let log = log_dir.join(format!("{}.log", plan.entry.name));
+        let f = File::create(&log).with_context(|| format!("cannot create {}", log.display()))?;
+        let f2 = f.try_clone()?;
+        let mut cmd = Command::new(&plan.program);
+        cmd.args(&plan.args)
+            .env(names::ENV_RUN_ID, run_id)
+            .env(names::ENV_WORKER, &plan.entry.name)
+            .env(names::ENV_WORKER_INDEX, i.to_string())
+            .env(names::ENV_GENERATION, "0")
+            .env(names::ENV_SPEC, spec_json)
+            .envs(&plan.entry.env)
+            .stdin(Stdio::null())
+            .stdout(f)
+            .stderr(f2);
+        // SAFETY: the closure runs in the child between fork and exec and only makes
+        // async-signal-safe system calls.
+        unsafe {
+            cmd.pre_exec(move || {
+                libc::setpgid(0, 0);
+                libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM);
+                // The parent may have died before prctl took effect.
+                if libc::getppid() != parent {
+                    libc::_exit(1);
+                }
+                Ok(())
+            });
+        }
+        let child = match cmd.spawn() {
+            Ok(c) => c,
+            Err(e) => {
+                let mut started = out;
+                stop_all(&mut started, Duration::from_secs(2));
+                bail!(
+                    "cannot start process {:?} ({}): {e}",
+                    plan.entry.name,
+                    plan.program.display()
+                );
+            }
+        };
+        out.push(Running {
+            plan: plan.clone(),
+            child,
+            log,
+            exited: None,
+        });
+    }
+    Ok(out)
+}
+
+/// The first child that has exited since the last check, if any.
+pub fn check_exited(procs: &mut [Running]) -> Option<usize> {
+    for (i, p) in procs.iter_mut().enumerate() {
+        if p.exited.is_none() {
+            if let Ok(Some(st)) = p.child.try_wait() {
+                p.exited = Some(st);
+                return Some(i);
+            }
+        }
+    }
+    None
+}
+
+/// Describe a child's exit with the tail of its log.
+pub fn describe_exit(p: &Running) -> String {
+    let tail = std::fs::read_to_string(&p.log)
+        .map(|s| {
+            let lines: Vec<&str> = s.lines().collect();
+            lines[lines.len().saturating_sub(8)..].join("\n    ")
+        })
+        .unwrap_or_default();
+    format!(
+        "process {:?} (pid {}) exited with {}; its log {}:\n    {}",
+        p.plan.entry.name,
+        p.child.id(),
+        p.exited
+            .map_or("unknown status".to_string(), |s| s.to_string()),
+        p.log.display(),
+        tail
+    )
+}
+
+/// Wait up to `grace` for every child to exit, then SIGTERM, then SIGKILL. No child
+/// is left running when this returns.
+pub fn stop_all(procs: &mut [Running], grace: Duration) {
+    let wait_all = |procs: &mut [Running], d: Duration| {
+        let t0 = Instant::now();
+        loop {
+            let mut alive = 0;
+            for p in procs.iter_mut() {
+                if p.exited.is_none() {
+                    match p.child.try_wait() {
+                        Ok(Some(st)) => p.exited = Some(st),
+                        _ => alive += 1,
+                    }
+                }
+            }
+            if alive == 0 || t0.elapsed() > d {
+                return alive;
+            }
+            std::thread::sleep(Duration::from_millis(5));
+        }
+    };
+    if wait_all(procs, grace) == 0 {
+        return;
+    }
+    for p in procs.iter().filter(|p| p.exited.is_none()) {
+        // SAFETY: kill with a pid we started and have not reaped.
+        unsafe { libc::kill(p.child.id() as libc::pid_t, libc::SIGTERM) };
+    }
+    if wait_all(procs, Duration::from_secs(2)) == 0 {
+        return;
+    }
+    for p in procs.iter_mut().filter(|p| p.exited.is_none()) {
+        let _ = p.child.kill();
+        if let Ok(st) = p.child.wait() {
+            p.exited = Some(st);
+        }
+    }
+}

@@ -1,0 +1,159 @@
+//! Recording a run: trace.csv, the error statistics and the series the plots use.
+
+use std::fs::File;
+use std::io::{BufWriter, Write};
+use std::path::Path;
+
+use anyhow::{Context, Result};
+use pixelstage_interfaces::msg::Telemetry;
+use serde::Serialize;
+
+/// Running statistics of one error signal.
+#[derive(Debug, Clone, Copy, Default, Serialize)]
+pub struct ErrStats {
+    /// Samples.
+    pub n: u64,
+    /// Root mean square, um.
+    pub rms_um: f64,
+    /// Largest magnitude, um.
+    pub max_um: f64,
+    #[serde(skip)]
+    sum_sq: f64,
+}
+
+impl ErrStats {
+    fn add(&mut self, e: f64) {
+        self.n += 1;
+        self.sum_sq += e * e;
+        self.max_um = self.max_um.max(e.abs());
+        self.rms_um = (self.sum_sq / self.n as f64).sqrt();
+    }
+}
+
+/// Tracking-error statistics of a run.
+#[derive(Debug, Clone, Copy, Default, Serialize)]
+pub struct Tracking {
+    /// X error (commanded - true), um.
+    pub x: ErrStats,
+    /// Y error, um.
+    pub y: ErrStats,
+    /// Radial error, um.
+    pub radial: ErrStats,
+    /// Radial error over the last second of the run (settled), um.
+    pub radial_last_second: ErrStats,
+}
+
+/// One row of the plotted series.
+#[derive(Debug, Clone, Copy)]
+pub struct Row {
+    /// Time, s.
+    pub t_s: f64,
+    /// Commanded x, y, um.
+    pub cmd: [f64; 2],
+    /// True x, y, um.
+    pub truth: [f64; 2],
+    /// Measured x, y, um.
+    pub meas: [f64; 2],
+    /// Drive commands, V.
+    pub u: [f64; 2],
+}
+
+/// Writes trace.csv as telemetry arrives and keeps what the report needs.
+pub struct Recorder {
+    out: BufWriter<File>,
+    /// Rows kept for the plots (every `keep_every`-th tick).
+    pub rows: Vec<Row>,
+    keep_every: u64,
+    /// Tracking-error statistics.
+    pub tracking: Tracking,
+    /// Ticks recorded.
+    pub ticks: u64,
+    /// Measurements the servo loop had received by the last tick.
+    pub measurements: u64,
+    /// Measurements it rejected.
+    pub rejected: u64,
+    /// Servo ticks the loop missed (realtime mode).
+    pub missed_ticks: u64,
+    last_second_from_s: f64,
+}
+
+fn num(v: f64) -> String {
+    if v.is_finite() {
+        format!("{v:.4}")
+    } else {
+        String::new()
+    }
+}
+
+impl Recorder {
+    /// Start `trace.csv` in `dir`; `total_ticks` sizes the kept series.
+    pub fn create(dir: &Path, total_ticks: u64, duration_s: f64) -> Result<Self> {
+        let path = dir.join("trace.csv");
+        let f = File::create(&path).with_context(|| format!("cannot create {}", path.display()))?;
+        let mut out = BufWriter::with_capacity(1 << 20, f);
+        writeln!(
+            out,
+            "t_s,cmd_x_um,cmd_y_um,true_x_um,true_y_um,meas_x_um,meas_y_um,err_x_um,err_y_um,u_x_v,u_y_v"
+        )?;
+        Ok(Self {
+            out,
+            rows: Vec::new(),
+            keep_every: (total_ticks / 20_000).max(1),
+            tracking: Tracking::default(),
+            ticks: 0,
+            measurements: 0,
+            rejected: 0,
+            missed_ticks: 0,
+            last_second_from_s: duration_s - 1.0,
+        })
+    }
+
+    /// Record one tick.
+    pub fn add(&mut self, t: &Telemetry) -> Result<()> {
+        let t_s = t.stamp.t_ns as f64 * 1e-9;
+        let ex = t.cmd_x_um - t.true_x_um;
+        let ey = t.cmd_y_um - t.true_y_um;
+        writeln!(
+            self.out,
+            "{:.3},{},{},{},{},{},{},{},{},{},{}",
+            t_s,
+            num(t.cmd_x_um),
+            num(t.cmd_y_um),
+            num(t.true_x_um),
+            num(t.true_y_um),
+            num(t.meas_x_um),
+            num(t.meas_y_um),
+            num(ex),
+            num(ey),
+            num(t.u_x_v),
+            num(t.u_y_v)
+        )?;
+        if ex.is_finite() && ey.is_finite() {
+            self.tracking.x.add(ex);
+            self.tracking.y.add(ey);
+            self.tracking.radial.add(ex.hypot(ey));
+            if t_s >= self.last_second_from_s {
+                self.tracking.radial_last_second.add(ex.hypot(ey));
+            }
+        }
+        if self.ticks.is_multiple_of(self.keep_every) {
+            self.rows.push(Row {
+                t_s,
+                cmd: [t.cmd_x_um, t.cmd_y_um],
+                truth: [t.true_x_um, t.true_y_um],
+                meas: [t.meas_x_um, t.meas_y_um],
+                u: [t.u_x_v, t.u_y_v],
+            });
+        }
+        self.ticks += 1;
+        self.measurements = t.measurements;
+        self.rejected = t.rejected;
+        self.missed_ticks = t.missed_ticks;
+        Ok(())
+    }
+
+    /// Flush trace.csv.
+    pub fn finish(&mut self) -> Result<()> {
+        self.out.flush().context("cannot write trace.csv")
+    }
+}

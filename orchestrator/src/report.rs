@@ -1,0 +1,137 @@
+//! What a run leaves for a person: PNG plots and a readable summary.
+
+use std::path::Path;
+
+use anyhow::{anyhow, Result};
+use plotters::prelude::*;
+
+use crate::record::Row;
+
+const FONT: &[u8] = include_bytes!("../assets/DejaVuSans.ttf");
+
+/// Make the embedded font available to the plots (once).
+pub fn register_font() {
+    static ONCE: std::sync::Once = std::sync::Once::new();
+    ONCE.call_once(|| {
+        let _ = plotters::style::register_font("sans-serif", FontStyle::Normal, FONT);
+    });
+}
+
+fn range(vals: impl Iterator<Item = f64>) -> (f64, f64) {
+    let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
+    for v in vals.filter(|v| v.is_finite()) {
+        lo = lo.min(v);
+        hi = hi.max(v);
+    }
+    if !lo.is_finite() {
+        return (-1.0, 1.0);
+    }
+    let pad = ((hi - lo) * 0.05).max(1e-3);
+    (lo - pad, hi + pad)
+}
+
+/// Commanded against true path in the XY plane, mm.
+pub fn plot_path(rows: &[Row], file: &Path) -> Result<()> {
+    register_font();
+    let root = BitMapBackend::new(file, (900, 800)).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| anyhow!("{e}"))?;
+    let all_x = rows
+        .iter()
+        .flat_map(|r| [r.cmd[0], r.truth[0]])
+        .map(|v| v / 1000.0);
+    let all_y = rows
+        .iter()
+        .flat_map(|r| [r.cmd[1], r.truth[1]])
+        .map(|v| v / 1000.0);
+    let (x0, x1) = range(all_x);
+    let (y0, y1) = range(all_y);
+    // Equal scales on both axes.
+    let span = (x1 - x0).max(y1 - y0);
+    let (xc, yc) = ((x0 + x1) / 2.0, (y0 + y1) / 2.0);
+    let mut chart = ChartBuilder::on(&root)
+        .caption("Stage path: commanded vs true", ("sans-serif", 26))
+        .margin(15)
+        .x_label_area_size(45)
+        .y_label_area_size(60)
+        .build_cartesian_2d(
+            xc - span / 2.0..xc + span / 2.0,
+            yc - span / 2.0..yc + span / 2.0,
+        )
+        .map_err(|e| anyhow!("{e}"))?;
+    chart
+        .configure_mesh()
+        .x_desc("x (mm)")
+        .y_desc("y (mm)")
+        .label_style(("sans-serif", 15))
+        .draw()
+        .map_err(|e| anyhow!("{e}"))?;
+    chart
+        .draw_series(LineSeries::new(
+            rows.iter().map(|r| (r.cmd[0] / 1000.0, r.cmd[1] / 1000.0)),
+            BLUE.stroke_width(3),
+        ))
+        .map_err(|e| anyhow!("{e}"))?
+        .label("commanded")
+        .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLUE.stroke_width(3)));
+    chart
+        .draw_series(LineSeries::new(
+            rows.iter()
+                .map(|r| (r.truth[0] / 1000.0, r.truth[1] / 1000.0)),
+            RED.stroke_width(1),
+        ))
+        .map_err(|e| anyhow!("{e}"))?
+        .label("true")
+        .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], RED));
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.8))
+        .border_style(BLACK)
+        .label_font(("sans-serif", 16))
+        .draw()
+        .map_err(|e| anyhow!("{e}"))?;
+    root.present().map_err(|e| anyhow!("{e}"))?;
+    Ok(())
+}
+
+/// Tracking error (commanded - true) of each axis against time, um.
+pub fn plot_error(rows: &[Row], file: &Path) -> Result<()> {
+    register_font();
+    let root = BitMapBackend::new(file, (1100, 600)).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| anyhow!("{e}"))?;
+    let err = |r: &Row, i: usize| r.cmd[i] - r.truth[i];
+    let (t0, t1) = range(rows.iter().map(|r| r.t_s));
+    let (e0, e1) = range(rows.iter().flat_map(|r| [err(r, 0), err(r, 1)]));
+    let mut chart = ChartBuilder::on(&root)
+        .caption("Tracking error (commanded - true)", ("sans-serif", 26))
+        .margin(15)
+        .x_label_area_size(45)
+        .y_label_area_size(70)
+        .build_cartesian_2d(t0..t1, e0..e1)
+        .map_err(|e| anyhow!("{e}"))?;
+    chart
+        .configure_mesh()
+        .x_desc("t (s)")
+        .y_desc("error (um)")
+        .label_style(("sans-serif", 15))
+        .draw()
+        .map_err(|e| anyhow!("{e}"))?;
+    for (i, (name, color)) in [("x", BLUE), ("y", RED)].into_iter().enumerate() {
+        chart
+            .draw_series(LineSeries::new(
+                rows.iter().map(|r| (r.t_s, err(r, i))),
+                color,
+            ))
+            .map_err(|e| anyhow!("{e}"))?
+            .label(name)
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color));
+    }
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.8))
+        .border_style(BLACK)
+        .label_font(("sans-serif", 16))
+        .draw()
+        .map_err(|e| anyhow!("{e}"))?;
+    root.present().map_err(|e| anyhow!("{e}"))?;
+    Ok(())
+}

@@ -1,0 +1,9 @@
+//! The motion service: the axis plants, their controllers and the servo loop.
+//!
+//! [`plant`] and [`controller`] are plain algorithms; [`servo`] combines them into the
+//! two-axis loop; [`service`] wires that loop to iceoryx2.
+
+pub mod controller;
+pub mod plant;
+pub mod service;
+pub mod servo;

@@ -1,0 +1,4 @@
+//! The motion process.
+fn main() -> std::process::ExitCode {
+    pixelstage_node::service_main(pixelstage_motion::service::run)
+}

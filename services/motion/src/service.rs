@@ -1,0 +1,112 @@
+//! The motion process: the servo loop on iceoryx2.
+//!
+//! Every tick: take the measurements released to it and the newest setpoint, run the
+//! loop, publish telemetry and (simulation) the true stage pose for the camera.
+
+use anyhow::Result;
+use pixelstage_interfaces::ipc::{self, Pub};
+use pixelstage_interfaces::msg::{Measurement, Setpoint, StageTruth, Telemetry};
+use pixelstage_interfaces::names::Channel;
+use pixelstage_node::{Ctx, Inbox, Now, Outcome, Worker};
+
+use crate::servo::{Desired, ServoLoop};
+
+struct Motion<'a> {
+    ctx: &'a Ctx,
+    servo: ServoLoop,
+    measurements: Inbox<Measurement>,
+    setpoints: Inbox<Setpoint>,
+    setpoint: Option<Setpoint>,
+    last_tick: Option<u64>,
+    telemetry: Pub<Telemetry>,
+    truth: Pub<StageTruth>,
+}
+
+impl Worker for Motion<'_> {
+    fn tick(&mut self, now: &Now) -> Result<Outcome> {
+        if let Some(last) = self.last_tick {
+            if now.tick > last + 1 {
+                self.servo.coast(now.tick - last - 1);
+            }
+        }
+        self.last_tick = Some(now.tick);
+        let servo = &mut self.servo;
+        let tick = now.tick;
+        self.measurements.drain(now, |m| servo.accept(&m, tick))?;
+        if let Some(sp) = self.setpoints.latest(now)? {
+            self.setpoint = Some(sp);
+        }
+        let d = self
+            .setpoint
+            .map(|sp| Desired::from_setpoint(&sp, now.t_ns))
+            .unwrap_or_default();
+        let o = self.servo.tick(now.tick, &d);
+        let meas = self.servo.measured().unwrap_or([f64::NAN; 2]);
+        ipc::send(
+            &self.telemetry,
+            Telemetry {
+                stamp: self.ctx.stamp(now, now.t_ns, now.tick),
+                cmd_x_um: o.cmd[0],
+                cmd_y_um: o.cmd[1],
+                true_x_um: o.truth[0],
+                true_y_um: o.truth[1],
+                meas_x_um: meas[0],
+                meas_y_um: meas[1],
+                enc_x_um: o.truth[0],
+                enc_y_um: o.truth[1],
+                ctrl_err_x_um: o.ctrl_err[0],
+                ctrl_err_y_um: o.ctrl_err[1],
+                u_x_v: o.u[0],
+                u_y_v: o.u[1],
+                measurements: self.servo.measurements,
+                rejected: self.servo.rejected,
+                missed_ticks: self.servo.missed_ticks,
+            },
+        )?;
+        let t_next = now.t_ns + self.ctx.spec.tick_ns();
+        self.send_truth(now, t_next, now.tick + 1)?;
+        Ok(Outcome {
+            next_due: now.tick + 1,
+            published: Channel::Telemetry.bit() | Channel::StageTruth.bit(),
+        })
+    }
+}
+
+impl Motion<'_> {
+    fn send_truth(&self, now: &Now, t_ns: u64, seq: u64) -> Result<()> {
+        let p = self.servo.truth_now();
+        ipc::send(
+            &self.truth,
+            StageTruth {
+                stamp: self.ctx.stamp(now, t_ns, seq),
+                x_um: p[0],
+                y_um: p[1],
+                theta_rad: 0.0,
+            },
+        )?;
+        Ok(())
+    }
+}
+
+/// Run the motion process until the run stops.
+pub fn run(ctx: &Ctx) -> Result<()> {
+    let mut m = Motion {
+        ctx,
+        servo: ServoLoop::from_launch(&ctx.spec),
+        measurements: Inbox::new(ctx, Channel::Measurement, |m: &Measurement| &m.stamp)?,
+        setpoints: Inbox::new(ctx, Channel::Setpoint, |s: &Setpoint| &s.stamp)?,
+        setpoint: None,
+        last_tick: None,
+        telemetry: ctx.publisher(Channel::Telemetry)?,
+        truth: ctx.publisher(Channel::StageTruth)?,
+    };
+    // The pose at t = 0, before the first tick.
+    let start = Now {
+        tick: 0,
+        t_ns: 0,
+        lockstep: true,
+        epoch_ns: 0,
+    };
+    m.send_truth(&start, 0, 0)?;
+    pixelstage_node::run(ctx, &mut m)
+}

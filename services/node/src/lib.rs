@@ -1,0 +1,508 @@
+//! The participant side of the clock protocol, shared by every service process.
+//!
+//! A service implements [`Worker`]: what to do on a tick. [`run`] wires it to the
+//! orchestrator: in lockstep mode it waits for each tick the master sends it, calls
+//! the worker, and acknowledges with the next tick the worker needs and the channels
+//! it published on (so the master wakes only the processes that are due); in
+//! realtime mode it runs the worker on CLOCK_MONOTONIC at the ticks it asks for.
+//!
+//! Determinism: a worker handling tick k must act only on messages published before
+//! tick k. [`Inbox`] enforces it: in lockstep mode it holds back any message whose
+//! publication stamp is not earlier than the tick being handled.
+
+use std::collections::VecDeque;
+use std::fmt::Debug;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use anyhow::{bail, Context as _, Result};
+use iceoryx2::prelude::*;
+use pixelstage_interfaces::ipc::{self, Pub, Sub};
+use pixelstage_interfaces::launch::{ClockMode, Launch};
+use pixelstage_interfaces::msg::{Ack, Control, Stamp, Tick};
+use pixelstage_interfaces::names::{self, Channel};
+use pixelstage_interfaces::time::monotonic_ns;
+
+static TERMINATE: AtomicBool = AtomicBool::new(false);
+
+extern "C" fn on_terminate(_sig: libc::c_int) {
+    TERMINATE.store(true, Ordering::SeqCst);
+}
+
+/// Install SIGTERM / SIGINT handlers that ask the loop to stop cleanly (so that the
+/// process drops its iceoryx2 resources instead of dying with them).
+pub fn install_termination_handler() {
+    // SAFETY: the handler only stores to an atomic, which is async-signal-safe.
+    unsafe {
+        libc::signal(
+            libc::SIGTERM,
+            on_terminate as *const () as libc::sighandler_t,
+        );
+        libc::signal(
+            libc::SIGINT,
+            on_terminate as *const () as libc::sighandler_t,
+        );
+    }
+}
+
+/// True once SIGTERM or SIGINT was received.
+pub fn termination_requested() -> bool {
+    TERMINATE.load(Ordering::SeqCst)
+}
+
+/// Send tracing output to stderr, filtered by RUST_LOG (default: warnings).
+pub fn init_logging() {
+    let _ = tracing_subscriber::fmt()
+        .with_writer(std::io::stderr)
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn")),
+        )
+        .try_init();
+}
+
+/// Everything a service process learns from the orchestrator at start.
+pub struct Ctx {
+    /// Run id: the prefix of every service name and of the iceoryx2 domain.
+    pub run_id: String,
+    /// This process's name in the launch file.
+    pub worker: String,
+    /// Its index in the launch file's process list.
+    pub worker_index: u32,
+    /// Its generation (0 at first start).
+    pub generation: u32,
+    /// The resolved launch file.
+    pub spec: Launch,
+    /// Its iceoryx2 node.
+    pub node: Node<ipc::Svc>,
+}
+
+fn env(name: &str) -> Result<String> {
+    std::env::var(name).with_context(|| {
+        format!("environment variable {name} is not set: service processes are started by `pixelstage run`")
+    })
+}
+
+impl Ctx {
+    /// Read the context the orchestrator passes in the environment and create the node.
+    pub fn from_env() -> Result<Ctx> {
+        let run_id = env(names::ENV_RUN_ID)?;
+        let worker = env(names::ENV_WORKER)?;
+        let worker_index: u32 = env(names::ENV_WORKER_INDEX)?
+            .parse()
+            .context("PIXELSTAGE_WORKER_INDEX is not a number")?;
+        let generation: u32 = env(names::ENV_GENERATION)?
+            .parse()
+            .context("PIXELSTAGE_GENERATION is not a number")?;
+        let spec: Launch = serde_json::from_str(&env(names::ENV_SPEC)?)
+            .context("PIXELSTAGE_SPEC is not a valid launch spec")?;
+        ipc::quiet_logs();
+        let node = ipc::node(&run_id, &format!("{worker}-{generation}"))?;
+        Ok(Ctx {
+            run_id,
+            worker,
+            worker_index,
+            generation,
+            spec,
+            node,
+        })
+    }
+
+    /// Publisher of a fixed-size channel.
+    pub fn publisher<T: Debug + ZeroCopySend + 'static>(&self, channel: Channel) -> Result<Pub<T>> {
+        let svc = ipc::pubsub::<T>(&self.node, &self.run_id, channel)?;
+        svc.publisher_builder()
+            .create()
+            .map_err(|e| anyhow::anyhow!("create publisher on {channel:?}: {e:?}"))
+    }
+
+    /// Subscriber of a fixed-size channel.
+    pub fn subscriber<T: Debug + ZeroCopySend + 'static>(
+        &self,
+        channel: Channel,
+    ) -> Result<Sub<T>> {
+        let svc = ipc::pubsub::<T>(&self.node, &self.run_id, channel)?;
+        svc.subscriber_builder()
+            .buffer_size(ipc::qos(channel).buffer)
+            .create()
+            .map_err(|e| anyhow::anyhow!("create subscriber on {channel:?}: {e:?}"))
+    }
+
+    /// A stamp for a message valid at `t_ns`, published now.
+    pub fn stamp(&self, now: &Now, t_ns: u64, seq: u64) -> Stamp {
+        Stamp {
+            t_ns,
+            pub_ns: now.pub_ns(),
+            seq,
+            generation: self.generation,
+            reserved: 0,
+        }
+    }
+}
+
+/// The tick being handled.
+#[derive(Debug, Clone, Copy)]
+pub struct Now {
+    /// Tick index.
+    pub tick: u64,
+    /// Time of the tick, ns.
+    pub t_ns: u64,
+    /// Lockstep (simulated time) or realtime.
+    pub lockstep: bool,
+    /// CLOCK_MONOTONIC of t = 0 (realtime mode).
+    pub epoch_ns: u64,
+}
+
+impl Now {
+    /// Publication stamp for a message written now: the tick time in lockstep mode,
+    /// the current run time in realtime mode.
+    pub fn pub_ns(&self) -> u64 {
+        if self.lockstep {
+            self.t_ns
+        } else {
+            monotonic_ns().saturating_sub(self.epoch_ns)
+        }
+    }
+
+    /// May a message with this stamp be acted on during this tick?
+    pub fn may_use(&self, stamp: &Stamp) -> bool {
+        !self.lockstep || stamp.pub_ns < self.t_ns
+    }
+}
+
+/// What a worker tells the clock after a tick.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Outcome {
+    /// Next tick it must run on its own schedule (`u64::MAX`: only when woken by data).
+    pub next_due: u64,
+    /// Mask of channels it published on.
+    pub published: u64,
+}
+
+/// A service's behaviour, one tick at a time.
+pub trait Worker {
+    /// Mask of channels whose publication must wake this worker on the next tick.
+    fn wake_on(&self) -> u64 {
+        0
+    }
+    /// First tick it must run.
+    fn first_due(&self) -> u64 {
+        0
+    }
+    /// Handle one tick.
+    fn tick(&mut self, now: &Now) -> Result<Outcome>;
+}
+
+/// Messages of one channel, received in order and released to the worker only when
+/// it may act on them (see [`Now::may_use`]).
+pub struct Inbox<T: Debug + ZeroCopySend + Copy + 'static> {
+    sub: Sub<T>,
+    held: VecDeque<T>,
+    stamp_of: fn(&T) -> &Stamp,
+}
+
+impl<T: Debug + ZeroCopySend + Copy + 'static> Inbox<T> {
+    /// Subscribe to `channel`; `stamp_of` finds a message's stamp.
+    pub fn new(ctx: &Ctx, channel: Channel, stamp_of: fn(&T) -> &Stamp) -> Result<Self> {
+        Ok(Self {
+            sub: ctx.subscriber(channel)?,
+            held: VecDeque::with_capacity(ipc::qos(channel).buffer),
+            stamp_of,
+        })
+    }
+
+    /// Call `f` on every message that may be used at `now`, oldest first.
+    pub fn drain(&mut self, now: &Now, mut f: impl FnMut(T)) -> Result<()> {
+        while let Some(s) = self
+            .sub
+            .receive()
+            .map_err(|e| anyhow::anyhow!("receive: {e:?}"))?
+        {
+            self.held.push_back(*s);
+        }
+        while let Some(front) = self.held.front() {
+            if !now.may_use((self.stamp_of)(front)) {
+                break;
+            }
+            let v = self.held.pop_front().expect("front exists");
+            f(v);
+        }
+        Ok(())
+    }
+
+    /// The newest message that may be used at `now` (older ones are consumed).
+    pub fn latest(&mut self, now: &Now) -> Result<Option<T>> {
+        let mut last = None;
+        self.drain(now, |v| last = Some(v))?;
+        Ok(last)
+    }
+}
+
+/// Ports of the clock protocol on the worker side.
+struct ClockPorts {
+    ack: Pub<Ack>,
+    ack_notifier: iceoryx2::port::notifier::Notifier<ipc::Svc>,
+    tick_sub: Sub<Tick>,
+    wake: iceoryx2::port::listener::Listener<ipc::Svc>,
+    control: Sub<Control>,
+}
+
+impl ClockPorts {
+    fn new(ctx: &Ctx) -> Result<Self> {
+        let run = &ctx.run_id;
+        let q = ipc::Qos {
+            history: 0,
+            buffer: 16,
+            max_publishers: 16,
+            max_subscribers: 4,
+        };
+        let ack_svc = ipc::open_typed::<Ack>(&ctx.node, &names::ack_service(run), q)?;
+        let ack = ack_svc
+            .publisher_builder()
+            .create()
+            .map_err(|e| anyhow::anyhow!("create ack publisher: {e:?}"))?;
+        let ack_notifier = ipc::event(&ctx.node, &names::ack_event(run))?
+            .notifier_builder()
+            .create()
+            .map_err(|e| anyhow::anyhow!("create ack notifier: {e:?}"))?;
+        let tq = ipc::Qos {
+            history: 0,
+            buffer: 4,
+            max_publishers: 2,
+            max_subscribers: 2,
+        };
+        let tick_svc =
+            ipc::open_typed::<Tick>(&ctx.node, &names::tick_service(run, &ctx.worker), tq)?;
+        let tick_sub = tick_svc
+            .subscriber_builder()
+            .buffer_size(4)
+            .create()
+            .map_err(|e| anyhow::anyhow!("create tick subscriber: {e:?}"))?;
+        let wake = ipc::event(&ctx.node, &names::wake_event(run, &ctx.worker))?
+            .listener_builder()
+            .create()
+            .map_err(|e| anyhow::anyhow!("create wake listener: {e:?}"))?;
+        let control = control_service(ctx)?
+            .subscriber_builder()
+            .create()
+            .map_err(|e| anyhow::anyhow!("create control subscriber: {e:?}"))?;
+        Ok(Self {
+            ack,
+            ack_notifier,
+            tick_sub,
+            wake,
+            control,
+        })
+    }
+
+    fn send_ack(&self, ctx: &Ctx, tick: u64, out: Outcome, wake_on: u64) -> Result<()> {
+        ipc::send(
+            &self.ack,
+            Ack {
+                stamp: Stamp {
+                    generation: ctx.generation,
+                    ..Stamp::default()
+                },
+                worker: ctx.worker_index,
+                reserved: 0,
+                tick,
+                next_due: out.next_due,
+                published: out.published,
+                wake_on,
+            },
+        )?;
+        self.ack_notifier
+            .notify()
+            .map_err(|e| anyhow::anyhow!("notify ack: {e:?}"))?;
+        Ok(())
+    }
+
+    /// Wait for the next tick message: spin `spin` first, then block on the event.
+    fn next_tick(&self, spin: Duration) -> Result<Option<Tick>> {
+        let start = Instant::now();
+        loop {
+            if let Some(t) = self
+                .tick_sub
+                .receive()
+                .map_err(|e| anyhow::anyhow!("receive tick: {e:?}"))?
+            {
+                return Ok(Some(*t));
+            }
+            if termination_requested() || orphaned() {
+                return Ok(None);
+            }
+            if start.elapsed() < spin {
+                std::hint::spin_loop();
+                continue;
+            }
+            self.wake
+                .timed_wait(|_| {}, Duration::from_millis(50))
+                .map_err(|e| anyhow::anyhow!("wait for tick: {e:?}"))?;
+        }
+    }
+}
+
+/// The control service (start / stop) of a run.
+pub fn control_service(
+    ctx: &Ctx,
+) -> Result<iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Svc, Control, ()>>
+{
+    let q = ipc::Qos {
+        history: 1,
+        buffer: 4,
+        max_publishers: 2,
+        max_subscribers: 16,
+    };
+    Ok(ipc::open_typed::<Control>(
+        &ctx.node,
+        &names::control_service(&ctx.run_id),
+        q,
+    )?)
+}
+
+static PARENT: std::sync::OnceLock<libc::pid_t> = std::sync::OnceLock::new();
+
+/// True when the process that started us is gone (we were re-parented).
+fn orphaned() -> bool {
+    // SAFETY: getppid has no preconditions.
+    let now = unsafe { libc::getppid() };
+    *PARENT.get_or_init(|| now) != now
+}
+
+/// Run `worker` under the clock of the run until the run stops.
+pub fn run<W: Worker>(ctx: &Ctx, worker: &mut W) -> Result<()> {
+    let _ = orphaned(); // remember the parent
+    let ports = ClockPorts::new(ctx)?;
+    let spin = Duration::from_micros(ctx.spec.run.spin_us);
+    let ready = Outcome {
+        next_due: worker.first_due(),
+        published: 0,
+    };
+    ports.send_ack(ctx, Ack::READY, ready, worker.wake_on())?;
+    match ctx.spec.run.clock {
+        ClockMode::Lockstep => {
+            let tick_ns = ctx.spec.tick_ns();
+            while let Some(t) = ports.next_tick(spin)? {
+                if t.stop != 0 {
+                    ports.send_ack(ctx, t.tick, Outcome::default(), 0)?;
+                    break;
+                }
+                let now = Now {
+                    tick: t.tick,
+                    t_ns: t.tick * tick_ns,
+                    lockstep: true,
+                    epoch_ns: 0,
+                };
+                let out = worker
+                    .tick(&now)
+                    .with_context(|| format!("{} at tick {}", ctx.worker, t.tick))?;
+                ports.send_ack(ctx, t.tick, out, 0)?;
+            }
+            Ok(())
+        }
+        ClockMode::Realtime => run_realtime(ctx, &ports, worker),
+    }
+}
+
+fn run_realtime<W: Worker>(ctx: &Ctx, ports: &ClockPorts, worker: &mut W) -> Result<()> {
+    let tick_ns = ctx.spec.tick_ns();
+    // Wait for the start message with the epoch.
+    let epoch_ns = loop {
+        if termination_requested() || orphaned() {
+            return Ok(());
+        }
+        if let Some(c) = ports
+            .control
+            .receive()
+            .map_err(|e| anyhow::anyhow!("receive control: {e:?}"))?
+        {
+            if c.stop != 0 {
+                return Ok(());
+            }
+            break c.epoch_ns;
+        }
+        std::thread::sleep(Duration::from_millis(1));
+    };
+    let polls = worker.wake_on() != 0;
+    let mut due = worker.first_due();
+    let mut last_tick: Option<u64> = None;
+    loop {
+        if termination_requested() || orphaned() {
+            return Ok(());
+        }
+        while let Some(c) = ports
+            .control
+            .receive()
+            .map_err(|e| anyhow::anyhow!("receive control: {e:?}"))?
+        {
+            if c.stop != 0 {
+                return Ok(());
+            }
+        }
+        let target = epoch_ns + due.saturating_mul(tick_ns);
+        sleep_until(target);
+        let t = monotonic_ns().saturating_sub(epoch_ns);
+        let tick = (t / tick_ns).max(last_tick.map_or(0, |k| k + 1));
+        let now = Now {
+            tick,
+            t_ns: tick * tick_ns,
+            lockstep: false,
+            epoch_ns,
+        };
+        let out = worker
+            .tick(&now)
+            .with_context(|| format!("{} at tick {tick}", ctx.worker))?;
+        last_tick = Some(tick);
+        due = if polls {
+            out.next_due.min(tick + 1)
+        } else {
+            out.next_due
+        };
+        if due == u64::MAX {
+            bail!(
+                "{}: worker asked never to run again in realtime mode",
+                ctx.worker
+            );
+        }
+        due = due.max(tick + 1);
+    }
+}
+
+/// Sleep until CLOCK_MONOTONIC reaches `t_ns`, spinning the last 100 us.
+fn sleep_until(t_ns: u64) {
+    loop {
+        let now = monotonic_ns();
+        if now >= t_ns {
+            return;
+        }
+        let left = t_ns - now;
+        if left > 150_000 {
+            std::thread::sleep(Duration::from_nanos(left - 100_000).min(Duration::from_millis(20)));
+        } else {
+            std::hint::spin_loop();
+        }
+    }
+}
+
+/// The standard `main` of a service process: logging, signals, context, then `f`.
+/// Exits non-zero with the error chain on failure.
+pub fn service_main(f: impl FnOnce(&Ctx) -> Result<()>) -> std::process::ExitCode {
+    init_logging();
+    install_termination_handler();
+    let result = Ctx::from_env().and_then(|ctx| {
+        let r = f(&ctx);
+        let run = ctx.run_id.clone();
+        drop(ctx);
+        // If the orchestrator died, its node is dead: remove what it left behind (and
+        // the domain itself if this was the last process of the run).
+        let _ = ipc::remove_domain_if_empty(&run);
+        r
+    });
+    match result {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            std::process::ExitCode::FAILURE
+        }
+    }
+}

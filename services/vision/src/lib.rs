@@ -1,0 +1,8 @@
+//! The vision service: what the camera sees ([`render`]), where the target is in it
+//! ([`locate`]), and the two processes that run them ([`camera`], [`locator`]).
+
+pub mod camera;
+pub mod locate;
+pub mod locator;
+pub mod noise;
+pub mod render;

@@ -1,0 +1,408 @@
+//! The crosshair locator: intensity-weighted centroids across each line, then two
+//! lines constrained perpendicular, fitted jointly by linear least squares, and
+//! their intersection.
+//!
+//! With the vertical line written `x = a + b (y - y0)` and the horizontal one
+//! `y = c - b (x - x0)`, the two are perpendicular for every `b` and the fit is linear
+//! in `(a, b, c)`: one 3x3 solve, no iteration. `b = tan(theta)`.
+//!
+//! After the first frame the locator tracks: it starts from the previous result and
+//! looks only near the lines, so its cost is set by the lines' length, not the frame.
+
+use super::{histogram_stats, Found, ImageView};
+use pixelstage_interfaces::msg::status;
+
+/// Tracking state and tuning of the crosshair locator.
+#[derive(Debug, Clone, Default)]
+pub struct CrosshairLocator {
+    /// Previous result (x, y, b, line width px) to start from.
+    track: Option<(f64, f64, f64, f64)>,
+    /// Scratch: points on the vertical line (y, x).
+    vpts: Vec<(f64, f64)>,
+    /// Scratch: points on the horizontal line (x, y).
+    hpts: Vec<(f64, f64)>,
+}
+
+impl CrosshairLocator {
+    /// A locator with no track.
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Forget the track (next frame is searched whole).
+    pub fn reset(&mut self) {
+        self.track = None;
+    }
+
+    /// Whether the next frame is searched near the last result.
+    pub fn tracking(&self) -> bool {
+        self.track.is_some()
+    }
+
+    /// Locate the crosshair in `img`.
+    pub fn locate(&mut self, img: &ImageView) -> Found {
+        let start = match self.track {
+            Some(t) => Some(t),
+            None => coarse(img),
+        };
+        let Some((x0, y0, b0, w0)) = start else {
+            return Found::failed(status::NOT_FOUND);
+        };
+        let r = self.refine(img, x0, y0, b0, w0);
+        if r.status == status::OK {
+            self.track = Some((r.x_px, r.y_px, r.theta_rad.tan(), self.track_width(w0)));
+        } else if self.track.is_some() {
+            // Lost: search the whole frame once before giving up.
+            self.track = None;
+            if let Some((x0, y0, b0, w0)) = coarse(img) {
+                let r = self.refine(img, x0, y0, b0, w0);
+                if r.status == status::OK {
+                    self.track = Some((r.x_px, r.y_px, r.theta_rad.tan(), w0));
+                }
+                return r;
+            }
+        }
+        r
+    }
+
+    fn track_width(&self, w: f64) -> f64 {
+        w
+    }
+
+    fn refine(&mut self, img: &ImageView, x0: f64, y0: f64, b0: f64, w: f64) -> Found {
+        // Background and contrast near the centre, where both lines cross a square of
+        // about 5 line widths: a fifth of it is lit.
+        let reach = 5.0 * w + 20.0;
+        let roi = img.clip(x0 - reach, y0 - reach, x0 + reach, y0 + reach);
+        let Some((bg, hi, noise)) = histogram_stats(img, roi) else {
+            return Found::failed(status::NOT_FOUND);
+        };
+        let contrast = hi - bg;
+        if contrast < (8.0 * noise).max(10.0) {
+            return Found::failed(status::LOW_CONTRAST);
+        }
+        let half_win = 0.5 * w + 6.0;
+        let (mut x, mut y, mut b) = (x0, y0, b0);
+        let mut result = Found::failed(status::FIT_FAILED);
+        for _ in 0..3 {
+            self.collect(img, x, y, b, w, half_win, bg, contrast);
+            match fit_perpendicular(&self.vpts, &self.hpts, x, y) {
+                Some(f) => {
+                    x = f.x;
+                    y = f.y;
+                    b = f.b;
+                    result = Found {
+                        x_px: f.x,
+                        y_px: f.y,
+                        theta_rad: f.b.atan(),
+                        sigma_px: [f.sigma_a, f.sigma_c],
+                        points: self.vpts.len() + self.hpts.len(),
+                        status: status::OK,
+                        contrast_dn: contrast,
+                    };
+                }
+                None => return Found::failed(status::FIT_FAILED),
+            }
+        }
+        result
+    }
+
+    /// Centroids across the vertical line (one per row) and the horizontal line (one
+    /// per column), away from the intersection.
+    #[allow(clippy::too_many_arguments)]
+    fn collect(
+        &mut self,
+        img: &ImageView,
+        x0: f64,
+        y0: f64,
+        b: f64,
+        w: f64,
+        half_win: f64,
+        bg: f64,
+        contrast: f64,
+    ) {
+        self.vpts.clear();
+        self.hpts.clear();
+        let keep_out = 0.5 * w + half_win + 2.0;
+        // Accept a cross-section if it carries at least half a line's signal.
+        let min_mass = 0.5 * w * contrast;
+        let max_reach = img.width.max(img.height) as f64;
+        // Vertical line: walk rows up and down from the centre until the line ends.
+        for dir in [-1.0, 1.0] {
+            let mut misses = 0;
+            let mut d = keep_out.ceil();
+            while d < max_reach && misses < 3 {
+                let yy = y0 + dir * d;
+                let xc = x0 + b * (yy - y0);
+                match img.centroid_row(yy.round() as isize, xc - half_win, xc + half_win, bg) {
+                    Some((c, m)) if m > min_mass => {
+                        self.vpts.push((yy.round(), c));
+                        misses = 0;
+                    }
+                    _ => misses += 1,
+                }
+                d += 1.0;
+            }
+        }
+        for dir in [-1.0, 1.0] {
+            let mut misses = 0;
+            let mut d = keep_out.ceil();
+            while d < max_reach && misses < 3 {
+                let xx = x0 + dir * d;
+                let yc = y0 - b * (xx - x0);
+                match img.centroid_col(xx.round() as isize, yc - half_win, yc + half_win, bg) {
+                    Some((c, m)) if m > min_mass => {
+                        self.hpts.push((xx.round(), c));
+                        misses = 0;
+                    }
+                    _ => misses += 1,
+                }
+                d += 1.0;
+            }
+        }
+    }
+}
+
+/// Coarse position, slope 0 and line width from the row and column profiles of
+/// the whole frame.
+fn coarse(img: &ImageView) -> Option<(f64, f64, f64, f64)> {
+    let mut cols = vec![0.0f64; img.width];
+    let mut rows = vec![0.0f64; img.height];
+    for (y, row_sum) in rows.iter_mut().enumerate() {
+        let mut s = 0.0;
+        for (c, &v) in cols.iter_mut().zip(img.row(y)) {
+            let v = v as f64;
+            *c += v;
+            s += v;
+        }
+        *row_sum = s;
+    }
+    let (xc, wx) = peak(&cols)?;
+    let (yc, wy) = peak(&rows)?;
+    Some((xc, yc, 0.0, 0.5 * (wx + wy)))
+}
+
+/// Peak position and full width at half maximum of a profile above its median;
+/// None if it has no clear peak.
+fn peak(p: &[f64]) -> Option<(f64, f64)> {
+    let mut sorted = p.to_vec();
+    sorted.sort_by(f64::total_cmp);
+    let median = sorted[sorted.len() / 2];
+    let (imax, &max) = p.iter().enumerate().max_by(|a, b| a.1.total_cmp(b.1))?;
+    // Noise of the profile from its neighbour differences (robust: the line's edges
+    // are few), to tell a line from noise.
+    let mut dev: Vec<f64> = p.windows(2).map(|w| (w[1] - w[0]).abs()).collect();
+    if dev.is_empty() {
+        return None;
+    }
+    dev.sort_by(f64::total_cmp);
+    let mad = dev[dev.len() / 2].max(1.0);
+    if max - median < 20.0 * mad {
+        return None;
+    }
+    let half = median + 0.5 * (max - median);
+    let mut lo = imax;
+    while lo > 0 && p[lo - 1] > half {
+        lo -= 1;
+    }
+    let mut hi = imax;
+    while hi + 1 < p.len() && p[hi + 1] > half {
+        hi += 1;
+    }
+    // Centroid of the part above half maximum.
+    let (mut s, mut sx) = (0.0, 0.0);
+    for (i, &v) in p.iter().enumerate().take(hi + 1).skip(lo) {
+        s += v - half;
+        sx += (v - half) * i as f64;
+    }
+    Some((sx / s, (hi - lo + 1) as f64))
+}
+
+/// Result of the perpendicular fit.
+#[derive(Debug, Clone, Copy)]
+struct Fit {
+    x: f64,
+    y: f64,
+    b: f64,
+    sigma_a: f64,
+    sigma_c: f64,
+}
+
+/// Fit `x = a + b (y - y0)` to `v` (y, x) and `y = c - b (x - x0)` to `h` (x, y).
+fn fit_perpendicular(v: &[(f64, f64)], h: &[(f64, f64)], x0: f64, y0: f64) -> Option<Fit> {
+    if v.len() < 4 || h.len() < 4 {
+        return None;
+    }
+    let (n1, n2) = (v.len() as f64, h.len() as f64);
+    let (mut sy, mut sx, mut syy, mut sxy_v) = (0.0, 0.0, 0.0, 0.0);
+    let (mut sx2, mut sy2, mut sxx, mut sxy_h) = (0.0, 0.0, 0.0, 0.0);
+    for &(y, x) in v {
+        let yp = y - y0;
+        sy += yp;
+        sx += x;
+        syy += yp * yp;
+        sxy_v += x * yp;
+    }
+    for &(x, y) in h {
+        let xp = x - x0;
+        sx2 += xp;
+        sy2 += y;
+        sxx += xp * xp;
+        sxy_h += y * xp;
+    }
+    // Normal equations in (a, c, b).
+    let m = [[n1, 0.0, sy], [0.0, n2, -sx2], [sy, -sx2, syy + sxx]];
+    let rhs = [sx, sy2, sxy_v - sxy_h];
+    let [a, c, b] = solve3(m, rhs)?;
+    let x = (a + b * (c - y0) + b * b * x0) / (1.0 + b * b);
+    let y = c - b * (x - x0);
+    let rv: f64 = v
+        .iter()
+        .map(|&(yy, xx)| (xx - a - b * (yy - y0)).powi(2))
+        .sum();
+    let rh: f64 = h
+        .iter()
+        .map(|&(xx, yy)| (yy - c + b * (xx - x0)).powi(2))
+        .sum();
+    let sigma_a = (rv / (n1 - 2.0).max(1.0)).sqrt() / n1.sqrt();
+    let sigma_c = (rh / (n2 - 2.0).max(1.0)).sqrt() / n2.sqrt();
+    if !(x.is_finite() && y.is_finite() && b.is_finite()) {
+        return None;
+    }
+    Some(Fit {
+        x,
+        y,
+        b,
+        sigma_a,
+        sigma_c,
+    })
+}
+
+/// Solve a 3x3 linear system by Gaussian elimination with partial pivoting.
+fn solve3(mut m: [[f64; 3]; 3], mut r: [f64; 3]) -> Option<[f64; 3]> {
+    for col in 0..3 {
+        let piv = (col..3).max_by(|&i, &j| m[i][col].abs().total_cmp(&m[j][col].abs()))?;
+        if m[piv][col].abs() < 1e-12 {
+            return None;
+        }
+        m.swap(col, piv);
+        r.swap(col, piv);
+        for row in col + 1..3 {
+            let f = m[row][col] / m[col][col];
+            let pivot_row = m[col];
+            for (dst, src) in m[row].iter_mut().zip(pivot_row).skip(col) {
+                *dst -= f * src;
+            }
+            r[row] -= f * r[col];
+        }
+    }
+    let mut x = [0.0; 3];
+    for i in (0..3).rev() {
+        let s: f64 = (i + 1..3).map(|k| m[i][k] * x[k]).sum();
+        x[i] = (r[i] - s) / m[i][i];
+    }
+    Some(x)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::render::{Camera, Crosshair, Pose, Renderer};
+    use pixelstage_interfaces::launch::Launch;
+
+    fn renderer() -> Renderer {
+        let l = Launch::parse(Launch::DEFAULT_TEXT, "sim.toml").unwrap();
+        Renderer::new(Camera::from_launch(&l), Crosshair::from_launch(&l))
+    }
+
+    #[test]
+    fn perpendicular_fit_recovers_exact_lines() {
+        // Lines through (100, 50) with b = 0.1.
+        let (xc, yc, b) = (100.0, 50.0, 0.1);
+        let v: Vec<(f64, f64)> = (0..20)
+            .map(|i| {
+                let y = 10.0 + i as f64 * 4.0;
+                (y, xc + b * (y - yc))
+            })
+            .collect();
+        let h: Vec<(f64, f64)> = (0..20)
+            .map(|i| {
+                let x = 60.0 + i as f64 * 4.0;
+                (x, yc - b * (x - xc))
+            })
+            .collect();
+        let f = fit_perpendicular(&v, &h, 95.0, 47.0).unwrap();
+        assert!(
+            (f.x - xc).abs() < 1e-9 && (f.y - yc).abs() < 1e-9 && (f.b - b).abs() < 1e-12,
+            "{f:?}"
+        );
+    }
+
+    #[test]
+    fn finds_noise_free_crosshair_to_a_hundredth_of_a_pixel() {
+        let r = renderer();
+        for (i, (x, y, th)) in [
+            (0.0, 0.0, 0.0),
+            (333.3, -120.7, 0.0),
+            (-1500.0, 800.0, 0.05),
+        ]
+        .iter()
+        .enumerate()
+        {
+            let pose = Pose {
+                x_um: *x,
+                y_um: *y,
+                theta_rad: *th,
+            };
+            let ideal = r.ideal(&pose);
+            let img8: Vec<u8> = ideal
+                .iter()
+                .map(|v| (10.0 + 200.0 * v).round() as u8)
+                .collect();
+            let view = ImageView::new(&img8, r.cam.width, r.cam.height, r.cam.width).unwrap();
+            let mut loc = CrosshairLocator::new();
+            let f = loc.locate(&view);
+            assert_eq!(f.status, status::OK, "case {i}");
+            let (u, v) = r.cam.project(*x, *y);
+            assert!(
+                (f.x_px - u).abs() < 0.01 && (f.y_px - v).abs() < 0.01,
+                "case {i}: {f:?} vs ({u}, {v})"
+            );
+            assert!(
+                (f.theta_rad - th).abs() < 1e-3,
+                "case {i}: theta {}",
+                f.theta_rad
+            );
+        }
+    }
+
+    #[test]
+    fn noisy_frames_are_located_within_a_few_hundredths() {
+        let r = renderer();
+        let mut loc = CrosshairLocator::new();
+        let mut worst: f64 = 0.0;
+        for k in 0..20 {
+            let pose = Pose {
+                x_um: 7.3 * k as f64,
+                y_um: -3.1 * k as f64,
+                theta_rad: 0.0,
+            };
+            let img = r.render_vec(&pose, k);
+            let view = ImageView::new(&img, r.cam.width, r.cam.height, r.cam.width).unwrap();
+            let f = loc.locate(&view);
+            assert_eq!(f.status, status::OK);
+            let (u, v) = r.cam.project(pose.x_um, pose.y_um);
+            worst = worst.max((f.x_px - u).hypot(f.y_px - v));
+        }
+        assert!(loc.tracking());
+        assert!(worst < 0.05, "worst radial error {worst} px");
+    }
+
+    #[test]
+    fn black_frame_is_not_found() {
+        let img = vec![10u8; 640 * 480];
+        let view = ImageView::new(&img, 640, 480, 640).unwrap();
+        let f = CrosshairLocator::new().locate(&view);
+        assert_eq!(f.status, status::NOT_FOUND);
+    }
+}

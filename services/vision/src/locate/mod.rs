@@ -1,0 +1,216 @@
+//! Locators: find the displayed target in a frame to a fraction of a pixel.
+//!
+//! Pixel coordinates have their origin at the centre of the top-left pixel, x to the
+//! right, y down.
+
+pub mod crosshair;
+
+use pixelstage_interfaces::msg::status;
+
+/// A borrowed 8-bit grayscale frame.
+#[derive(Debug, Clone, Copy)]
+pub struct ImageView<'a> {
+    data: &'a [u8],
+    /// Width, px.
+    pub width: usize,
+    /// Height, px.
+    pub height: usize,
+    /// Bytes from one row to the next.
+    pub stride: usize,
+}
+
+/// A rectangle of pixels: x0..x1, y0..y1 (exclusive ends).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Roi {
+    /// First column.
+    pub x0: usize,
+    /// First row.
+    pub y0: usize,
+    /// One past the last column.
+    pub x1: usize,
+    /// One past the last row.
+    pub y1: usize,
+}
+
+impl<'a> ImageView<'a> {
+    /// View `data` as a frame; None if it is too small for the given shape.
+    pub fn new(data: &'a [u8], width: usize, height: usize, stride: usize) -> Option<Self> {
+        if width == 0 || height == 0 || stride < width || data.len() < stride * (height - 1) + width
+        {
+            return None;
+        }
+        Some(Self {
+            data,
+            width,
+            height,
+            stride,
+        })
+    }
+
+    /// Row `y`.
+    pub fn row(&self, y: usize) -> &'a [u8] {
+        &self.data[y * self.stride..y * self.stride + self.width]
+    }
+
+    /// The rectangle between two points, clipped to the frame.
+    pub fn clip(&self, x0: f64, y0: f64, x1: f64, y1: f64) -> Roi {
+        let cx = |v: f64| v.clamp(0.0, self.width as f64) as usize;
+        let cy = |v: f64| v.clamp(0.0, self.height as f64) as usize;
+        Roi {
+            x0: cx(x0.floor()),
+            y0: cy(y0.floor()),
+            x1: cx(x1.ceil()),
+            y1: cy(y1.ceil()),
+        }
+    }
+
+    /// Intensity-weighted centroid (x) of row `y` over pixels `x_lo..=x_hi` after
+    /// subtracting `bg`; returns (centroid, mass). None if the window leaves the frame.
+    pub fn centroid_row(&self, y: isize, x_lo: f64, x_hi: f64, bg: f64) -> Option<(f64, f64)> {
+        if y < 0 || y as usize >= self.height {
+            return None;
+        }
+        let (a, b) = (x_lo.ceil(), x_hi.floor());
+        if a < 0.0 || b >= self.width as f64 || b < a {
+            return None;
+        }
+        let (a, b) = (a as usize, b as usize);
+        let (mut m, mut mx) = (0.0, 0.0);
+        for (x, &v) in self.row(y as usize)[a..=b].iter().enumerate() {
+            let w = v as f64 - bg;
+            m += w;
+            mx += w * (a + x) as f64;
+        }
+        (m > 0.0).then(|| (mx / m, m))
+    }
+
+    /// Intensity-weighted centroid (y) of column `x` over rows `y_lo..=y_hi`.
+    pub fn centroid_col(&self, x: isize, y_lo: f64, y_hi: f64, bg: f64) -> Option<(f64, f64)> {
+        if x < 0 || x as usize >= self.width {
+            return None;
+        }
+        let (a, b) = (y_lo.ceil(), y_hi.floor());
+        if a < 0.0 || b >= self.height as f64 || b < a {
+            return None;
+        }
+        let (mut m, mut my) = (0.0, 0.0);
+        let x = x as usize;
+        for y in a as usize..=b as usize {
+            let w = self.data[y * self.stride + x] as f64 - bg;
+            m += w;
+            my += w * y as f64;
+        }
+        (m > 0.0).then(|| (my / m, m))
+    }
+}
+
+/// Background (median), bright level (99.9th percentile) and noise (1.4826 x MAD
+/// about the median) of the pixels in `roi`; None for an empty rectangle.
+pub fn histogram_stats(img: &ImageView, roi: Roi) -> Option<(f64, f64, f64)> {
+    let mut hist = [0u32; 256];
+    let mut n = 0u32;
+    for y in roi.y0..roi.y1 {
+        for &v in &img.row(y)[roi.x0..roi.x1] {
+            hist[v as usize] += 1;
+            n += 1;
+        }
+    }
+    if n == 0 {
+        return None;
+    }
+    let quantile = |q: f64| {
+        let target = (q * n as f64).ceil().max(1.0) as u32;
+        let mut acc = 0;
+        for (v, &c) in hist.iter().enumerate() {
+            acc += c;
+            if acc >= target {
+                return v as f64;
+            }
+        }
+        255.0
+    };
+    let median = quantile(0.5);
+    let hi = quantile(0.999);
+    let mut dev = [0u32; 256];
+    for (v, &c) in hist.iter().enumerate() {
+        dev[(v as f64 - median).abs() as usize] += c;
+    }
+    let mut acc = 0;
+    let mut mad = 0.0;
+    for (d, &c) in dev.iter().enumerate() {
+        acc += c;
+        if acc * 2 >= n {
+            mad = d as f64;
+            break;
+        }
+    }
+    Some((median, hi, (1.4826 * mad).max(0.5)))
+}
+
+/// What a locator found.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Found {
+    /// Target centre, px.
+    pub x_px: f64,
+    /// Target centre, px.
+    pub y_px: f64,
+    /// Rotation, rad (positive: the horizontal line's right end goes up).
+    pub theta_rad: f64,
+    /// Standard uncertainty of x and y, px.
+    pub sigma_px: [f64; 2],
+    /// Edge points used.
+    pub points: usize,
+    /// One of [`status`].
+    pub status: u32,
+    /// Contrast of the target above the background, DN.
+    pub contrast_dn: f64,
+}
+
+impl Found {
+    /// A failed result with `status`.
+    pub fn failed(status: u32) -> Self {
+        Self {
+            x_px: f64::NAN,
+            y_px: f64::NAN,
+            theta_rad: f64::NAN,
+            sigma_px: [f64::NAN; 2],
+            points: 0,
+            status,
+            contrast_dn: 0.0,
+        }
+    }
+
+    /// True if the target was found.
+    pub fn ok(&self) -> bool {
+        self.status == status::OK
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn centroid_of_symmetric_profile_is_its_middle() {
+        let mut img = vec![0u8; 20];
+        img[8] = 50;
+        img[9] = 100;
+        img[10] = 50;
+        let v = ImageView::new(&img, 20, 1, 20).unwrap();
+        let (c, m) = v.centroid_row(0, 5.0, 13.0, 0.0).unwrap();
+        assert_eq!((c, m), (9.0, 200.0));
+        assert!(v.centroid_row(0, -1.0, 5.0, 0.0).is_none());
+    }
+
+    #[test]
+    fn stats_of_known_histogram() {
+        let mut img = vec![10u8; 1000];
+        for v in img.iter_mut().take(10) {
+            *v = 200;
+        }
+        let view = ImageView::new(&img, 100, 10, 100).unwrap();
+        let all = view.clip(0.0, 0.0, 100.0, 10.0);
+        let (bg, hi, _) = histogram_stats(&view, all).unwrap();
+        assert_eq!((bg, hi), (10.0, 200.0));
+    }
+}

@@ -1,0 +1,138 @@
+//! The locator process: finds the target in each frame, in place in shared memory,
+//! and releases the measurement tau after the frame's exposure.
+
+use std::collections::VecDeque;
+
+use anyhow::{anyhow, Result};
+use iceoryx2::port::subscriber::Subscriber;
+use pixelstage_interfaces::ipc::{self, Pub, Svc};
+use pixelstage_interfaces::msg::{status, FrameHeader, Measurement};
+use pixelstage_interfaces::names::Channel;
+use pixelstage_node::{Ctx, Now, Outcome, Worker};
+
+use crate::locate::crosshair::CrosshairLocator;
+use crate::locate::ImageView;
+use crate::render::Camera;
+
+struct LocatorWorker<'a> {
+    ctx: &'a Ctx,
+    cam: Camera,
+    locator: CrosshairLocator,
+    frames: Subscriber<Svc, [u8], FrameHeader>,
+    out: Pub<Measurement>,
+    /// Measurements waiting for their release time.
+    pending: VecDeque<Measurement>,
+    tau_ns: u64,
+    tick_ns: u64,
+    seq: u64,
+}
+
+impl LocatorWorker<'_> {
+    fn measure(&mut self, now: &Now, hdr: &FrameHeader, pixels: &[u8]) -> Measurement {
+        let mut m = Measurement {
+            stamp: self.ctx.stamp(now, hdr.stamp.t_ns, self.seq),
+            frame_seq: hdr.stamp.seq,
+            release_ns: hdr.stamp.t_ns + self.tau_ns,
+            um_per_px: self.cam.um_per_px,
+            ..Measurement::default()
+        };
+        self.seq += 1;
+        let Some(view) = ImageView::new(
+            pixels,
+            hdr.width as usize,
+            hdr.height as usize,
+            hdr.stride as usize,
+        ) else {
+            m.status = status::NOT_FOUND;
+            return m;
+        };
+        let f = self.locator.locate(&view);
+        m.status = f.status;
+        m.x_px = f.x_px;
+        m.y_px = f.y_px;
+        m.theta_rad = f.theta_rad;
+        if f.ok() {
+            // Where the target is in the world, and so where the stage is.
+            let (cx, cy) = self.cam.unproject(f.x_px, f.y_px);
+            let (sn, cs) = f.theta_rad.sin_cos();
+            let (dx, dy) = (hdr.display_x_um, hdr.display_y_um);
+            m.err_x_um = -cx;
+            m.err_y_um = -cy;
+            m.pos_x_um = cx - (cs * dx - sn * dy);
+            m.pos_y_um = cy - (sn * dx + cs * dy);
+            let s = self.cam.um_per_px;
+            m.cov_um2 = [
+                (f.sigma_px[0] * s).powi(2),
+                0.0,
+                (f.sigma_px[1] * s).powi(2),
+            ];
+        }
+        m
+    }
+}
+
+impl Worker for LocatorWorker<'_> {
+    fn wake_on(&self) -> u64 {
+        Channel::Frames.bit()
+    }
+
+    fn first_due(&self) -> u64 {
+        u64::MAX
+    }
+
+    fn tick(&mut self, now: &Now) -> Result<Outcome> {
+        while let Some(sample) = self
+            .frames
+            .receive()
+            .map_err(|e| anyhow!("receive frame: {e:?}"))?
+        {
+            let hdr = *sample.user_header();
+            let m = self.measure(now, &hdr, sample.payload());
+            if self.pending.len() == self.pending.capacity() {
+                self.pending.pop_front();
+            }
+            self.pending.push_back(m);
+        }
+        let mut published = 0;
+        // Publish on the tick before the release so the servo tick at the release
+        // time acts on it.
+        while let Some(m) = self.pending.front() {
+            if m.release_ns > now.t_ns + self.tick_ns {
+                break;
+            }
+            let mut m = self.pending.pop_front().expect("front exists");
+            m.stamp.pub_ns = now.pub_ns();
+            ipc::send(&self.out, m)?;
+            published = Channel::Measurement.bit();
+        }
+        let next_due = self.pending.front().map_or(u64::MAX, |m| {
+            (m.release_ns / self.tick_ns).saturating_sub(1)
+        });
+        Ok(Outcome {
+            next_due,
+            published,
+        })
+    }
+}
+
+/// Run the locator process until the run stops.
+pub fn run(ctx: &Ctx) -> Result<()> {
+    let l = &ctx.spec;
+    let frames = ipc::frames(&ctx.node, &ctx.run_id)?
+        .subscriber_builder()
+        .create()
+        .map_err(|e| anyhow!("create frame subscriber: {e:?}"))?;
+    let depth = (l.tau_ticks() / l.frame_ticks().max(1) + 4) as usize;
+    let mut w = LocatorWorker {
+        ctx,
+        cam: Camera::from_launch(l),
+        locator: CrosshairLocator::new(),
+        frames,
+        out: ctx.publisher(Channel::Measurement)?,
+        pending: VecDeque::with_capacity(depth),
+        tau_ns: l.tau_ticks() * l.tick_ns(),
+        tick_ns: l.tick_ns(),
+        seq: 0,
+    };
+    pixelstage_node::run(ctx, &mut w)
+}
