@@ -230,3 +230,19 @@ pub fn remove_domain_if_empty(run_id: &str) -> Result<bool, IpcError> {
     )?;
     Ok(true)
 }
+
+/// Block on `listener` for at most `timeout`, draining its events. A signal that
+/// interrupts the wait is not an error: the caller checks its own flags next.
+pub fn wait_event(
+    listener: &iceoryx2::port::listener::Listener<Svc>,
+    timeout: core::time::Duration,
+) -> Result<(), IpcError> {
+    use iceoryx2::port::listener::ListenerWaitError;
+    match listener.timed_wait(|_| {}, timeout) {
+        Ok(_) | Err(ListenerWaitError::InterruptSignal) => Ok(()),
+        Err(e) => Err(IpcError {
+            what: "wait for event".to_string(),
+            detail: format!("{e:?}"),
+        }),
+    }
+}

@@ -151,9 +151,7 @@ impl Master {
                 std::hint::spin_loop();
                 continue;
             }
-            self.ack_listener
-                .timed_wait(|_| {}, Duration::from_millis(5))
-                .map_err(err("wait for ack"))?;
+            ipc::wait_event(&self.ack_listener, Duration::from_millis(5))?;
             checks += 1;
             if checks.is_multiple_of(8) {
                 if let Some(i) = procs::check_exited(procs) {
@@ -257,7 +255,7 @@ impl Master {
     }
 
     /// Ask every worker to stop (lockstep: a stop tick; realtime: a stop message).
-    pub fn stop_workers(&mut self, launch: &Launch, procs: &mut [Running]) {
+    pub fn stop_workers(&mut self, procs: &mut [Running]) {
         let _ = ipc::send(
             &self.control,
             Control {
@@ -271,7 +269,6 @@ impl Master {
         for &w in &alive {
             let _ = self.send_tick(w, u64::MAX - 1, 0, true);
         }
-        let _ = launch;
     }
 
     /// Start the workers on CLOCK_MONOTONIC and record until the duration has passed.

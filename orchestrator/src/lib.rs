@@ -237,13 +237,36 @@ fn run(args: RunArgs) -> Result<Outcome> {
     std::fs::write(out.join("launch.toml"), &text)?;
 
     ipc::quiet_logs();
-    let spec_json = serde_json::to_string(&launch)?;
-    let mut master = Master::new(&run_id, &launch)?;
-    let mut procs = procs::spawn_all(&plans, &run_id, &spec_json, &out.join("logs"))?;
-    let mut rec = Recorder::create(&out, launch.total_ticks(), launch.run.duration_s)?;
+    let r = run_started(&launch, &plans, &run_id, &out, launch_name, args.quiet);
+    // Whatever happened, the run's iceoryx2 domain goes with it.
+    if !matches!(ipc::remove_domain_if_empty(&run_id), Ok(true)) {
+        eprintln!("warning: iceoryx2 domain of run {run_id} is not empty after the run");
+    }
+    r
+}
+
+/// The part of a run from the first iceoryx2 resource on.
+fn run_started(
+    launch: &Launch,
+    plans: &[procs::Plan],
+    run_id: &str,
+    out: &Path,
+    launch_name: String,
+    quiet: bool,
+) -> Result<Outcome> {
+    let spec_json = serde_json::to_string(launch)?;
+    let mut master = Master::new(run_id, launch)?;
+    let mut procs = procs::spawn_all(plans, run_id, &spec_json, &out.join("logs"))?;
+    let mut rec = match Recorder::create(out, launch.total_ticks(), launch.run.duration_s) {
+        Ok(r) => r,
+        Err(e) => {
+            procs::stop_all(&mut procs, Duration::from_secs(2));
+            return Err(e);
+        }
+    };
 
     let total = launch.total_ticks();
-    let show = !args.quiet;
+    let show = !quiet;
     let bar = if show && std::io::stderr().is_terminal() {
         let b = indicatif::ProgressBar::new(total);
         b.set_style(
@@ -273,24 +296,17 @@ fn run(args: RunArgs) -> Result<Outcome> {
     let result = master
         .wait_ready(&mut procs)
         .and_then(|_| match launch.run.clock {
-            ClockMode::Lockstep => {
-                master.run_lockstep(&launch, &mut procs, &mut rec, &mut progress)
-            }
-            ClockMode::Realtime => {
-                master.run_realtime(&launch, &mut procs, &mut rec, &mut progress)
-            }
+            ClockMode::Lockstep => master.run_lockstep(launch, &mut procs, &mut rec, &mut progress),
+            ClockMode::Realtime => master.run_realtime(launch, &mut procs, &mut rec, &mut progress),
         });
     let wall_s = wall0.elapsed().as_secs_f64();
     if let Some(b) = &bar {
         b.finish_and_clear();
     }
-    master.stop_workers(&launch, &mut procs);
+    master.stop_workers(&mut procs);
     procs::stop_all(&mut procs, Duration::from_secs(5));
     rec.finish()?;
     drop(master);
-    if !matches!(ipc::remove_domain_if_empty(&run_id), Ok(true)) {
-        eprintln!("warning: iceoryx2 domain of run {run_id} is not empty after the run");
-    }
 
     let stop = result?;
     let status = match stop {
@@ -305,7 +321,7 @@ fn run(args: RunArgs) -> Result<Outcome> {
     }
     let last = rec.rows.last();
     let summary = Summary {
-        run_id: run_id.clone(),
+        run_id: run_id.to_string(),
         launch: launch_name,
         status,
         clock: launch.run.clock,
@@ -340,7 +356,7 @@ fn run(args: RunArgs) -> Result<Outcome> {
         out.join("summary.json"),
         serde_json::to_string_pretty(&summary)?,
     )?;
-    print_summary(&summary, &out);
+    print_summary(&summary, out);
     Ok(match stop {
         Stop::Done => Outcome::Completed,
         Stop::Interrupted => Outcome::Interrupted,

@@ -335,9 +335,7 @@ impl ClockPorts {
                 std::hint::spin_loop();
                 continue;
             }
-            self.wake
-                .timed_wait(|_| {}, Duration::from_millis(50))
-                .map_err(|e| anyhow::anyhow!("wait for tick: {e:?}"))?;
+            ipc::wait_event(&self.wake, Duration::from_millis(50))?;
         }
     }
 }

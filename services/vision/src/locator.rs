@@ -25,6 +25,8 @@ struct LocatorWorker<'a> {
     tau_ns: u64,
     tick_ns: u64,
     seq: u64,
+    /// What the display showed in the previous frame, um.
+    last_display: Option<(f64, f64)>,
 }
 
 impl LocatorWorker<'_> {
@@ -46,6 +48,13 @@ impl LocatorWorker<'_> {
             m.status = status::NOT_FOUND;
             return m;
         };
+        // The locator tracks; where the display moved the target, move the track too.
+        if let Some((x, y)) = self.last_display {
+            let s = self.cam.um_per_px;
+            self.locator
+                .shift_track((hdr.display_x_um - x) / s, -(hdr.display_y_um - y) / s);
+        }
+        self.last_display = Some((hdr.display_x_um, hdr.display_y_um));
         let f = self.locator.locate(&view);
         m.status = f.status;
         m.x_px = f.x_px;
@@ -133,6 +142,7 @@ pub fn run(ctx: &Ctx) -> Result<()> {
         tau_ns: l.tau_ticks() * l.tick_ns(),
         tick_ns: l.tick_ns(),
         seq: 0,
+        last_display: None,
     };
     pixelstage_node::run(ctx, &mut w)
 }

@@ -34,6 +34,15 @@ impl CrosshairLocator {
         self.track = None;
     }
 
+    /// Move the track by (dx, dy) px: the target is known to have moved (the display
+    /// changed what it shows) since the last frame.
+    pub fn shift_track(&mut self, dx_px: f64, dy_px: f64) {
+        if let Some(t) = &mut self.track {
+            t.0 += dx_px;
+            t.1 += dy_px;
+        }
+    }
+
     /// Whether the next frame is searched near the last result.
     pub fn tracking(&self) -> bool {
         self.track.is_some()
@@ -124,8 +133,11 @@ impl CrosshairLocator {
         self.vpts.clear();
         self.hpts.clear();
         let keep_out = 0.5 * w + half_win + 2.0;
-        // Accept a cross-section if it carries at least half a line's signal.
+        // Accept a cross-section if it carries at least half a line's signal and is a
+        // transition, dark at both ends of the window (not the other line, which is
+        // lit across the whole window).
         let min_mass = 0.5 * w * contrast;
+        let dark = bg + 0.25 * contrast;
         let max_reach = img.width.max(img.height) as f64;
         // Vertical line: walk rows up and down from the centre until the line ends.
         for dir in [-1.0, 1.0] {
@@ -134,8 +146,12 @@ impl CrosshairLocator {
             while d < max_reach && misses < 3 {
                 let yy = y0 + dir * d;
                 let xc = x0 + b * (yy - y0);
-                match img.centroid_row(yy.round() as isize, xc - half_win, xc + half_win, bg) {
-                    Some((c, m)) if m > min_mass => {
+                let y = yy.round() as isize;
+                match img.centroid_row(y, xc - half_win, xc + half_win, bg) {
+                    Some((c, m))
+                        if m > min_mass
+                            && img.ends_dark_row(y, xc - half_win, xc + half_win, dark) =>
+                    {
                         self.vpts.push((yy.round(), c));
                         misses = 0;
                     }
@@ -150,8 +166,12 @@ impl CrosshairLocator {
             while d < max_reach && misses < 3 {
                 let xx = x0 + dir * d;
                 let yc = y0 - b * (xx - x0);
-                match img.centroid_col(xx.round() as isize, yc - half_win, yc + half_win, bg) {
-                    Some((c, m)) if m > min_mass => {
+                let x = xx.round() as isize;
+                match img.centroid_col(x, yc - half_win, yc + half_win, bg) {
+                    Some((c, m))
+                        if m > min_mass
+                            && img.ends_dark_col(x, yc - half_win, yc + half_win, dark) =>
+                    {
                         self.hpts.push((xx.round(), c));
                         misses = 0;
                     }
@@ -396,6 +416,31 @@ mod tests {
         }
         assert!(loc.tracking());
         assert!(worst < 0.05, "worst radial error {worst} px");
+    }
+
+    #[test]
+    fn a_jump_of_a_line_width_is_found_not_mistaken_for_the_other_line() {
+        let r = renderer();
+        let mut loc = CrosshairLocator::new();
+        let at = |x: f64, y: f64| {
+            let pose = Pose {
+                x_um: x,
+                y_um: y,
+                theta_rad: 0.0,
+            };
+            (r.render_vec(&pose, 1), r.cam.project(x, y))
+        };
+        let (img, _) = at(0.0, 0.0);
+        let view = ImageView::new(&img, r.cam.width, r.cam.height, r.cam.width).unwrap();
+        assert!(loc.locate(&view).ok());
+        // The target jumps by 21 px on both axes without the locator being told.
+        let (img, (u, v)) = at(-480.0, -480.0);
+        let view = ImageView::new(&img, r.cam.width, r.cam.height, r.cam.width).unwrap();
+        let f = loc.locate(&view);
+        assert!(
+            f.ok() && (f.x_px - u).abs() < 0.05 && (f.y_px - v).abs() < 0.05,
+            "{f:?} vs ({u}, {v})"
+        );
     }
 
     #[test]

@@ -84,6 +84,23 @@ impl<'a> ImageView<'a> {
         (m > 0.0).then(|| (mx / m, m))
     }
 
+    /// True if the two pixels at each end of row `y`'s window `x_lo..=x_hi` are below
+    /// `dark` on average.
+    pub fn ends_dark_row(&self, y: isize, x_lo: f64, x_hi: f64, dark: f64) -> bool {
+        let (a, b) = (x_lo.ceil() as usize, x_hi.floor() as usize);
+        let row = self.row(y as usize);
+        let lo = (row[a] as f64 + row[a + 1] as f64) / 2.0;
+        let hi = (row[b] as f64 + row[b - 1] as f64) / 2.0;
+        lo < dark && hi < dark
+    }
+
+    /// True if the two pixels at each end of column `x`'s window are below `dark`.
+    pub fn ends_dark_col(&self, x: isize, y_lo: f64, y_hi: f64, dark: f64) -> bool {
+        let (a, b) = (y_lo.ceil() as usize, y_hi.floor() as usize);
+        let at = |y: usize| self.data[y * self.stride + x as usize] as f64;
+        (at(a) + at(a + 1)) / 2.0 < dark && (at(b) + at(b - 1)) / 2.0 < dark
+    }
+
     /// Intensity-weighted centroid (y) of column `x` over rows `y_lo..=y_hi`.
     pub fn centroid_col(&self, x: isize, y_lo: f64, y_hi: f64, bg: f64) -> Option<(f64, f64)> {
         if x < 0 || x as usize >= self.width {

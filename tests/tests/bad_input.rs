@@ -1,0 +1,151 @@
+//! Bad input: a clear message naming the place, a non-zero exit, nothing left running.
+
+mod common;
+
+use common::*;
+
+/// Run with `args`, expect failure, and return stderr; checks nothing of run `id`
+/// is left.
+fn fails(args: &[&str], id: &str) -> String {
+    let mut a = vec!["--run-id", id];
+    a.extend_from_slice(args);
+    let o = run(&a);
+    assert!(!o.status.success(), "expected failure, got {}", o.status);
+    assert!(processes_of_run(id).is_empty(), "processes left");
+    assert!(shm_files_of_run(id).is_empty(), "shared memory left");
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+/// Apply `edit` to the default launch file, run it, expect failure; returns stderr
+/// and the 1-based line holding `marker` in the edited file.
+fn fails_with_edit(tag: &str, edit: (&str, &str), marker: &str) -> (String, usize) {
+    let dir = scratch(tag);
+    let text = launch_text(&[edit]);
+    let f = write_launch(&dir, "bad.toml", &text);
+    let line = text.lines().position(|l| l.contains(marker)).unwrap() + 1;
+    (
+        fails(&["--launch", f.to_str().unwrap()], &run_id(tag)),
+        line,
+    )
+}
+
+#[test]
+fn missing_launch_file_is_named() {
+    let e = fails(&["--launch", "/nonexistent/x.toml"], &run_id("miss"));
+    assert!(
+        e.contains("/nonexistent/x.toml") && e.contains("cannot read"),
+        "{e}"
+    );
+}
+
+#[test]
+fn malformed_launch_file_names_line_and_column() {
+    let (e, line) = fails_with_edit("malf", ("duration_s = 10.0", "duration_s = = 10"), "= = 10");
+    assert!(e.contains(&format!("bad.toml:{line}:")), "{e}");
+}
+
+#[test]
+fn unknown_field_is_named_with_its_line() {
+    let edit = ("tau_ms = 100.0", "tau_ms = 100.0\ntaux_ms = 3");
+    let (e, line) = fails_with_edit("fld", edit, "taux_ms");
+    assert!(
+        e.contains(&format!("bad.toml:{line}:")) && e.contains("taux_ms"),
+        "{e}"
+    );
+}
+
+#[test]
+fn unknown_process_role_is_named() {
+    let edit = ("role = \"locator\"", "role = \"locater\"");
+    let (e, line) = fails_with_edit("role", edit, "locater");
+    assert!(
+        e.contains(&format!("bad.toml:{line}:")) && e.contains("locater"),
+        "{e}"
+    );
+}
+
+#[test]
+fn out_of_range_value_names_field_and_value() {
+    let (e, line) = fails_with_edit("rng", ("kp = 4.2", "kp = -4.2"), "kp = -4.2");
+    assert!(
+        e.contains(&format!("bad.toml:{line}: motion.kp = -4.2")),
+        "{e}"
+    );
+}
+
+#[test]
+fn missing_binary_is_named_and_nothing_starts() {
+    let edit = (
+        "name = \"camera\"\nrole = \"camera\"",
+        "name = \"camera\"\nrole = \"camera\"\nbinary = \"./no/such/camera\"",
+    );
+    let (e, line) = fails_with_edit("bin", edit, "no/such/camera");
+    assert!(
+        e.contains(&format!(
+            "bad.toml:{line}: process.binary = \"./no/such/camera\""
+        )),
+        "{e}"
+    );
+}
+
+#[test]
+fn path_beyond_the_display_is_rejected_before_the_run() {
+    let (e, _) = fails_with_edit("trv", ("size_mm = 2.0", "size_mm = 400.0"), "size_mm = 400");
+    assert!(e.contains("beyond the display's travel"), "{e}");
+}
+
+#[test]
+fn csv_path_with_a_bad_line_names_file_line_and_field() {
+    let dir = scratch("csv");
+    std::fs::write(
+        dir.join("p.csv"),
+        "t_s,x_mm,y_mm\n0,0,0\n0.5,0.1,0.1\n1.0,zero,0.2\n",
+    )
+    .unwrap();
+    let text = launch_text(&[
+        ("kind = \"square\"", "kind = \"csv\""),
+        ("# file = \"path.csv\"", "file = \"p.csv\""),
+    ]);
+    let f = write_launch(&dir, "csv.toml", &text);
+    let e = fails(&["--launch", f.to_str().unwrap()], &run_id("csv"));
+    assert!(
+        e.contains("p.csv:4: field x_mm (column 2) = \"zero\""),
+        "{e}"
+    );
+}
+
+#[test]
+fn csv_path_is_followed_when_valid() {
+    let dir = scratch("csv-ok");
+    std::fs::write(
+        dir.join("p.csv"),
+        "t_s,x_mm,y_mm\n0,0,0\n0.5,0,0\n1.0,0.2,0.1\n",
+    )
+    .unwrap();
+    let text = launch_text(&[
+        ("kind = \"square\"", "kind = \"csv\""),
+        ("# file = \"path.csv\"", "file = \"p.csv\""),
+        ("duration_s = 10.0", "duration_s = 3.0"),
+    ]);
+    let f = write_launch(&dir, "csv.toml", &text);
+    let out = dir.join("out");
+    let o = run(&[
+        "--launch",
+        f.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let s = summary(&out);
+    let fin = s["final_error_um"].as_array().unwrap();
+    assert!(
+        fin.iter().all(|v| v.as_f64().unwrap().abs() < 2.0),
+        "{fin:?}"
+    );
+}
+
+#[test]
+fn bad_duration_is_rejected() {
+    let e = fails(&["--duration=-1"], &run_id("dur"));
+    assert!(e.contains("--duration -1"), "{e}");
+}

@@ -1,0 +1,125 @@
+//! Helpers of the end-to-end tests: start the real `pixelstage` program, find the
+//! processes and shared memory a run left behind.
+
+#![allow(dead_code)]
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+use std::time::{Duration, Instant};
+
+pub use pixelstage_interfaces::launch::Launch;
+
+/// The pixelstage program (all roles in one executable), as built for these tests.
+pub fn pixelstage() -> Command {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_pixelstage-under-test"));
+    c.env_remove("RUST_LOG");
+    c
+}
+
+/// A fresh folder for one test.
+pub fn scratch(name: &str) -> PathBuf {
+    let d = std::env::temp_dir()
+        .join("pixelstage-tests")
+        .join(format!("{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).expect("create scratch folder");
+    d
+}
+
+/// The default launch file with `edits` (from, to) applied; each `from` must occur.
+pub fn launch_text(edits: &[(&str, &str)]) -> String {
+    let mut t = Launch::DEFAULT_TEXT.to_string();
+    for (from, to) in edits {
+        assert!(t.contains(from), "launch edit {from:?} does not apply");
+        t = t.replacen(from, to, 1);
+    }
+    t
+}
+
+/// Write a launch file into `dir`.
+pub fn write_launch(dir: &Path, name: &str, text: &str) -> PathBuf {
+    let p = dir.join(name);
+    std::fs::write(&p, text).expect("write launch file");
+    p
+}
+
+/// Run `pixelstage run` with `args` and return its output.
+pub fn run(args: &[&str]) -> Output {
+    pixelstage()
+        .arg("run")
+        .arg("--quiet")
+        .args(args)
+        .output()
+        .expect("start pixelstage")
+}
+
+/// Parse `summary.json` of a run.
+pub fn summary(out: &Path) -> serde_json::Value {
+    let text = std::fs::read_to_string(out.join("summary.json")).expect("summary.json");
+    serde_json::from_str(&text).expect("summary.json is JSON")
+}
+
+/// Pids of live processes whose environment names run `run_id`.
+pub fn processes_of_run(run_id: &str) -> Vec<u32> {
+    let needle = format!("PIXELSTAGE_RUN_ID={run_id}");
+    let mut pids = Vec::new();
+    let Ok(entries) = std::fs::read_dir("/proc") else {
+        return pids;
+    };
+    for e in entries.flatten() {
+        let Ok(pid) = e.file_name().to_string_lossy().parse::<u32>() else {
+            continue;
+        };
+        let Ok(env) = std::fs::read(e.path().join("environ")) else {
+            continue;
+        };
+        let is_ours = env.split(|&b| b == 0).any(|kv| kv == needle.as_bytes());
+        // A zombie has no environment left to read, so a match is alive.
+        if is_ours {
+            pids.push(pid);
+        }
+    }
+    pids
+}
+
+/// Files of run `run_id`'s iceoryx2 domain in /dev/shm and /tmp/iceoryx2.
+pub fn shm_files_of_run(run_id: &str) -> Vec<PathBuf> {
+    let prefix = pixelstage::domain_prefix(run_id);
+    let mut found = Vec::new();
+    let mut stack = vec![PathBuf::from("/dev/shm"), PathBuf::from("/tmp/iceoryx2")];
+    while let Some(dir) = stack.pop() {
+        let Ok(entries) = std::fs::read_dir(&dir) else {
+            continue;
+        };
+        for e in entries.flatten() {
+            let p = e.path();
+            if p.is_dir() {
+                stack.push(p);
+            } else if e.file_name().to_string_lossy().starts_with(&prefix) {
+                found.push(p);
+            }
+        }
+    }
+    found
+}
+
+/// Poll `f` until it is true or `timeout` passes.
+pub fn wait_until(timeout: Duration, mut f: impl FnMut() -> bool) -> bool {
+    let t0 = Instant::now();
+    while t0.elapsed() < timeout {
+        if f() {
+            return true;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    f()
+}
+
+/// A run id unique to this test process and `tag`.
+pub fn run_id(tag: &str) -> String {
+    format!("{tag}{:x}", std::process::id())
+        .chars()
+        .filter(|c| c.is_ascii_alphanumeric())
+        .take(16)
+        .collect()
+}
