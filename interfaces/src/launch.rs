@@ -153,18 +153,60 @@ impl Default for PathSection {
     }
 }
 
+/// The target the display shows.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum PatternKind {
+    /// Two perpendicular bright lines on black, with four reference elements.
+    Crosshair,
+    /// Four grey areas meeting at a corner.
+    Checker,
+}
+
+/// Tone bases for sub-pixel commands.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum BasisKind {
+    /// The paper's: {0, 127, 255} for stripes, {0, 80, 130, 180, 255} for rows.
+    Paper,
+    /// Every code 0..=255.
+    Full,
+}
+
 /// `[display]`: the LCD carried by the stage.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct DisplaySection {
-    /// LCD pixel pitch along x, um.
+    /// LCD pixel pitch along x, um (three stripes).
     pub pixel_w_um: f64,
     /// LCD pixel pitch along y, um.
     pub pixel_h_um: f64,
+    /// Emitting fraction of a stripe's width (the rest is black matrix).
+    pub fill_x: f64,
+    /// Emitting fraction of a pixel's height.
+    pub fill_y: f64,
+    /// Code-to-luminance exponent (1 = linear).
+    pub gamma: f64,
+    /// Weight of the R, G, B stripes in the monochrome camera's signal.
+    pub stripe_weight: [f64; 3],
+    /// The target shown.
+    pub pattern: PatternKind,
     /// Crosshair line width, LCD pixels.
     pub line_px: u32,
     /// Crosshair arm half-length, LCD pixels.
     pub arm_px: u32,
+    /// Show the crosshair's four reference elements.
+    pub reference_elements: bool,
+    /// Offset of each reference element from the centre along x and y, LCD pixels.
+    pub ref_offset_px: u32,
+    /// Side of each reference element, LCD pixels.
+    pub ref_size_px: u32,
+    /// Codes of the checker's areas: top-left, top-right, bottom-left, bottom-right.
+    pub checker_greys: [u8; 4],
+    /// Half-size of the checker, LCD pixels.
+    pub checker_half_px: u32,
+    /// Tone bases for sub-pixel commands.
+    pub basis: BasisKind,
     /// Display update period, ms.
     pub update_ms: f64,
     /// Displayable area, mm (width, height): bounds the travel.
@@ -176,8 +218,19 @@ impl Default for DisplaySection {
         Self {
             pixel_w_um: 294.0,
             pixel_h_um: 292.0,
+            fill_x: 0.8,
+            fill_y: 0.9,
+            gamma: 1.0,
+            stripe_weight: [1.0, 1.0, 1.0],
+            pattern: PatternKind::Crosshair,
             line_px: 1,
             arm_px: 10,
+            reference_elements: true,
+            ref_offset_px: 5,
+            ref_size_px: 1,
+            checker_greys: [230, 40, 40, 230],
+            checker_half_px: 10,
+            basis: BasisKind::Full,
             update_ms: 10.0,
             size_mm: [300.0, 225.0],
         }
@@ -210,6 +263,14 @@ pub struct CameraSection {
     pub gain_e_per_dn: f64,
     /// Read noise, DN rms.
     pub read_noise_dn: f64,
+    /// Photo-response non-uniformity, relative rms.
+    pub prnu: f64,
+    /// Dark-signal non-uniformity, DN rms.
+    pub dsnu_dn: f64,
+    /// Gauss-Legendre nodes per pixel side when the LCD is rotated.
+    pub quadrature: u32,
+    /// Seed of the fixed-pattern noise.
+    pub fixed_pattern_seed: u64,
 }
 
 impl Default for CameraSection {
@@ -226,6 +287,10 @@ impl Default for CameraSection {
             signal_dn: 200.0,
             gain_e_per_dn: 40.0,
             read_noise_dn: 1.0,
+            prnu: 0.005,
+            dsnu_dn: 0.3,
+            quadrature: 4,
+            fixed_pattern_seed: 1,
         }
     }
 }
@@ -616,6 +681,13 @@ impl Launch {
         c.positive("camera", "signal_dn", cam.signal_dn)?;
         c.positive("camera", "gain_e_per_dn", cam.gain_e_per_dn)?;
         c.non_negative("camera", "read_noise_dn", cam.read_noise_dn)?;
+        c.non_negative("camera", "dsnu_dn", cam.dsnu_dn)?;
+        if !(cam.prnu.is_finite() && (0.0..0.5).contains(&cam.prnu)) {
+            return Err(c.fail("camera", "prnu", cam.prnu, "must be 0 to 0.5"));
+        }
+        if !(1..=6).contains(&cam.quadrature) {
+            return Err(c.fail("camera", "quadrature", cam.quadrature, "must be 1 to 6"));
+        }
         if cam.black_dn + cam.signal_dn > 255.0 {
             return Err(c.fail(
                 "camera",

@@ -7,7 +7,8 @@ use std::time::Instant;
 use pixelstage_interfaces::launch::Launch;
 use pixelstage_vision::locate::crosshair::CrosshairLocator;
 use pixelstage_vision::locate::ImageView;
-use pixelstage_vision::render::{Camera, Crosshair, Pose, Renderer};
+use pixelstage_vision::render::{Camera, Pose, Renderer};
+use pixelstage_vision::scene::Scene;
 
 fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(f64::total_cmp);
@@ -16,11 +17,13 @@ fn median(mut v: Vec<f64>) -> f64 {
 
 fn main() {
     let l = Launch::parse(Launch::DEFAULT_TEXT, "sim.toml").expect("default launch");
-    let r = Renderer::new(Camera::from_launch(&l), Crosshair::from_launch(&l));
+    let mut r = Renderer::new(Camera::from_launch(&l));
+    let em = Scene::from_launch(&l).emission(0.0, 0.0);
     let (w, h) = (r.cam.width, r.cam.height);
     let mut buf = vec![MaybeUninit::<u8>::uninit(); w * h];
     let n = 200;
     let mut t_render = Vec::new();
+    let mut t_ideal = Vec::new();
     for k in 0..n {
         let pose = Pose {
             x_um: k as f64 * 3.7,
@@ -28,10 +31,11 @@ fn main() {
             theta_rad: 0.0,
         };
         let t0 = Instant::now();
-        r.render(&pose, k, &mut buf, w);
+        r.ideal(&em, &[pose]);
+        t_ideal.push(t0.elapsed().as_secs_f64() * 1e6);
+        r.expose(k, &mut buf, w);
         t_render.push(t0.elapsed().as_secs_f64() * 1e6);
     }
-    // SAFETY: render wrote every byte.
     let frames: Vec<Vec<u8>> = (0..n)
         .map(|k| {
             let pose = Pose {
@@ -39,7 +43,7 @@ fn main() {
                 y_um: -(k as f64) * 1.3,
                 theta_rad: 0.0,
             };
-            r.render_vec(&pose, k)
+            r.render_vec(&em, &[pose], k)
         })
         .collect();
     let _ = &buf;
@@ -61,6 +65,10 @@ fn main() {
     println!(
         "  render (camera model, noise): {:8.1} us",
         median(t_render)
+    );
+    println!(
+        "    of which optics (noise-free signal): {:8.1} us",
+        median(t_ideal)
     );
     println!("  locate crosshair, full frame: {:8.1} us", median(t_full));
     println!(

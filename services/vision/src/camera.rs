@@ -11,11 +11,17 @@ use pixelstage_interfaces::msg::{pixel_format, Display, FrameHeader, StageTruth}
 use pixelstage_interfaces::names::Channel;
 use pixelstage_node::{Ctx, Inbox, Now, Outcome, Worker};
 
-use crate::render::{Camera, Crosshair, Pose, Renderer};
+use crate::display::Emission;
+use crate::render::{Camera, Pose, Renderer};
+use crate::scene::Scene;
 
 struct CameraWorker<'a> {
     ctx: &'a Ctx,
     renderer: Renderer,
+    scene: Scene,
+    /// The emission of the display state last rendered, with the target position it
+    /// shows (rebuilt when that changes).
+    emission: Option<((f64, f64), Emission)>,
     truth: Inbox<StageTruth>,
     display: Inbox<Display>,
     last_truth: StageTruth,
@@ -37,14 +43,19 @@ impl Worker for CameraWorker<'_> {
         if let Some(d) = self.display.latest(now)? {
             self.last_display = d;
         }
-        let (t, d) = (&self.last_truth, &self.last_display);
-        // The target's centre in the world: stage pose applied to its LCD position.
-        let (sn, cs) = t.theta_rad.sin_cos();
+        let (t, d) = (self.last_truth, self.last_display);
         let pose = Pose {
-            x_um: t.x_um + cs * d.target_x_um - sn * d.target_y_um,
-            y_um: t.y_um + sn * d.target_x_um + cs * d.target_y_um,
+            x_um: t.x_um,
+            y_um: t.y_um,
             theta_rad: t.theta_rad,
         };
+        // What the LCD shows: rebuilt only when the display state changes.
+        let key = (d.target_x_um, d.target_y_um);
+        if self.emission.as_ref().is_none_or(|(k, _)| *k != key) {
+            self.emission = Some((key, self.scene.emission(key.0, key.1)));
+        }
+        let em = &self.emission.as_ref().expect("set above").1;
+        self.renderer.ideal(em, &[pose]);
         let cam = &self.renderer.cam;
         let (w, h) = (cam.width, cam.height);
         let mut sample = self
@@ -52,7 +63,7 @@ impl Worker for CameraWorker<'_> {
             .loan_slice_uninit(w * h)
             .map_err(|e| anyhow!("loan frame: {e:?}"))?;
         let seed = self.ctx.spec.run.seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ self.seq;
-        self.renderer.render(&pose, seed, sample.payload_mut(), w);
+        self.renderer.expose(seed, sample.payload_mut(), w);
         // The exposure is centred on the pose's time of validity.
         let stamp = self.ctx.stamp(now, t.stamp.t_ns.max(now.t_ns), self.seq);
         *sample.user_header_mut() = FrameHeader {
@@ -80,7 +91,7 @@ impl Worker for CameraWorker<'_> {
 /// Run the camera process until the run stops.
 pub fn run(ctx: &Ctx) -> Result<()> {
     let l = &ctx.spec;
-    let renderer = Renderer::new(Camera::from_launch(l), Crosshair::from_launch(l));
+    let renderer = Renderer::new(Camera::from_launch(l));
     let frames = ipc::frames(&ctx.node, &ctx.run_id)?
         .publisher_builder()
         .initial_max_slice_len(renderer.cam.width * renderer.cam.height)
@@ -89,6 +100,8 @@ pub fn run(ctx: &Ctx) -> Result<()> {
     let mut w = CameraWorker {
         ctx,
         renderer,
+        scene: Scene::from_launch(l),
+        emission: None,
         truth: Inbox::new(ctx, Channel::StageTruth, |m: &StageTruth| &m.stamp)?,
         display: Inbox::new(ctx, Channel::Display, |m: &Display| &m.stamp)?,
         last_truth: StageTruth::default(),

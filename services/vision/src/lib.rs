@@ -2,7 +2,10 @@
 //! ([`locate`]), and the two processes that run them ([`camera`], [`locator`]).
 
 pub mod camera;
+pub mod display;
 pub mod locate;
 pub mod locator;
 pub mod noise;
 pub mod render;
+pub mod scene;
+pub mod targets;

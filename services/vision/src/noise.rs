@@ -67,6 +67,19 @@ impl Gaussian {
         i
     }
 
+    /// Four deviates from one 64-bit draw.
+    #[inline]
+    pub fn sample4(&mut self) -> [f32; 4] {
+        let b = self.rng.next_u64();
+        let m = N as u64 - 1;
+        [
+            self.table[(b & m) as usize],
+            self.table[((b >> 16) & m) as usize],
+            self.table[((b >> 32) & m) as usize],
+            self.table[(b >> 48) as usize],
+        ]
+    }
+
     /// The next deviate.
     #[inline]
     pub fn sample(&mut self) -> f32 {

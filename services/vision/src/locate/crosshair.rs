@@ -90,7 +90,8 @@ impl CrosshairLocator {
         if contrast < (8.0 * noise).max(10.0) {
             return Found::failed(status::LOW_CONTRAST);
         }
-        let half_win = 0.5 * w + 6.0;
+        // Wide enough for a line with its side stripe or row lit (a sub-pixel command).
+        let half_win = 1.5 * w + 6.0;
         let (mut x, mut y, mut b) = (x0, y0, b0);
         let mut result = Found::failed(status::FIT_FAILED);
         for _ in 0..3 {
@@ -327,12 +328,39 @@ fn solve3(mut m: [[f64; 3]; 3], mut r: [f64; 3]) -> Option<[f64; 3]> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::render::{Camera, Crosshair, Pose, Renderer};
+    use crate::render::{Camera, Pose, Renderer};
+    use crate::scene::Scene;
     use pixelstage_interfaces::launch::Launch;
 
-    fn renderer() -> Renderer {
-        let l = Launch::parse(Launch::DEFAULT_TEXT, "sim.toml").unwrap();
-        Renderer::new(Camera::from_launch(&l), Crosshair::from_launch(&l))
+    struct Setup {
+        r: Renderer,
+        scene: Scene,
+    }
+
+    impl Setup {
+        fn new() -> Self {
+            let l = Launch::parse(Launch::DEFAULT_TEXT, "sim.toml").unwrap();
+            Self {
+                r: Renderer::new(Camera::from_launch(&l)),
+                scene: Scene::from_launch(&l),
+            }
+        }
+
+        /// A frame of the crosshair at the LCD origin with the stage at `pose`, and
+        /// where its centre is in the image.
+        fn frame(&mut self, pose: Pose, seed: Option<u64>) -> (Vec<u8>, (f64, f64)) {
+            let em = self.scene.emission(0.0, 0.0);
+            let img = match seed {
+                Some(s) => self.r.render_vec(&em, &[pose], s),
+                None => self.r.noise_free_vec(&em, &[pose]),
+            };
+            let (wx, wy) = pose.apply(0.0, 0.0);
+            (img, self.r.cam.project(wx, wy))
+        }
+
+        fn view<'a>(&self, img: &'a [u8]) -> ImageView<'a> {
+            ImageView::new(img, self.r.cam.width, self.r.cam.height, self.r.cam.width).unwrap()
+        }
     }
 
     #[test]
@@ -359,8 +387,8 @@ mod tests {
     }
 
     #[test]
-    fn finds_noise_free_crosshair_to_a_hundredth_of_a_pixel() {
-        let r = renderer();
+    fn finds_noise_free_crosshair_to_a_few_hundredths_of_a_pixel() {
+        let mut s = Setup::new();
         for (i, (x, y, th)) in [
             (0.0, 0.0, 0.0),
             (333.3, -120.7, 0.0),
@@ -369,27 +397,22 @@ mod tests {
         .iter()
         .enumerate()
         {
-            let pose = Pose {
-                x_um: *x,
-                y_um: *y,
-                theta_rad: *th,
-            };
-            let ideal = r.ideal(&pose);
-            let img8: Vec<u8> = ideal
-                .iter()
-                .map(|v| (10.0 + 200.0 * v).round() as u8)
-                .collect();
-            let view = ImageView::new(&img8, r.cam.width, r.cam.height, r.cam.width).unwrap();
-            let mut loc = CrosshairLocator::new();
-            let f = loc.locate(&view);
+            let (img, (u, v)) = s.frame(
+                Pose {
+                    x_um: *x,
+                    y_um: *y,
+                    theta_rad: *th,
+                },
+                None,
+            );
+            let f = CrosshairLocator::new().locate(&s.view(&img));
             assert_eq!(f.status, status::OK, "case {i}");
-            let (u, v) = r.cam.project(*x, *y);
             assert!(
-                (f.x_px - u).abs() < 0.01 && (f.y_px - v).abs() < 0.01,
+                (f.x_px - u).abs() < 0.03 && (f.y_px - v).abs() < 0.03,
                 "case {i}: {f:?} vs ({u}, {v})"
             );
             assert!(
-                (f.theta_rad - th).abs() < 1e-3,
+                (f.theta_rad - th).abs() < 2e-3,
                 "case {i}: theta {}",
                 f.theta_rad
             );
@@ -398,7 +421,7 @@ mod tests {
 
     #[test]
     fn noisy_frames_are_located_within_a_few_hundredths() {
-        let r = renderer();
+        let mut s = Setup::new();
         let mut loc = CrosshairLocator::new();
         let mut worst: f64 = 0.0;
         for k in 0..20 {
@@ -407,11 +430,9 @@ mod tests {
                 y_um: -3.1 * k as f64,
                 theta_rad: 0.0,
             };
-            let img = r.render_vec(&pose, k);
-            let view = ImageView::new(&img, r.cam.width, r.cam.height, r.cam.width).unwrap();
-            let f = loc.locate(&view);
+            let (img, (u, v)) = s.frame(pose, Some(k));
+            let f = loc.locate(&s.view(&img));
             assert_eq!(f.status, status::OK);
-            let (u, v) = r.cam.project(pose.x_um, pose.y_um);
             worst = worst.max((f.x_px - u).hypot(f.y_px - v));
         }
         assert!(loc.tracking());
@@ -420,27 +441,48 @@ mod tests {
 
     #[test]
     fn a_jump_of_a_line_width_is_found_not_mistaken_for_the_other_line() {
-        let r = renderer();
+        let mut s = Setup::new();
         let mut loc = CrosshairLocator::new();
-        let at = |x: f64, y: f64| {
-            let pose = Pose {
-                x_um: x,
-                y_um: y,
-                theta_rad: 0.0,
-            };
-            (r.render_vec(&pose, 1), r.cam.project(x, y))
-        };
-        let (img, _) = at(0.0, 0.0);
-        let view = ImageView::new(&img, r.cam.width, r.cam.height, r.cam.width).unwrap();
-        assert!(loc.locate(&view).ok());
+        let (img, _) = s.frame(Pose::default(), Some(1));
+        assert!(loc.locate(&s.view(&img)).ok());
         // The target jumps by 21 px on both axes without the locator being told.
-        let (img, (u, v)) = at(-480.0, -480.0);
-        let view = ImageView::new(&img, r.cam.width, r.cam.height, r.cam.width).unwrap();
-        let f = loc.locate(&view);
+        let (img, (u, v)) = s.frame(
+            Pose {
+                x_um: -480.0,
+                y_um: -480.0,
+                theta_rad: 0.0,
+            },
+            Some(2),
+        );
+        let f = loc.locate(&s.view(&img));
         assert!(
             f.ok() && (f.x_px - u).abs() < 0.05 && (f.y_px - v).abs() < 0.05,
             "{f:?} vs ({u}, {v})"
         );
+    }
+
+    #[test]
+    fn targets_moved_by_intensity_commands_are_tracked_everywhere() {
+        // The display moves the target in 13 x 9 um steps (stripes and rows switched
+        // and sub-pixel tones issued) while the stage follows; the locator tracks it.
+        let mut s = Setup::new();
+        let mut loc = CrosshairLocator::new();
+        let mut worst: f64 = 0.0;
+        for i in 0..60 {
+            let (x, y) = (i as f64 * 13.0, -(i as f64) * 9.0);
+            let em = s.scene.emission(x, y);
+            let pose = Pose {
+                x_um: -x + 3.0,
+                y_um: -y - 2.0,
+                theta_rad: 0.0,
+            };
+            let img = s.r.render_vec(&em, &[pose], i);
+            let f = loc.locate(&s.view(&img));
+            assert!(f.ok(), "step {i}: {f:?}");
+            let (u, v) = s.r.cam.project(3.0, -2.0);
+            worst = worst.max((f.x_px - u).abs().max((f.y_px - v).abs()));
+        }
+        assert!(worst < 0.03, "worst {worst} px");
     }
 
     #[test]
