@@ -306,8 +306,12 @@ impl CameraSection {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum LocatorKind {
-    /// Intensity-weighted centroids across the lines and a perpendicular line fit.
+    /// The paper's method: intensity-weighted centroids across the lines and a
+    /// perpendicular line fit.
     Crosshair,
+    /// The paper's method, then the model-fit refiner (Gauss-Newton on the camera
+    /// model of what the display shows): at the Cramer-Rao bound, about 5 ms a frame.
+    Fit,
 }
 
 /// `[vision]`: the locator.

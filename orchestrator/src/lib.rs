@@ -9,6 +9,7 @@ pub mod clock;
 pub mod procs;
 pub mod record;
 pub mod report;
+pub mod vision_cli;
 
 use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
@@ -37,6 +38,46 @@ enum Command {
     /// Run an experiment: start every process of the launch file, drive the clock,
     /// record trace.csv, summary.json and plots into the output folder.
     Run(RunArgs),
+    /// Render what the camera sees of a target into a PNG and print its ground truth
+    /// as JSON (display and camera from the launch file).
+    Render {
+        /// Target pattern.
+        #[arg(long, value_enum, default_value = "crosshair")]
+        pattern: PatternArg,
+        /// Target centre in the world (camera frame), um.
+        #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
+        x_um: f64,
+        /// Target centre in the world, um.
+        #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
+        y_um: f64,
+        /// Target rotation, degrees.
+        #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
+        theta_deg: f64,
+        /// Noise seed; without it the frame is noise-free.
+        #[arg(long)]
+        seed: Option<u64>,
+        /// Launch file for [display] and [camera]; default: the built-in one.
+        #[arg(long)]
+        launch: Option<PathBuf>,
+        /// Output PNG.
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Locate the target in PNG frames; one JSON object per line per file.
+    Locate {
+        /// Target pattern.
+        #[arg(long, value_enum, default_value = "crosshair")]
+        pattern: PatternArg,
+        /// fit (the model-fit refiner, the most accurate) or paper (the paper's method).
+        #[arg(long, value_enum, default_value = "fit")]
+        method: MethodArg,
+        /// Launch file for [display] and [camera] (the fit's model); default: built in.
+        #[arg(long)]
+        launch: Option<PathBuf>,
+        /// PNG files (8- or 16-bit grayscale).
+        #[arg(required = true)]
+        files: Vec<PathBuf>,
+    },
     /// Run one service in this process (used by `run` for builtin processes).
     #[command(hide = true)]
     Service {
@@ -69,6 +110,27 @@ pub struct RunArgs {
 }
 
 #[derive(Debug, Clone, Copy, clap::ValueEnum)]
+enum PatternArg {
+    Crosshair,
+    Checker,
+}
+
+impl PatternArg {
+    fn kind(self) -> pixelstage_interfaces::launch::PatternKind {
+        match self {
+            PatternArg::Crosshair => pixelstage_interfaces::launch::PatternKind::Crosshair,
+            PatternArg::Checker => pixelstage_interfaces::launch::PatternKind::Checker,
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, clap::ValueEnum)]
+enum MethodArg {
+    Fit,
+    Paper,
+}
+
+#[derive(Debug, Clone, Copy, clap::ValueEnum)]
 enum ClockArg {
     Lockstep,
     Realtime,
@@ -90,6 +152,45 @@ pub fn main_entry() -> ExitCode {
                 }
             };
             pixelstage_node::service_main(f)
+        }
+        Command::Render {
+            pattern,
+            x_um,
+            y_um,
+            theta_deg,
+            seed,
+            launch,
+            out,
+        } => {
+            let r = vision_cli::load(launch.as_deref(), pattern.kind())
+                .and_then(|l| vision_cli::render(&l, x_um, y_um, theta_deg, seed, &out));
+            match r {
+                Ok(truth) => {
+                    println!("{truth}");
+                    ExitCode::SUCCESS
+                }
+                Err(e) => {
+                    eprintln!("error: {e:#}");
+                    ExitCode::FAILURE
+                }
+            }
+        }
+        Command::Locate {
+            pattern,
+            method,
+            launch,
+            files,
+        } => {
+            let r = vision_cli::load(launch.as_deref(), pattern.kind())
+                .and_then(|l| vision_cli::locate(&l, method == MethodArg::Fit, &files));
+            match r {
+                Ok(true) => ExitCode::SUCCESS,
+                Ok(false) => ExitCode::FAILURE,
+                Err(e) => {
+                    eprintln!("error: {e:#}");
+                    ExitCode::FAILURE
+                }
+            }
         }
         Command::Run(args) => {
             pixelstage_node::init_logging();

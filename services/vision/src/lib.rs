@@ -2,6 +2,7 @@
 //! ([`locate`]), and the two processes that run them ([`camera`], [`locator`]).
 
 pub mod camera;
+pub mod crlb;
 pub mod display;
 pub mod locate;
 pub mod locator;

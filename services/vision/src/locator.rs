@@ -11,8 +11,11 @@ use pixelstage_interfaces::names::Channel;
 use pixelstage_node::{Ctx, Now, Outcome, Worker};
 
 use crate::locate::crosshair::CrosshairLocator;
+use crate::locate::fit::{refine, Model};
 use crate::locate::ImageView;
-use crate::render::Camera;
+use crate::render::{Camera, Pose};
+use crate::scene::Scene;
+use pixelstage_interfaces::launch::LocatorKind;
 
 struct LocatorWorker<'a> {
     ctx: &'a Ctx,
@@ -27,6 +30,8 @@ struct LocatorWorker<'a> {
     seq: u64,
     /// What the display showed in the previous frame, um.
     last_display: Option<(f64, f64)>,
+    /// The model-fit refiner, when selected: the scene and the fit's buffers.
+    fit: Option<(Scene, Model)>,
 }
 
 impl LocatorWorker<'_> {
@@ -55,7 +60,26 @@ impl LocatorWorker<'_> {
                 .shift_track((hdr.display_x_um - x) / s, -(hdr.display_y_um - y) / s);
         }
         self.last_display = Some((hdr.display_x_um, hdr.display_y_um));
-        let f = self.locator.locate(&view);
+        let mut f = self.locator.locate(&view);
+        if let (true, Some((scene, model))) = (f.ok(), self.fit.as_mut()) {
+            // Refine the stage pose against the camera model of what the display
+            // showed (the LCD square to the camera: the rotation is the paper's).
+            let (wx, wy) = self.cam.unproject(f.x_px, f.y_px);
+            let (dx, dy) = (hdr.display_x_um, hdr.display_y_um);
+            let em = scene.emission(dx, dy);
+            let init = Pose {
+                x_um: wx - dx,
+                y_um: wy - dy,
+                theta_rad: 0.0,
+            };
+            let r = refine(&self.cam, &em, &view, init, model);
+            if r.status == status::OK {
+                let (u, v) = self.cam.project(r.pose.x_um + dx, r.pose.y_um + dy);
+                f.x_px = u;
+                f.y_px = v;
+                f.sigma_px = r.sigma_px;
+            }
+        }
         m.status = f.status;
         m.x_px = f.x_px;
         m.y_px = f.y_px;
@@ -143,6 +167,8 @@ pub fn run(ctx: &Ctx) -> Result<()> {
         tick_ns: l.tick_ns(),
         seq: 0,
         last_display: None,
+        fit: (l.vision.locator == LocatorKind::Fit)
+            .then(|| (Scene::from_launch(l), Model::default())),
     };
     pixelstage_node::run(ctx, &mut w)
 }

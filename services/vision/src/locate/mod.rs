@@ -4,6 +4,7 @@
 //! right, y down.
 
 pub mod crosshair;
+pub mod fit;
 
 use pixelstage_interfaces::msg::status;
 

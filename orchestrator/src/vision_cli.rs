@@ -1,0 +1,183 @@
+//! `pixelstage render` and `pixelstage locate`: the vision library on files.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{bail, Context, Result};
+use pixelstage_interfaces::launch::{Launch, PatternKind};
+use pixelstage_interfaces::msg::status;
+use pixelstage_vision::locate::crosshair::CrosshairLocator;
+use pixelstage_vision::locate::fit::{refine, Model};
+use pixelstage_vision::locate::ImageView;
+use pixelstage_vision::render::{Camera, Pose, Renderer};
+use pixelstage_vision::scene::Scene;
+
+/// Where the target sits on the LCD in frames made by `render`: the crosshair's
+/// centre on a pixel centre, the checker's corner on a stripe and row boundary, so
+/// that no sub-pixel command is needed and the ground truth is exact.
+fn target_on_lcd(l: &Launch) -> (f64, f64) {
+    match l.display.pattern {
+        PatternKind::Crosshair => (0.0, 0.0),
+        PatternKind::Checker => (-l.display.pixel_w_um / 6.0, -l.display.pixel_h_um / 2.0),
+    }
+}
+
+/// The launch file whose `[display]` and `[camera]` describe the frames.
+pub fn load(launch: Option<&Path>, pattern: PatternKind) -> Result<Launch> {
+    let mut l = match launch {
+        Some(p) => Launch::load(p)?,
+        None => Launch::parse(Launch::DEFAULT_TEXT, "deploy/sim.toml (built in)")?,
+    };
+    l.display.pattern = pattern;
+    Ok(l)
+}
+
+/// Render one frame to `out` (8-bit grayscale PNG); returns the ground truth as JSON.
+pub fn render(
+    l: &Launch,
+    x_um: f64,
+    y_um: f64,
+    theta_deg: f64,
+    seed: Option<u64>,
+    out: &Path,
+) -> Result<serde_json::Value> {
+    for (name, v) in [
+        ("--x-um", x_um),
+        ("--y-um", y_um),
+        ("--theta-deg", theta_deg),
+    ] {
+        if !v.is_finite() {
+            bail!("{name} {v}: must be a finite number");
+        }
+    }
+    let cam = Camera::from_launch(l);
+    let scene = Scene::from_launch(l);
+    let (tx, ty) = target_on_lcd(l);
+    // Put the stage so that the target's centre is at (x, y) in the world.
+    let theta = theta_deg.to_radians();
+    let (s, c) = theta.sin_cos();
+    let pose = Pose {
+        x_um: x_um - (c * tx - s * ty),
+        y_um: y_um - (s * tx + c * ty),
+        theta_rad: theta,
+    };
+    let em = scene.emission(tx, ty);
+    let mut r = Renderer::new(cam);
+    let img = match seed {
+        Some(s) => r.render_vec(&em, &[pose], s),
+        None => r.noise_free_vec(&em, &[pose]),
+    };
+    image::GrayImage::from_raw(cam.width as u32, cam.height as u32, img)
+        .context("frame buffer of the wrong size")?
+        .save(out)
+        .with_context(|| format!("cannot write {}", out.display()))?;
+    let (u, v) = cam.project(x_um, y_um);
+    Ok(serde_json::json!({
+        "file": out.display().to_string(),
+        "pattern": format!("{:?}", l.display.pattern).to_lowercase(),
+        "x_px": u, "y_px": v, "theta_deg": theta_deg,
+        "x_um": x_um, "y_um": y_um, "um_per_px": cam.um_per_px,
+        "width": cam.width, "height": cam.height,
+        "noise": seed.is_some(),
+    }))
+}
+
+/// Read a grayscale PNG as 8 bits (16-bit frames keep their top 8 bits).
+fn read_png(path: &Path) -> Result<(Vec<u8>, usize, usize, u8)> {
+    let reader = image::ImageReader::open(path)
+        .context("cannot open")?
+        .with_guessed_format()
+        .context("cannot read")?;
+    if reader.format() != Some(image::ImageFormat::Png) {
+        bail!("not a PNG file");
+    }
+    let img = reader.decode().context("cannot decode the PNG")?;
+    use image::DynamicImage as D;
+    let (bits, gray) = match img {
+        D::ImageLuma8(g) => (8, g),
+        D::ImageLuma16(g) => {
+            let (w, h) = g.dimensions();
+            let data: Vec<u8> = g.into_raw().into_iter().map(|v| (v >> 8) as u8).collect();
+            (
+                16,
+                image::GrayImage::from_raw(w, h, data).context("16-bit frame")?,
+            )
+        }
+        other => bail!(
+            "unsupported colour type {:?}: locate takes 8- or 16-bit grayscale",
+            other.color()
+        ),
+    };
+    let (w, h) = gray.dimensions();
+    Ok((gray.into_raw(), w as usize, h as usize, bits))
+}
+
+fn status_name(s: u32) -> &'static str {
+    match s {
+        status::OK => "ok",
+        status::NOT_FOUND => "not_found",
+        status::LOW_CONTRAST => "low_contrast",
+        _ => "fit_failed",
+    }
+}
+
+/// Locate the target in each file, printing one JSON object per line. Returns false
+/// if any file could not be read.
+pub fn locate(l: &Launch, method_fit: bool, files: &[PathBuf]) -> Result<bool> {
+    if l.display.pattern == PatternKind::Checker {
+        bail!("--pattern checker: the checker locators are not implemented yet (crosshair only)");
+    }
+    let scene = Scene::from_launch(l);
+    let (tx, ty) = target_on_lcd(l);
+    let em = scene.emission(tx, ty);
+    let mut model = Model::default();
+    let mut all_read = true;
+    for f in files {
+        let name = f.display().to_string();
+        let line = match read_png(f) {
+            Err(e) => {
+                all_read = false;
+                serde_json::json!({"file": name, "status": "unreadable", "error": format!("{e:#}")})
+            }
+            Ok((data, w, h, bits)) => {
+                let view = ImageView::new(&data, w, h, w).context("frame")?;
+                let p = CrosshairLocator::new().locate(&view);
+                let mut method = "paper";
+                let (mut x, mut y, mut sig) = (p.x_px, p.y_px, p.sigma_px);
+                if p.ok() && method_fit {
+                    // The model fit needs the frame's camera: the launch file's.
+                    let mut cam = Camera::from_launch(l);
+                    if (cam.width, cam.height) == (w, h) {
+                        cam.fixed_pattern_seed = 0;
+                        let (wx, wy) = cam.unproject(p.x_px, p.y_px);
+                        let init = Pose {
+                            x_um: wx - tx,
+                            y_um: wy - ty,
+                            theta_rad: 0.0,
+                        };
+                        let r = refine(&cam, &em, &view, init, &mut model);
+                        if r.status == status::OK {
+                            let (u, v) = cam.project(r.pose.x_um + tx, r.pose.y_um + ty);
+                            (x, y, sig) = (u, v, r.sigma_px);
+                            method = "fit";
+                        }
+                    }
+                }
+                let num = |v: f64| {
+                    if v.is_finite() {
+                        serde_json::json!(v)
+                    } else {
+                        serde_json::Value::Null
+                    }
+                };
+                serde_json::json!({
+                    "file": name, "x_px": num(x), "y_px": num(y),
+                    "theta_deg": num(p.theta_rad.to_degrees()),
+                    "status": status_name(p.status), "method": method,
+                    "sigma_px": [num(sig[0]), num(sig[1])], "bits": bits,
+                })
+            }
+        };
+        println!("{line}");
+    }
+    Ok(all_read)
+}

@@ -1,0 +1,117 @@
+//! `pixelstage render` and `pixelstage locate` on real PNG files.
+
+mod common;
+
+use common::*;
+
+fn json_lines(out: &[u8]) -> Vec<serde_json::Value> {
+    String::from_utf8_lossy(out)
+        .lines()
+        .map(|l| serde_json::from_str(l).expect("a JSON line"))
+        .collect()
+}
+
+#[test]
+fn rendered_frames_are_located_at_their_ground_truth() {
+    let dir = scratch("cli-roundtrip");
+    let png = dir.join("f.png");
+    let o = pixelstage()
+        .args([
+            "render", "--x-um", "123.4", "--y-um", "-56.7", "--seed", "3", "--out",
+        ])
+        .arg(&png)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let truth = &json_lines(&o.stdout)[0];
+    for method in ["fit", "paper"] {
+        let o = pixelstage()
+            .args(["locate", "--method", method])
+            .arg(&png)
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let found = &json_lines(&o.stdout)[0];
+        assert_eq!(found["status"], "ok");
+        assert_eq!(found["method"], method);
+        let ex = found["x_px"].as_f64().unwrap() - truth["x_px"].as_f64().unwrap();
+        let ey = found["y_px"].as_f64().unwrap() - truth["y_px"].as_f64().unwrap();
+        let tol = if method == "fit" { 0.005 } else { 0.03 };
+        assert!(
+            ex.abs() < tol && ey.abs() < tol,
+            "{method}: error ({ex}, {ey}) px"
+        );
+    }
+}
+
+#[test]
+fn bad_files_get_a_status_each_and_a_non_zero_exit() {
+    let dir = scratch("cli-bad");
+    let good = dir.join("good.png");
+    let o = pixelstage()
+        .args(["render", "--out"])
+        .arg(&good)
+        .output()
+        .unwrap();
+    assert!(o.status.success());
+    let text = dir.join("text.png");
+    std::fs::write(&text, "not an image").unwrap();
+    let trunc = dir.join("trunc.png");
+    let bytes = std::fs::read(&good).unwrap();
+    std::fs::write(&trunc, &bytes[..bytes.len() / 3]).unwrap();
+    let black = dir.join("black.png");
+    image_black(&black);
+    let o = pixelstage()
+        .arg("locate")
+        .args([&good, &text, &trunc, &black])
+        .output()
+        .unwrap();
+    assert!(
+        !o.status.success(),
+        "unreadable files must fail the command"
+    );
+    let lines = json_lines(&o.stdout);
+    let st: Vec<&str> = lines
+        .iter()
+        .map(|l| l["status"].as_str().unwrap())
+        .collect();
+    assert_eq!(st, ["ok", "unreadable", "unreadable", "not_found"]);
+    assert!(lines[1]["error"].as_str().unwrap().len() > 5);
+}
+
+/// A frame with no target in it.
+fn image_black(path: &std::path::Path) {
+    let o = pixelstage()
+        .args(["render", "--x-um", "100000", "--out"])
+        .arg(path)
+        .output()
+        .unwrap();
+    assert!(o.status.success());
+}
+
+#[test]
+fn sixteen_bit_frames_are_read() {
+    let dir = scratch("cli-16");
+    let png8 = dir.join("f8.png");
+    let o = pixelstage()
+        .args(["render", "--x-um", "40", "--seed", "1", "--out"])
+        .arg(&png8)
+        .output()
+        .unwrap();
+    assert!(o.status.success());
+    let truth = &json_lines(&o.stdout)[0];
+    let g = image::open(&png8).unwrap().to_luma8();
+    let (w, h) = g.dimensions();
+    let wide: Vec<u16> = g.into_raw().into_iter().map(|v| v as u16 * 257).collect();
+    let png16 = dir.join("f16.png");
+    image::ImageBuffer::<image::Luma<u16>, _>::from_raw(w, h, wide)
+        .unwrap()
+        .save(&png16)
+        .unwrap();
+    let o = pixelstage().arg("locate").arg(&png16).output().unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let found = &json_lines(&o.stdout)[0];
+    assert_eq!(found["bits"], 16);
+    let ex = found["x_px"].as_f64().unwrap() - truth["x_px"].as_f64().unwrap();
+    assert!(ex.abs() < 0.005, "{ex}");
+}
