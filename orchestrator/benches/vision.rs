@@ -11,9 +11,9 @@ use std::path::PathBuf;
 use pixelstage::report::{plot_series, Series};
 use pixelstage_interfaces::launch::{BasisKind, Launch};
 use pixelstage_vision::crlb::position_bound;
-use pixelstage_vision::locate::crosshair::CrosshairLocator;
 use pixelstage_vision::locate::fit::{refine, refine_with, Model};
 use pixelstage_vision::locate::ImageView;
+use pixelstage_vision::locate::TargetLocator;
 use pixelstage_vision::render::{Camera, Pose, Renderer};
 use pixelstage_vision::scene::Scene;
 use plotters::style::{BLACK, BLUE, RED};
@@ -51,6 +51,7 @@ struct Bench {
     cam: Camera,
     model: Model,
     fit_us: Vec<f64>,
+    pattern: pixelstage_interfaces::launch::PatternKind,
 }
 
 /// What both methods measured: world position of the target (um) and image
@@ -63,12 +64,14 @@ struct Measured {
 impl Bench {
     fn new(l: &Launch) -> Self {
         let cam = Camera::from_launch(l);
+        let pattern = l.display.pattern;
         Self {
             r: Renderer::new(cam),
             scene: Scene::from_launch(l),
             cam,
             model: Model::default(),
             fit_us: Vec::new(),
+            pattern,
         }
     }
 
@@ -94,7 +97,7 @@ impl Bench {
             None => self.r.noise_free_vec(&em, &[pose]),
         };
         let view = ImageView::new(&img, self.cam.width, self.cam.height, self.cam.width)?;
-        let f = CrosshairLocator::new().locate(&view);
+        let f = TargetLocator::new(self.pattern).locate(&view);
         if !f.ok() {
             return None;
         }
@@ -278,6 +281,35 @@ fn main() {
         step_series.push((name, hx, vy, ha, hr2, va, vr2));
     }
 
+    // 5. The checker: accuracy of both methods against the CRLB, the corner on a
+    // stripe and row boundary (no sub-pixel command), stage at random sub-pixel
+    // positions.
+    let mut lc = l.clone();
+    lc.display.pattern = pixelstage_interfaces::launch::PatternKind::Checker;
+    let mut bc = Bench::new(&lc);
+    let at = (-lc.display.pixel_w_um / 6.0, -lc.display.pixel_h_um / 2.0);
+    let (mut cerr, mut cfit, mut cbound) = (Vec::new(), Vec::new(), Vec::new());
+    for k in 0..150 {
+        let (ox, oy) = (
+            rng.random_range(-2.0..2.0) * upx,
+            rng.random_range(-2.0..2.0) * upx,
+        );
+        let pose = Pose {
+            x_um: ox - at.0,
+            y_um: oy - at.1,
+            theta_rad: 0.0,
+        };
+        let em = bc.scene.emission(at.0, at.1);
+        let bd = position_bound(&mut bc.r, &em, &pose).expect("bound");
+        let (u, v) = bc.cam.project(ox, oy);
+        if let Some(m) = bc.measure(at.0, at.1, pose, Some(20_000 + k)) {
+            cerr.push((m.paper.1 .0 - u).hypot(m.paper.1 .1 - v));
+            cfit.push((m.fit.1 .0 - u).hypot(m.fit.1 .1 - v));
+            cbound.push(bd.radial_px);
+        }
+    }
+    let (c_paper, c_fit) = (rms(&cerr) / rms(&cbound), rms(&cfit) / rms(&cbound));
+
     println!("vision figures (640x480, 22.4 um/px, crosshair of the default launch file):");
     println!("  accuracy, {found}/{n} frames found, random sub-pixel positions, theta = 0:");
     println!(
@@ -297,6 +329,15 @@ fn main() {
             t.sort_by(f64::total_cmp);
             t[t.len() / 2]
         }
+    );
+    println!(
+        "  checker, {}/150 frames: CRLB {:.5} px; paper's method radial RMS {:.5} px, ratio {:.2}; model fit {:.5} px, ratio {:.2}",
+        cerr.len(),
+        rms(&cbound),
+        rms(&cerr),
+        c_paper,
+        rms(&cfit),
+        c_fit
     );
     println!(
         "  bias, noise-free, 20 phases: paper's method worst {:.5} px = {:.2} x CRLB; fit {:.2e} px = {:.4} x CRLB (unquantised), {:.5} px = {:.2} x CRLB on the 8-bit frame",
@@ -325,6 +366,11 @@ fn main() {
             "paper_crosshair_ratio_to_crlb": ratio_paper,
             "fit_radial_rms_px": rms(&err_fit),
             "fit_ratio_to_crlb": ratio_fit,
+            "checker": {
+                "found": cerr.len(), "crlb_radial_rms_px": rms(&cbound),
+                "paper_radial_rms_px": rms(&cerr), "paper_ratio_to_crlb": c_paper,
+                "fit_radial_rms_px": rms(&cfit), "fit_ratio_to_crlb": c_fit,
+            },
         },
         "bias_noise_free": {
             "paper_worst_px": worst_bias, "paper_worst_over_crlb": worst_bias / crlb_mean,

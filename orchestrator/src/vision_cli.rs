@@ -5,9 +5,8 @@ use std::path::{Path, PathBuf};
 use anyhow::{bail, Context, Result};
 use pixelstage_interfaces::launch::{Launch, PatternKind};
 use pixelstage_interfaces::msg::status;
-use pixelstage_vision::locate::crosshair::CrosshairLocator;
 use pixelstage_vision::locate::fit::{refine, Model};
-use pixelstage_vision::locate::ImageView;
+use pixelstage_vision::locate::{ImageView, TargetLocator};
 use pixelstage_vision::render::{Camera, Pose, Renderer};
 use pixelstage_vision::scene::Scene;
 
@@ -123,9 +122,6 @@ fn status_name(s: u32) -> &'static str {
 /// Locate the target in each file, printing one JSON object per line. Returns false
 /// if any file could not be read.
 pub fn locate(l: &Launch, method_fit: bool, files: &[PathBuf]) -> Result<bool> {
-    if l.display.pattern == PatternKind::Checker {
-        bail!("--pattern checker: the checker locators are not implemented yet (crosshair only)");
-    }
     let scene = Scene::from_launch(l);
     let (tx, ty) = target_on_lcd(l);
     let em = scene.emission(tx, ty);
@@ -140,7 +136,7 @@ pub fn locate(l: &Launch, method_fit: bool, files: &[PathBuf]) -> Result<bool> {
             }
             Ok((data, w, h, bits)) => {
                 let view = ImageView::new(&data, w, h, w).context("frame")?;
-                let p = CrosshairLocator::new().locate(&view);
+                let p = TargetLocator::new(l.display.pattern).locate(&view);
                 let mut method = "paper";
                 let (mut x, mut y, mut sig) = (p.x_px, p.y_px, p.sigma_px);
                 if p.ok() && method_fit {

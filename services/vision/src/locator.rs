@@ -10,9 +10,8 @@ use pixelstage_interfaces::msg::{status, FrameHeader, Measurement};
 use pixelstage_interfaces::names::Channel;
 use pixelstage_node::{Ctx, Now, Outcome, Worker};
 
-use crate::locate::crosshair::CrosshairLocator;
 use crate::locate::fit::{refine, Model};
-use crate::locate::ImageView;
+use crate::locate::{ImageView, TargetLocator};
 use crate::render::{Camera, Pose};
 use crate::scene::Scene;
 use pixelstage_interfaces::launch::LocatorKind;
@@ -20,7 +19,7 @@ use pixelstage_interfaces::launch::LocatorKind;
 struct LocatorWorker<'a> {
     ctx: &'a Ctx,
     cam: Camera,
-    locator: CrosshairLocator,
+    locator: TargetLocator,
     frames: Subscriber<Svc, [u8], FrameHeader>,
     out: Pub<Measurement>,
     /// Measurements waiting for their release time.
@@ -159,7 +158,7 @@ pub fn run(ctx: &Ctx) -> Result<()> {
     let mut w = LocatorWorker {
         ctx,
         cam: Camera::from_launch(l),
-        locator: CrosshairLocator::new(),
+        locator: TargetLocator::new(l.display.pattern),
         frames,
         out: ctx.publisher(Channel::Measurement)?,
         pending: VecDeque::with_capacity(depth),

@@ -3,10 +3,48 @@
 //! Pixel coordinates have their origin at the centre of the top-left pixel, x to the
 //! right, y down.
 
+pub mod checker;
 pub mod crosshair;
 pub mod fit;
+pub mod lines;
 
+use pixelstage_interfaces::launch::PatternKind;
 use pixelstage_interfaces::msg::status;
+
+/// The paper's locator for the pattern shown, with its tracking state.
+#[derive(Debug, Clone)]
+pub enum TargetLocator {
+    /// Crosshair: centroids across the lines, perpendicular fit.
+    Crosshair(crosshair::CrosshairLocator),
+    /// Checker: Prewitt, 1D Gaussian fits, perpendicular fit.
+    Checker(checker::CheckerLocator),
+}
+
+impl TargetLocator {
+    /// A fresh locator for `pattern`.
+    pub fn new(pattern: PatternKind) -> Self {
+        match pattern {
+            PatternKind::Crosshair => Self::Crosshair(crosshair::CrosshairLocator::new()),
+            PatternKind::Checker => Self::Checker(checker::CheckerLocator::new()),
+        }
+    }
+
+    /// Locate the target in `img`.
+    pub fn locate(&mut self, img: &ImageView) -> Found {
+        match self {
+            Self::Crosshair(l) => l.locate(img),
+            Self::Checker(l) => l.locate(img),
+        }
+    }
+
+    /// Move the track by a known image motion, px.
+    pub fn shift_track(&mut self, dx_px: f64, dy_px: f64) {
+        match self {
+            Self::Crosshair(l) => l.shift_track(dx_px, dy_px),
+            Self::Checker(l) => l.shift_track(dx_px, dy_px),
+        }
+    }
+}
 
 /// A borrowed 8-bit grayscale frame.
 #[derive(Debug, Clone, Copy)]
