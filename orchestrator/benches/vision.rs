@@ -310,6 +310,52 @@ fn main() {
     }
     let (c_paper, c_fit) = (rms(&cerr) / rms(&cbound), rms(&cfit) / rms(&cbound));
 
+    // 6. OpenCV's cornerSubPix on the same kind of checker frames (where it can be
+    // installed: `pip install opencv-python-headless numpy`).
+    let cv_dir = dir.join("opencv-frames");
+    std::fs::create_dir_all(&cv_dir).unwrap();
+    let mut truth = Vec::new();
+    let mut cv_bound = Vec::new();
+    for k in 0..100u64 {
+        let (ox, oy) = (
+            rng.random_range(-2.0..2.0) * upx,
+            rng.random_range(-2.0..2.0) * upx,
+        );
+        let pose = Pose {
+            x_um: ox - at.0,
+            y_um: oy - at.1,
+            theta_rad: 0.0,
+        };
+        let em = bc.scene.emission(at.0, at.1);
+        cv_bound.push(
+            position_bound(&mut bc.r, &em, &pose)
+                .expect("bound")
+                .radial_px,
+        );
+        let img = bc.r.render_vec(&em, &[pose], 30_000 + k);
+        let name = format!("c{k:03}.png");
+        image::GrayImage::from_raw(bc.cam.width as u32, bc.cam.height as u32, img)
+            .unwrap()
+            .save(cv_dir.join(&name))
+            .unwrap();
+        let (u, v) = bc.cam.project(ox, oy);
+        truth.push(serde_json::json!({"file": name, "x_px": u, "y_px": v}));
+    }
+    std::fs::write(
+        cv_dir.join("truth.json"),
+        serde_json::to_string(&truth).unwrap(),
+    )
+    .unwrap();
+    let script =
+        PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../deploy/bench/opencv_cornersubpix.py");
+    let opencv: Option<serde_json::Value> = std::process::Command::new("python3")
+        .arg(&script)
+        .arg(&cv_dir)
+        .output()
+        .ok()
+        .filter(|o| o.status.success())
+        .and_then(|o| serde_json::from_slice(&o.stdout).ok());
+
     println!("vision figures (640x480, 22.4 um/px, crosshair of the default launch file):");
     println!("  accuracy, {found}/{n} frames found, random sub-pixel positions, theta = 0:");
     println!(
@@ -339,6 +385,16 @@ fn main() {
         rms(&cfit),
         c_fit
     );
+    match &opencv {
+        Some(cv) => println!(
+            "  OpenCV {} cornerSubPix on 100 checker frames: radial RMS {:.5} px = {:.2} x CRLB, {:.1} us per corner",
+            cv["opencv"].as_str().unwrap_or("?"),
+            cv["radial_rms_px"].as_f64().unwrap_or(f64::NAN),
+            cv["radial_rms_px"].as_f64().unwrap_or(f64::NAN) / rms(&cv_bound),
+            cv["median_us"].as_f64().unwrap_or(f64::NAN)
+        ),
+        None => println!("  OpenCV: not available (pip install opencv-python-headless numpy), comparison skipped"),
+    }
     println!(
         "  bias, noise-free, 20 phases: paper's method worst {:.5} px = {:.2} x CRLB; fit {:.2e} px = {:.4} x CRLB (unquantised), {:.5} px = {:.2} x CRLB on the 8-bit frame",
         worst_bias,
@@ -378,6 +434,10 @@ fn main() {
             "fit_8bit_worst_px": worst_fit8, "fit_8bit_worst_over_crlb": worst_fit8 / crlb_mean,
             "paper_by_phase": bias, "fit_by_phase": bias_fit,
         },
+        "opencv_cornersubpix": opencv.clone().map(|mut cv| {
+            cv["ratio_to_crlb"] = serde_json::json!(cv["radial_rms_px"].as_f64().unwrap_or(f64::NAN) / rms(&cv_bound));
+            cv
+        }),
         "static_repeatability_um": { "paper_x": rep_x, "paper_y": rep_y, "fit_x": rep_fx, "fit_y": rep_fy, "frames": xs.len() },
         "commands_2um": steps,
     });

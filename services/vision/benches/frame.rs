@@ -1,12 +1,12 @@
-//! Cost of one frame: rendering (camera model) and locating (crosshair, full-frame
-//! search and tracking), 640x480 by default. Run: `cargo bench -p pixelstage-vision`.
+//! Cost of one 640x480 frame, single thread: rendering (the camera model) and each
+//! locator, full-frame search and tracking. Run: `cargo bench -p pixelstage-vision`.
 
 use std::mem::MaybeUninit;
 use std::time::Instant;
 
-use pixelstage_interfaces::launch::Launch;
-use pixelstage_vision::locate::crosshair::CrosshairLocator;
-use pixelstage_vision::locate::ImageView;
+use pixelstage_interfaces::launch::{Launch, PatternKind};
+use pixelstage_vision::locate::fit::{refine, Model};
+use pixelstage_vision::locate::{ImageView, TargetLocator};
 use pixelstage_vision::render::{Camera, Pose, Renderer};
 use pixelstage_vision::scene::Scene;
 
@@ -15,64 +15,81 @@ fn median(mut v: Vec<f64>) -> f64 {
     v[v.len() / 2]
 }
 
+fn us(t0: Instant) -> f64 {
+    t0.elapsed().as_secs_f64() * 1e6
+}
+
 fn main() {
-    let l = Launch::parse(Launch::DEFAULT_TEXT, "sim.toml").expect("default launch");
-    let mut r = Renderer::new(Camera::from_launch(&l));
-    let em = Scene::from_launch(&l).emission(0.0, 0.0);
-    let (w, h) = (r.cam.width, r.cam.height);
-    let mut buf = vec![MaybeUninit::<u8>::uninit(); w * h];
     let n = 200;
-    let mut t_render = Vec::new();
-    let mut t_ideal = Vec::new();
-    for k in 0..n {
-        let pose = Pose {
-            x_um: k as f64 * 3.7,
-            y_um: -(k as f64) * 1.3,
+    for pattern in [PatternKind::Crosshair, PatternKind::Checker] {
+        let mut l = Launch::parse(Launch::DEFAULT_TEXT, "sim.toml").expect("default launch");
+        l.display.pattern = pattern;
+        let cam = Camera::from_launch(&l);
+        let mut r = Renderer::new(cam);
+        let at = match pattern {
+            PatternKind::Crosshair => (0.0, 0.0),
+            PatternKind::Checker => (-l.display.pixel_w_um / 6.0, -l.display.pixel_h_um / 2.0),
+        };
+        let em = Scene::from_launch(&l).emission(at.0, at.1);
+        let (w, h) = (cam.width, cam.height);
+        let pose = |k: u64| Pose {
+            x_um: k as f64 * 0.37 - at.0,
+            y_um: -(k as f64) * 0.13 - at.1,
             theta_rad: 0.0,
         };
-        let t0 = Instant::now();
-        r.ideal(&em, &[pose]);
-        t_ideal.push(t0.elapsed().as_secs_f64() * 1e6);
-        r.expose(k, &mut buf, w);
-        t_render.push(t0.elapsed().as_secs_f64() * 1e6);
-    }
-    let frames: Vec<Vec<u8>> = (0..n)
-        .map(|k| {
-            let pose = Pose {
-                x_um: k as f64 * 3.7,
-                y_um: -(k as f64) * 1.3,
+        let mut buf = vec![MaybeUninit::<u8>::uninit(); w * h];
+        let (mut t_ideal, mut t_render) = (Vec::new(), Vec::new());
+        for k in 0..n {
+            let t0 = Instant::now();
+            r.ideal(&em, &[pose(k)]);
+            t_ideal.push(us(t0));
+            r.expose(k, &mut buf, w);
+            t_render.push(us(t0));
+        }
+        let frames: Vec<Vec<u8>> = (0..n).map(|k| r.render_vec(&em, &[pose(k)], k)).collect();
+        let (mut t_full, mut t_track, mut t_fit) = (Vec::new(), Vec::new(), Vec::new());
+        let mut tracker = TargetLocator::new(pattern);
+        let mut model = Model::default();
+        for (k, f) in frames.iter().enumerate() {
+            let view = ImageView::new(f, w, h, w).expect("frame");
+            let mut fresh = TargetLocator::new(pattern);
+            let t0 = Instant::now();
+            let a = fresh.locate(&view);
+            t_full.push(us(t0));
+            let t0 = Instant::now();
+            let b = tracker.locate(&view);
+            if k > 0 {
+                t_track.push(us(t0));
+            }
+            assert!(a.ok() && b.ok(), "{pattern:?} frame {k}: {a:?} {b:?}");
+            let (wx, wy) = cam.unproject(b.x_px, b.y_px);
+            let init = Pose {
+                x_um: wx - at.0,
+                y_um: wy - at.1,
                 theta_rad: 0.0,
             };
-            r.render_vec(&em, &[pose], k)
-        })
-        .collect();
-    let _ = &buf;
-    let mut t_full = Vec::new();
-    let mut t_track = Vec::new();
-    let mut tracker = CrosshairLocator::new();
-    for f in &frames {
-        let view = ImageView::new(f, w, h, w).expect("frame");
-        let mut fresh = CrosshairLocator::new();
-        let t0 = Instant::now();
-        let a = fresh.locate(&view);
-        t_full.push(t0.elapsed().as_secs_f64() * 1e6);
-        let t0 = Instant::now();
-        let b = tracker.locate(&view);
-        t_track.push(t0.elapsed().as_secs_f64() * 1e6);
-        assert!(a.ok() && b.ok());
+            let t0 = Instant::now();
+            let rf = refine(&cam, &em, &view, init, &mut model);
+            t_fit.push(us(t0));
+            assert_eq!(rf.status, 0);
+        }
+        println!("{pattern:?}, frame {w}x{h}, {n} frames, median per frame:");
+        println!(
+            "  render (camera model and sensor): {:8.1} us (optics {:.1} us)",
+            median(t_render),
+            median(t_ideal)
+        );
+        println!(
+            "  paper's method, full-frame search: {:8.1} us",
+            median(t_full)
+        );
+        println!(
+            "  paper's method, tracking:          {:8.1} us",
+            median(t_track)
+        );
+        println!(
+            "  model fit from the tracked result: {:8.1} us",
+            median(t_fit)
+        );
     }
-    println!("frame {w}x{h}, {n} frames, median per frame:");
-    println!(
-        "  render (camera model, noise): {:8.1} us",
-        median(t_render)
-    );
-    println!(
-        "    of which optics (noise-free signal): {:8.1} us",
-        median(t_ideal)
-    );
-    println!("  locate crosshair, full frame: {:8.1} us", median(t_full));
-    println!(
-        "  locate crosshair, tracking:   {:8.1} us",
-        median(t_track.split_off(1))
-    );
 }

@@ -95,7 +95,9 @@ impl CrosshairLocator {
         let half_win = 1.5 * w + 6.0;
         let (mut x, mut y, mut b) = (x0, y0, b0);
         let mut result = Found::failed(status::FIT_FAILED);
-        for _ in 0..3 {
+        // From a coarse start the windows need recentring twice; from a track, once.
+        let passes = if self.track.is_some() { 2 } else { 3 };
+        for _ in 0..passes {
             self.collect(img, x, y, b, w, half_win, bg, contrast);
             match fit_perpendicular(&self.vpts, &self.hpts, x, y) {
                 Some(f) => {
