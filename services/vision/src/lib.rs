@@ -1,6 +1,7 @@
 //! The vision service: what the camera sees ([`render`]), where the target is in it
 //! ([`locate`]), and the two processes that run them ([`camera`], [`locator`]).
 
+pub mod calibrate;
 pub mod camera;
 pub mod crlb;
 pub mod display;

@@ -77,26 +77,33 @@ impl Basis {
     /// (clamped to the basis' range): the two bracketing basis states, the upper one
     /// on `round(f n)` pixels spread evenly along the line.
     pub fn mix(&self, s_um: f64, n_pixels: usize) -> Vec<u8> {
+        if self.codes.len() < 2 {
+            // A basis of one state (or none) can only show that state.
+            return vec![self.codes.first().copied().unwrap_or(0); n_pixels];
+        }
         let s = s_um.clamp(0.0, self.max_um());
         let i = self
             .shifts_um
             .partition_point(|&v| v <= s)
-            .clamp(1, self.shifts_um.len().max(2) - 1);
+            .clamp(1, self.shifts_um.len() - 1);
         let (a, b) = (self.shifts_um[i - 1], self.shifts_um[i]);
         let f = if b > a { (s - a) / (b - a) } else { 0.0 };
-        let k = (f * n_pixels as f64).round() as usize;
-        // Even spread (Bresenham): pixel m takes the upper state when the running
-        // count of upper states crosses an integer.
-        (0..n_pixels)
-            .map(|m| {
-                let before = (m * k) / n_pixels.max(1);
-                let after = ((m + 1) * k) / n_pixels.max(1);
-                if after > before {
-                    self.codes[i]
-                } else {
-                    self.codes[i - 1]
-                }
-            })
+        // An even count, spread evenly (Bresenham) over the first half and mirrored
+        // onto the second: the pattern is symmetric about the line's middle (the
+        // crossing) and does not tilt the fitted line.
+        let half = n_pixels / 2;
+        let k = 2 * (f * half as f64).round() as usize;
+        let spread = |m: usize, k: usize, n: usize| (m + 1) * k / n.max(1) > m * k / n.max(1);
+        let mut upper = vec![false; n_pixels];
+        for m in 0..half {
+            if spread(m, k / 2, half) {
+                upper[m] = true;
+                upper[n_pixels - 1 - m] = true;
+            }
+        }
+        upper
+            .into_iter()
+            .map(|u| if u { self.codes[i] } else { self.codes[i - 1] })
             .collect()
     }
 
@@ -376,10 +383,11 @@ mod tests {
         let b = Basis::paper_horizontal(&d, 1);
         assert!((b.shifts_um[1] - 32.58).abs() < 0.005);
         // 34 um over 100 pixels: about 9 % at 49.00, the rest at 32.58 (the paper
-        // rounds to 12 % / 88 %).
+        // rounds to 12 % / 88 %); an even count, placed symmetrically.
         let codes = b.mix(34.0, 100);
         let high = codes.iter().filter(|&&c| c == 255).count();
-        assert_eq!(high, 9);
+        assert_eq!(high, 8);
+        assert!(codes.iter().eq(codes.iter().rev()));
         assert!((b.mean_shift_um(&codes) - 34.0).abs() < 0.2);
     }
 
