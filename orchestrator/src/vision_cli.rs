@@ -136,7 +136,7 @@ pub fn locate(l: &Launch, method_fit: bool, files: &[PathBuf]) -> Result<bool> {
             }
             Ok((data, w, h, bits)) => {
                 let view = ImageView::new(&data, w, h, w).context("frame")?;
-                let p = TargetLocator::new(l.display.pattern).locate(&view);
+                let p = TargetLocator::from_launch(l).locate(&view);
                 let mut method = "paper";
                 let (mut x, mut y, mut sig) = (p.x_px, p.y_px, p.sigma_px);
                 if p.ok() && method_fit {
@@ -170,6 +170,7 @@ pub fn locate(l: &Launch, method_fit: bool, files: &[PathBuf]) -> Result<bool> {
                     "theta_deg": num(p.theta_rad.to_degrees()),
                     "status": status_name(p.status), "method": method,
                     "sigma_px": [num(sig[0]), num(sig[1])], "bits": bits,
+                    "um_per_px_from_reference": num(p.um_per_px),
                 })
             }
         };

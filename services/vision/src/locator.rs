@@ -84,8 +84,13 @@ impl LocatorWorker<'_> {
         m.y_px = f.y_px;
         m.theta_rad = f.theta_rad;
         if f.ok() {
-            // Where the target is in the world, and so where the stage is.
-            let (cx, cy) = self.cam.unproject(f.x_px, f.y_px);
+            // Where the target is in the world, and so where the stage is; with the
+            // magnification measured from the reference elements where they are seen.
+            if f.um_per_px.is_finite() {
+                m.um_per_px = f.um_per_px;
+            }
+            let (u0, v0) = self.cam.principal_point();
+            let (cx, cy) = ((f.x_px - u0) * m.um_per_px, -(f.y_px - v0) * m.um_per_px);
             let (sn, cs) = f.theta_rad.sin_cos();
             let (dx, dy) = (hdr.display_x_um, hdr.display_y_um);
             m.err_x_um = -cx;
@@ -158,7 +163,7 @@ pub fn run(ctx: &Ctx) -> Result<()> {
     let mut w = LocatorWorker {
         ctx,
         cam: Camera::from_launch(l),
-        locator: TargetLocator::new(l.display.pattern),
+        locator: TargetLocator::from_launch(l),
         frames,
         out: ctx.publisher(Channel::Measurement)?,
         pending: VecDeque::with_capacity(depth),

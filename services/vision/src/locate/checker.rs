@@ -8,7 +8,7 @@
 //! `|I(-d,-d) + I(+d,+d) - I(+d,-d) - I(-d,+d)|` at diagonal offsets d is largest at
 //! the corner of a checker (whichever diagonal is bright).
 
-use super::lines::fit_perpendicular;
+use super::lines::fit_perpendicular_nr;
 use super::{histogram_stats, Found, ImageView};
 
 use pixelstage_interfaces::msg::status;
@@ -98,7 +98,7 @@ impl CheckerLocator {
         // saddle offset's plateau.
         for (reach, search) in [(24.0, 12), (30.0, 4), (50.0, 4), (50.0, 4)] {
             self.collect(img, x, y, b, reach, search);
-            let Some(f) = fit_perpendicular(&self.vpts, &self.hpts, x, y) else {
+            let Some((f, _)) = fit_perpendicular_nr(&self.vpts, &self.hpts, x, y) else {
                 return Found::failed(if self.vpts.len() + self.hpts.len() < 8 {
                     status::LOW_CONTRAST
                 } else {
@@ -114,6 +114,7 @@ impl CheckerLocator {
                 points: self.vpts.len() + self.hpts.len(),
                 status: status::OK,
                 contrast_dn: 0.0,
+                um_per_px: f64::NAN,
             };
         }
         out

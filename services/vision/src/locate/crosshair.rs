@@ -9,13 +9,29 @@
 //! After the first frame the locator tracks: it starts from the previous result and
 //! looks only near the lines, so its cost is set by the lines' length, not the frame.
 
-use super::lines::fit_perpendicular;
+use super::lines::fit_perpendicular_nr;
 use super::{histogram_stats, Found, ImageView};
 use pixelstage_interfaces::msg::status;
+
+/// Where the four reference elements are (their spacing on the LCD) and roughly how
+/// large the camera sees them.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ReferenceSpec {
+    /// Spacing of the elements along x on the LCD, um.
+    pub dx_um: f64,
+    /// Spacing along y, um.
+    pub dy_um: f64,
+    /// Side of an element, um.
+    pub size_um: f64,
+    /// Nominal object-side pixel size, um/px (where to look).
+    pub nominal_um_per_px: f64,
+}
 
 /// Tracking state and tuning of the crosshair locator.
 #[derive(Debug, Clone, Default)]
 pub struct CrosshairLocator {
+    /// Reference elements to measure the magnification from, if shown.
+    reference: Option<ReferenceSpec>,
     /// Previous result (x, y, b, line width px) to start from.
     track: Option<(f64, f64, f64, f64)>,
     /// Scratch: points on the vertical line (y, x).
@@ -28,6 +44,60 @@ impl CrosshairLocator {
     /// A locator with no track.
     pub fn new() -> Self {
         Self::default()
+    }
+
+    /// A locator that also measures the magnification from reference elements.
+    pub fn with_reference(reference: ReferenceSpec) -> Self {
+        Self {
+            reference: Some(reference),
+            ..Self::default()
+        }
+    }
+
+    /// Centroids of the four reference elements around the centre (x, y) with slope
+    /// b, and from their spacing the object-side pixel size (um/px).
+    fn magnification(&self, img: &ImageView, x: f64, y: f64, b: f64, bg: f64) -> Option<f64> {
+        let r = self.reference?;
+        let (hx, hy) = (
+            0.5 * r.dx_um / r.nominal_um_per_px,
+            0.5 * r.dy_um / r.nominal_um_per_px,
+        );
+        let half = 0.5 * r.size_um / r.nominal_um_per_px + 5.0;
+        let (c, s) = (1.0 / (1.0 + b * b).sqrt(), b / (1.0 + b * b).sqrt());
+        let mut pts = [(0.0, 0.0); 4];
+        for (n, (sx, sy)) in [(-1.0, -1.0), (-1.0, 1.0), (1.0, -1.0), (1.0, 1.0)]
+            .into_iter()
+            .enumerate()
+        {
+            // LCD (+x, +y) is image (+u, -v), rotated by theta (b = tan theta).
+            let (du, dv) = (sx * hx, -sy * hy);
+            let (mut u, mut v) = (x + c * du + s * dv, y - s * du + c * dv);
+            // Centroid in a window, recentred on it (the nominal magnification only
+            // says roughly where to look).
+            for _ in 0..3 {
+                let roi = img.clip(u - half, v - half, u + half, v + half);
+                let (mut m, mut mu, mut mv) = (0.0, 0.0, 0.0);
+                for yy in roi.y0..roi.y1 {
+                    for (xx, &p) in img.row(yy)[roi.x0..roi.x1].iter().enumerate() {
+                        let w = p as f64 - bg;
+                        m += w;
+                        mu += w * (roi.x0 + xx) as f64;
+                        mv += w * yy as f64;
+                    }
+                }
+                if m <= 0.0 || roi.x1 - roi.x0 < 4 || roi.y1 - roi.y0 < 4 {
+                    return None;
+                }
+                (u, v) = (mu / m, mv / m);
+            }
+            pts[n] = (u, v);
+        }
+        let dist = |a: (f64, f64), b: (f64, f64)| (a.0 - b.0).hypot(a.1 - b.1);
+        // (-,-)-(+,-) and (-,+)-(+,+) along x; (-,-)-(-,+) and (+,-)-(+,+) along y.
+        let sx = 0.5 * (dist(pts[0], pts[2]) + dist(pts[1], pts[3]));
+        let sy = 0.5 * (dist(pts[0], pts[1]) + dist(pts[2], pts[3]));
+        let k = 0.5 * (r.dx_um / sx + r.dy_um / sy);
+        (k.is_finite() && (k / r.nominal_um_per_px - 1.0).abs() < 0.2).then_some(k)
     }
 
     /// Forget the track (next frame is searched whole).
@@ -99,8 +169,8 @@ impl CrosshairLocator {
         let passes = if self.track.is_some() { 2 } else { 3 };
         for _ in 0..passes {
             self.collect(img, x, y, b, w, half_win, bg, contrast);
-            match fit_perpendicular(&self.vpts, &self.hpts, x, y) {
-                Some(f) => {
+            match fit_perpendicular_nr(&self.vpts, &self.hpts, x, y) {
+                Some((f, _)) => {
                     x = f.x;
                     y = f.y;
                     b = f.b;
@@ -112,10 +182,14 @@ impl CrosshairLocator {
                         points: self.vpts.len() + self.hpts.len(),
                         status: status::OK,
                         contrast_dn: contrast,
+                        um_per_px: f64::NAN,
                     };
                 }
                 None => return Found::failed(status::FIT_FAILED),
             }
+        }
+        if let Some(k) = self.magnification(img, x, y, b, bg) {
+            result.um_per_px = k;
         }
         result
     }
@@ -164,22 +238,52 @@ impl CrosshairLocator {
                 d += 1.0;
             }
         }
+        // The paper's 15-degree rule: up to 15 degrees the horizontal line is read
+        // across vertical transitions (columns); beyond, only horizontal transitions
+        // (rows) are analysed, for both lines.
+        let steep = b.atan().abs() > 15f64.to_radians();
         for dir in [-1.0, 1.0] {
             let mut misses = 0;
             let mut d = keep_out.ceil();
             while d < max_reach && misses < 3 {
-                let xx = x0 + dir * d;
-                let yc = y0 - b * (xx - x0);
-                let x = xx.round() as isize;
-                match img.centroid_col(x, yc - half_win, yc + half_win, bg) {
-                    Some((c, m))
-                        if m > min_mass
-                            && img.ends_dark_col(x, yc - half_win, yc + half_win, dark) =>
-                    {
-                        self.hpts.push((xx.round(), c));
+                let found = if steep {
+                    // Along the row y, the line y = y0 - b (x - x0) is crossed at
+                    // x = x0 + (y0 - y) / b, a section w / |sin theta| wide.
+                    let hw = half_win / (b.atan().sin().abs()).max(0.2);
+                    // Far enough out that the section cannot reach the other line.
+                    let xx = x0 + dir * d.max(hw + w + 5.0);
+                    let yy = y0 - b * (xx - x0);
+                    let y = yy.round() as isize;
+                    let xc = x0 + (y0 - y as f64) / b;
+                    match img.centroid_row(y, xc - hw, xc + hw, bg) {
+                        Some((c, m))
+                            if m > min_mass / b.atan().sin().abs().max(0.2)
+                                && img.ends_dark_row(y, xc - hw, xc + hw, dark) =>
+                        {
+                            Some((c, y as f64))
+                        }
+                        _ => None,
+                    }
+                } else {
+                    let xx = x0 + dir * d;
+                    let yc = y0 - b * (xx - x0);
+                    let x = xx.round() as isize;
+                    match img.centroid_col(x, yc - half_win, yc + half_win, bg) {
+                        Some((c, m))
+                            if m > min_mass
+                                && img.ends_dark_col(x, yc - half_win, yc + half_win, dark) =>
+                        {
+                            Some((xx.round(), c))
+                        }
+                        _ => None,
+                    }
+                };
+                match found {
+                    Some(p) => {
+                        self.hpts.push(p);
                         misses = 0;
                     }
-                    _ => misses += 1,
+                    None => misses += 1,
                 }
                 d += 1.0;
             }
@@ -203,7 +307,32 @@ fn coarse(img: &ImageView) -> Option<(f64, f64, f64, f64)> {
     }
     let (xc, wx) = peak(&cols)?;
     let (yc, wy) = peak(&rows)?;
-    Some((xc, yc, 0.0, 0.5 * (wx + wy)))
+    // The profiles' widths are smeared by any rotation; the line's own width is the
+    // median width of row sections across the vertical line near the centre.
+    let mut widths: Vec<f64> = [-45.0, -35.0, 35.0, 45.0]
+        .iter()
+        .filter_map(|dy| {
+            let y = (yc + dy).round();
+            if y < 0.0 || y >= img.height as f64 {
+                return None;
+            }
+            let (a, b) = (
+                (xc - 80.0).max(0.0) as usize,
+                (xc + 80.0).min(img.width as f64 - 1.0) as usize,
+            );
+            let sec: Vec<f64> = img.row(y as usize)[a..=b]
+                .iter()
+                .map(|&v| v as f64)
+                .collect();
+            peak(&sec).map(|p| p.1)
+        })
+        .collect();
+    widths.sort_by(f64::total_cmp);
+    let w = widths
+        .get(widths.len() / 2)
+        .copied()
+        .unwrap_or(0.5 * (wx + wy));
+    Some((xc, yc, 0.0, w))
 }
 
 /// Peak position and full width at half maximum of a profile above its median;
@@ -377,6 +506,86 @@ mod tests {
             worst = worst.max((f.x_px - u).abs().max((f.y_px - v).abs()));
         }
         assert!(worst < 0.03, "worst {worst} px");
+    }
+
+    #[test]
+    fn magnification_is_measured_from_the_reference_elements() {
+        let mut s = Setup::new();
+        let l = Launch::parse(Launch::DEFAULT_TEXT, "sim.toml").unwrap();
+        for mag in [0.25, 0.24, 0.26] {
+            // The camera at another distance than the nominal one.
+            s.r = Renderer::new(Camera {
+                um_per_px: 5.6 / mag,
+                ..Camera::from_launch(&l)
+            });
+            let (img, _) = s.frame(
+                Pose {
+                    x_um: 33.0,
+                    y_um: -21.0,
+                    theta_rad: 0.0,
+                },
+                Some(4),
+            );
+            let mut loc = match crate::locate::TargetLocator::from_launch(&l) {
+                crate::locate::TargetLocator::Crosshair(c) => c,
+                _ => unreachable!(),
+            };
+            let f = loc.locate(&s.view(&img));
+            assert!(f.ok());
+            let k = 5.6 / mag;
+            assert!(
+                (f.um_per_px / k - 1.0).abs() < 2e-4,
+                "mag {mag}: {} vs {k}",
+                f.um_per_px
+            );
+        }
+    }
+
+    #[test]
+    fn rotations_up_to_twelve_degrees_are_found() {
+        let mut s = Setup::new();
+        for deg in [-12.0f64, -7.0, 4.0, 12.0] {
+            let pose = Pose {
+                x_um: 20.0,
+                y_um: -10.0,
+                theta_rad: deg.to_radians(),
+            };
+            let (img, (u, v)) = s.frame(pose, Some(5));
+            let f = CrosshairLocator::new().locate(&s.view(&img));
+            assert!(f.ok(), "{deg} deg: {f:?}");
+            assert!(
+                (f.x_px - u).abs() < 0.05 && (f.y_px - v).abs() < 0.05,
+                "{deg} deg: {f:?} vs ({u}, {v})"
+            );
+            assert!(
+                (f.theta_rad.to_degrees() - deg).abs() < 0.05,
+                "{deg} deg: {}",
+                f.theta_rad.to_degrees()
+            );
+        }
+    }
+
+    #[test]
+    fn beyond_fifteen_degrees_only_rows_are_read() {
+        // The 15-degree rule's other branch: both lines from row sections.
+        let mut s = Setup::new();
+        for deg in [20.0f64, -25.0] {
+            let pose = Pose {
+                x_um: 0.0,
+                y_um: 0.0,
+                theta_rad: deg.to_radians(),
+            };
+            let (img, (u, v)) = s.frame(pose, Some(6));
+            let mut loc = CrosshairLocator::new();
+            // Start from a track with the right angle, as after earlier frames.
+            loc.track = Some((u + 1.0, v - 1.0, deg.to_radians().tan(), 13.0));
+            let f = loc.locate(&s.view(&img));
+            assert!(f.ok(), "{deg} deg: {f:?}");
+            assert!(
+                (f.x_px - u).abs() < 0.1 && (f.y_px - v).abs() < 0.1,
+                "{deg} deg: {f:?} vs ({u}, {v})"
+            );
+        }
     }
 
     #[test]

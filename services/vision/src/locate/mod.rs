@@ -29,6 +29,23 @@ impl TargetLocator {
         }
     }
 
+    /// The locator for what a launch file's display shows, with the crosshair's
+    /// reference elements where it has them (for the magnification).
+    pub fn from_launch(l: &pixelstage_interfaces::launch::Launch) -> Self {
+        let d = &l.display;
+        match d.pattern {
+            PatternKind::Crosshair if d.reference_elements => Self::Crosshair(
+                crosshair::CrosshairLocator::with_reference(crosshair::ReferenceSpec {
+                    dx_um: 2.0 * d.ref_offset_px as f64 * d.pixel_w_um,
+                    dy_um: 2.0 * d.ref_offset_px as f64 * d.pixel_h_um,
+                    size_um: d.ref_size_px as f64 * d.pixel_w_um,
+                    nominal_um_per_px: l.camera.um_per_px(),
+                }),
+            ),
+            p => Self::new(p),
+        }
+    }
+
     /// Locate the target in `img`.
     pub fn locate(&mut self, img: &ImageView) -> Found {
         match self {
@@ -220,6 +237,9 @@ pub struct Found {
     pub status: u32,
     /// Contrast of the target above the background, DN.
     pub contrast_dn: f64,
+    /// Object-side pixel size measured from the reference elements, um/px (NaN
+    /// where the target has none or they were not found).
+    pub um_per_px: f64,
 }
 
 impl Found {
@@ -233,6 +253,7 @@ impl Found {
             points: 0,
             status,
             contrast_dn: 0.0,
+            um_per_px: f64::NAN,
         }
     }
 
