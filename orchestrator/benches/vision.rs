@@ -12,6 +12,7 @@ use pixelstage::report::{plot_series, Series};
 use pixelstage_interfaces::launch::{BasisKind, Launch};
 use pixelstage_vision::crlb::position_bound;
 use pixelstage_vision::locate::fit::{refine, refine_with, Model};
+use pixelstage_vision::locate::fit_rotated::refine_rotated;
 use pixelstage_vision::locate::ImageView;
 use pixelstage_vision::locate::TargetLocator;
 use pixelstage_vision::render::{Camera, Pose, Renderer};
@@ -310,6 +311,86 @@ fn main() {
     }
     let (c_paper, c_fit) = (rms(&cerr) / rms(&cbound), rms(&cfit) / rms(&cbound));
 
+    // 5b. Random angles: crosshair within +-12 degrees, checker within +-30, with the
+    // rotation free in the fit (frames and bounds from the rotated camera model).
+    let mut angled = serde_json::Map::new();
+    for (pattern, max_deg, frames) in [
+        (
+            pixelstage_interfaces::launch::PatternKind::Crosshair,
+            12.0,
+            30u64,
+        ),
+        (
+            pixelstage_interfaces::launch::PatternKind::Checker,
+            30.0,
+            15u64,
+        ),
+    ] {
+        let mut la = l.clone();
+        la.display.pattern = pattern;
+        let mut ba = Bench::new(&la);
+        let at = match pattern {
+            pixelstage_interfaces::launch::PatternKind::Crosshair => (0.0, 0.0),
+            _ => (-la.display.pixel_w_um / 6.0, -la.display.pixel_h_um / 2.0),
+        };
+        let em = ba.scene.emission(at.0, at.1);
+        let (mut ep, mut ef, mut eb) = (Vec::new(), Vec::new(), Vec::new());
+        for k in 0..frames {
+            let th = rng.random_range(-max_deg..max_deg).to_radians();
+            let (ox, oy) = (
+                rng.random_range(-2.0..2.0) * upx,
+                rng.random_range(-2.0..2.0) * upx,
+            );
+            let (sn, cs) = th.sin_cos();
+            let pose = Pose {
+                x_um: ox - (cs * at.0 - sn * at.1),
+                y_um: oy - (sn * at.0 + cs * at.1),
+                theta_rad: th,
+            };
+            let bd = position_bound(&mut ba.r, &em, &pose).expect("bound");
+            let img = ba.r.render_vec(&em, &[pose], 40_000 + k);
+            let view = ImageView::new(&img, ba.cam.width, ba.cam.height, ba.cam.width).unwrap();
+            let f = TargetLocator::new(pattern).locate(&view);
+            if !f.ok() {
+                continue;
+            }
+            let (u, v) = ba.cam.project(ox, oy);
+            let (wx, wy) = ba.cam.unproject(f.x_px, f.y_px);
+            let (sn, cs) = f.theta_rad.sin_cos();
+            let init = Pose {
+                x_um: wx - (cs * at.0 - sn * at.1),
+                y_um: wy - (sn * at.0 + cs * at.1),
+                theta_rad: f.theta_rad,
+            };
+            let rf = refine_rotated(&ba.cam, &em, |uu, vv| view.row(vv)[uu] as f64, init);
+            if rf.status != pixelstage_interfaces::msg::status::OK {
+                continue;
+            }
+            let (fx, fy) = rf.pose.apply(at.0, at.1);
+            let (fu, fv) = ba.cam.project(fx, fy);
+            ep.push((f.x_px - u).hypot(f.y_px - v));
+            ef.push((fu - u).hypot(fv - v));
+            eb.push(bd.radial_px);
+        }
+        let name = format!("{pattern:?}").to_lowercase();
+        println!(
+            "  {name}, random angles within +-{max_deg} deg, {}/{frames} frames: CRLB {:.5} px; paper's method ratio {:.2}; model fit (rotation free) ratio {:.2}",
+            ef.len(),
+            rms(&eb),
+            rms(&ep) / rms(&eb),
+            rms(&ef) / rms(&eb)
+        );
+        angled.insert(
+            name,
+            serde_json::json!({
+                "frames": frames, "fitted": ef.len(), "max_deg": max_deg,
+                "crlb_radial_rms_px": rms(&eb),
+                "paper_ratio_to_crlb": rms(&ep) / rms(&eb),
+                "fit_ratio_to_crlb": rms(&ef) / rms(&eb),
+            }),
+        );
+    }
+
     // 6. OpenCV's cornerSubPix on the same kind of checker frames (where it can be
     // installed: `pip install opencv-python-headless numpy`).
     let cv_dir = dir.join("opencv-frames");
@@ -434,6 +515,7 @@ fn main() {
             "fit_8bit_worst_px": worst_fit8, "fit_8bit_worst_over_crlb": worst_fit8 / crlb_mean,
             "paper_by_phase": bias, "fit_by_phase": bias_fit,
         },
+        "random_angles": angled,
         "opencv_cornersubpix": opencv.clone().map(|mut cv| {
             cv["ratio_to_crlb"] = serde_json::json!(cv["radial_rms_px"].as_f64().unwrap_or(f64::NAN) / rms(&cv_bound));
             cv

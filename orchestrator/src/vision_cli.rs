@@ -6,6 +6,7 @@ use anyhow::{bail, Context, Result};
 use pixelstage_interfaces::launch::{Launch, PatternKind};
 use pixelstage_interfaces::msg::status;
 use pixelstage_vision::locate::fit::{refine, Model};
+use pixelstage_vision::locate::fit_rotated::refine_rotated;
 use pixelstage_vision::locate::{ImageView, TargetLocator};
 use pixelstage_vision::render::{Camera, Pose, Renderer};
 use pixelstage_vision::scene::Scene;
@@ -138,22 +139,35 @@ pub fn locate(l: &Launch, method_fit: bool, files: &[PathBuf]) -> Result<bool> {
                 let view = ImageView::new(&data, w, h, w).context("frame")?;
                 let p = TargetLocator::from_launch(l).locate(&view);
                 let mut method = "paper";
-                let (mut x, mut y, mut sig) = (p.x_px, p.y_px, p.sigma_px);
+                let (mut x, mut y, mut sig, mut theta) = (p.x_px, p.y_px, p.sigma_px, p.theta_rad);
                 if p.ok() && method_fit {
                     // The model fit needs the frame's camera: the launch file's.
                     let mut cam = Camera::from_launch(l);
                     if (cam.width, cam.height) == (w, h) {
                         cam.fixed_pattern_seed = 0;
                         let (wx, wy) = cam.unproject(p.x_px, p.y_px);
-                        let init = Pose {
-                            x_um: wx - tx,
-                            y_um: wy - ty,
-                            theta_rad: 0.0,
+                        // Unrotated: the separable model; rotated: rotation free too.
+                        let th = p.theta_rad;
+                        let r = if th.abs() < 1e-3 {
+                            let init = Pose {
+                                x_um: wx - tx,
+                                y_um: wy - ty,
+                                theta_rad: 0.0,
+                            };
+                            refine(&cam, &em, &view, init, &mut model)
+                        } else {
+                            let (s, c) = th.sin_cos();
+                            let init = Pose {
+                                x_um: wx - (c * tx - s * ty),
+                                y_um: wy - (s * tx + c * ty),
+                                theta_rad: th,
+                            };
+                            refine_rotated(&cam, &em, |u, v| view.row(v)[u] as f64, init)
                         };
-                        let r = refine(&cam, &em, &view, init, &mut model);
                         if r.status == status::OK {
-                            let (u, v) = cam.project(r.pose.x_um + tx, r.pose.y_um + ty);
-                            (x, y, sig) = (u, v, r.sigma_px);
+                            let (fx, fy) = r.pose.apply(tx, ty);
+                            let (u, v) = cam.project(fx, fy);
+                            (x, y, sig, theta) = (u, v, r.sigma_px, r.pose.theta_rad);
                             method = "fit";
                         }
                     }
@@ -167,7 +181,7 @@ pub fn locate(l: &Launch, method_fit: bool, files: &[PathBuf]) -> Result<bool> {
                 };
                 serde_json::json!({
                     "file": name, "x_px": num(x), "y_px": num(y),
-                    "theta_deg": num(p.theta_rad.to_degrees()),
+                    "theta_deg": num(theta.to_degrees()),
                     "status": status_name(p.status), "method": method,
                     "sigma_px": [num(sig[0]), num(sig[1])], "bits": bits,
                     "um_per_px_from_reference": num(p.um_per_px),

@@ -165,7 +165,7 @@ fn point_box(x: f64, e0: f64, e1: f64, s: f64) -> f64 {
 
 /// Gauss-Legendre nodes and weights on [-1/2, 1/2].
 #[allow(clippy::excessive_precision)]
-fn gauss_legendre(n: usize) -> Vec<(f64, f64)> {
+pub(crate) fn gauss_legendre(n: usize) -> Vec<(f64, f64)> {
     let raw: &[(f64, f64)] = match n {
         1 => &[(0.0, 2.0)],
         2 => &[

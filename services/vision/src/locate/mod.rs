@@ -6,6 +6,7 @@
 pub mod checker;
 pub mod crosshair;
 pub mod fit;
+pub mod fit_rotated;
 pub mod lines;
 
 use pixelstage_interfaces::launch::PatternKind;
