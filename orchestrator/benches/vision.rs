@@ -317,7 +317,7 @@ fn main() {
     for (pattern, max_deg, frames) in [
         (
             pixelstage_interfaces::launch::PatternKind::Crosshair,
-            12.0,
+            12.0f64,
             30u64,
         ),
         (
