@@ -81,6 +81,9 @@ pub fn render(
     }))
 }
 
+/// Largest weighted residual per pixel for which the model fit's result is taken.
+const MAX_CHI2: f64 = 4.0;
+
 /// Read a grayscale PNG as 8 bits (16-bit frames keep their top 8 bits).
 fn read_png(path: &Path) -> Result<(Vec<u8>, usize, usize, u8)> {
     let reader = image::ImageReader::open(path)
@@ -164,7 +167,9 @@ pub fn locate(l: &Launch, method_fit: bool, files: &[PathBuf]) -> Result<bool> {
                             };
                             refine_rotated(&cam, &em, |u, v| view.row(v)[u] as f64, init)
                         };
-                        if r.status == status::OK {
+                        // A frame the model cannot explain down to its noise is not
+                        // this display's: keep the paper's result.
+                        if r.status == status::OK && r.chi2_per_px < MAX_CHI2 {
                             let (fx, fy) = r.pose.apply(tx, ty);
                             let (u, v) = cam.project(fx, fy);
                             (x, y, sig, theta) = (u, v, r.sigma_px, r.pose.theta_rad);

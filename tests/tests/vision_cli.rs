@@ -115,3 +115,70 @@ fn sixteen_bit_frames_are_read() {
     let ex = found["x_px"].as_f64().unwrap() - truth["x_px"].as_f64().unwrap();
     assert!(ex.abs() < 0.005, "{ex}");
 }
+
+/// A crosshair drawn by this test alone (not by the project's renderer): two bars of
+/// a given width with smooth edges (a logistic profile), unequal grey levels, noise
+/// from a simple generator, 8 bits.
+fn foreign_crosshair(
+    path: &std::path::Path,
+    size: (u32, u32),
+    cx: f64,
+    cy: f64,
+    width: f64,
+    deg: f64,
+) {
+    let (w, h) = size;
+    let (s, c) = deg.to_radians().sin_cos();
+    let edge = |d: f64| 1.0 / (1.0 + (-(d) / 0.6).exp());
+    let bar = |across: f64, along: f64| {
+        (edge(across + width / 2.0) - edge(across - width / 2.0))
+            * (edge(along + 150.0) - edge(along - 150.0))
+    };
+    let mut seed = 12345u64;
+    let img = image::GrayImage::from_fn(w, h, |x, y| {
+        let (dx, dy) = (x as f64 - cx, y as f64 - cy);
+        // The horizontal bar's right end goes up for deg > 0 (image y down).
+        let along_h = dx * c - dy * s;
+        let across_h = dx * s + dy * c;
+        let hb = bar(across_h, along_h);
+        let vb = bar(along_h, across_h);
+        seed = seed
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        let noise = ((seed >> 33) as f64 / (1u64 << 31) as f64 - 0.5) * 4.0;
+        let v = 20.0 + 170.0 * hb + 140.0 * vb - 120.0 * hb * vb + noise;
+        image::Luma([v.round().clamp(0.0, 255.0) as u8])
+    });
+    img.save(path).unwrap();
+}
+
+#[test]
+fn frames_not_rendered_by_this_project_are_located() {
+    let dir = scratch("cli-foreign");
+    // The last one has the default camera's size, so the model fit is tried: it cannot
+    // explain the frame (no stripes, other profile) and the paper's result stands.
+    let cases = [
+        ((500, 400), 3.0, 0.0),
+        ((500, 400), 8.0, 6.0),
+        ((500, 400), 15.0, -11.0),
+        ((640, 480), 13.0, 0.0),
+    ];
+    for (i, (size, width, deg)) in cases.iter().enumerate() {
+        let png = dir.join(format!("foreign{i}.png"));
+        let (cx, cy) = (251.37, 198.62);
+        foreign_crosshair(&png, *size, cx, cy, *width, *deg);
+        let o = pixelstage().arg("locate").arg(&png).output().unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let f = &json_lines(&o.stdout)[0];
+        assert_eq!(f["status"], "ok", "{f}");
+        let ex = f["x_px"].as_f64().unwrap() - cx;
+        let ey = f["y_px"].as_f64().unwrap() - cy;
+        let eth = f["theta_deg"].as_f64().unwrap() - deg;
+        assert!(
+            ex.abs() < 0.05 && ey.abs() < 0.05,
+            "width {width}, {deg} deg: error ({ex}, {ey}) px: {f}"
+        );
+        assert!(eth.abs() < 0.1, "width {width}: theta error {eth} deg");
+        assert_eq!(f["method"], "paper", "{f}");
+    }
+}

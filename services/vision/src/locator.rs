@@ -72,7 +72,8 @@ impl LocatorWorker<'_> {
                 theta_rad: 0.0,
             };
             let r = refine(&self.cam, &em, &view, init, model);
-            if r.status == status::OK {
+            // Only where the model explains the frame down to its noise.
+            if r.status == status::OK && r.chi2_per_px < 4.0 {
                 let (u, v) = self.cam.project(r.pose.x_um + dx, r.pose.y_um + dy);
                 f.x_px = u;
                 f.y_px = v;

@@ -34,6 +34,9 @@ pub struct Refined {
     pub iterations: u32,
     /// [`status::OK`] or [`status::FIT_FAILED`].
     pub status: u32,
+    /// Weighted residual per pixel at the solution (about 1 when the model explains
+    /// the frame down to its noise; much more when it is not this model's frame).
+    pub chi2_per_px: f64,
 }
 
 #[inline]
@@ -209,6 +212,7 @@ pub fn refine_with(
     let q = 1.0 / 12.0;
     let read2 = cam.read_noise_dn * cam.read_noise_dn;
     let mut fisher = [[0.0; 4]; 4];
+    let mut chi2_px = f64::NAN;
     let mut it = 0;
     let mut ok = false;
     while it < 12 {
@@ -221,6 +225,7 @@ pub fn refine_with(
         }
         let mut a = [[0.0f64; 4]; 4];
         let mut bvec = [0.0f64; 4];
+        let (mut chi2, mut npx) = (0.0, 0.0);
         for (i, &m) in model.mu.iter().enumerate() {
             let (u, v) = (u0 + i % nu, v0 + i / nu);
             let d = pixel(u, v);
@@ -228,6 +233,8 @@ pub fn refine_with(
             let w = 1.0 / (read2 + (gain * m).max(0.0) / cam.gain_e_per_dn + q);
             let j = [gain * model.du[i], gain * model.dv[i], m, 1.0];
             let res = d - pred;
+            chi2 += w * res * res;
+            npx += 1.0;
             for p in 0..4 {
                 bvec[p] += w * j[p] * res;
                 for k in 0..4 {
@@ -239,6 +246,7 @@ pub fn refine_with(
             break;
         };
         fisher = f;
+        chi2_px = chi2 / npx;
         if !delta.iter().all(|v| v.is_finite()) || delta[0].abs() > 5.0 || delta[1].abs() > 5.0 {
             break;
         }
@@ -260,6 +268,7 @@ pub fn refine_with(
         sigma_px: sigma,
         iterations: it,
         status: if ok { status::OK } else { status::FIT_FAILED },
+        chi2_per_px: chi2_px,
     }
 }
 

@@ -111,6 +111,7 @@ pub fn refine_rotated(
         sigma_px: [f64::NAN; 2],
         iterations: 0,
         status: status::FIT_FAILED,
+        chi2_per_px: f64::NAN,
     };
     if cols < 2 || rows < 2 {
         return failed;
@@ -142,6 +143,7 @@ pub fn refine_rotated(
         let vb = (v1.ceil() as usize).min(cam.height - 1);
         let mut a = [[0.0f64; 5]; 5];
         let mut bv = [0.0f64; 5];
+        let (mut chi2, mut npx) = (0.0, 0.0);
         for v in va..=vb {
             for u in ua..=ub {
                 let (wx, wy) = cam.unproject(u as f64, v as f64);
@@ -195,6 +197,8 @@ pub fn refine_rotated(
                 let k = gain * cam.signal_dn;
                 let j = [k * mu[1] * upx, -k * mu[2] * upx, k * mu[3], m, 1.0];
                 let res = d - pred;
+                chi2 += wgt * res * res;
+                npx += 1.0;
                 for p in 0..5 {
                     bv[p] += wgt * j[p] * res;
                     for qq in 0..5 {
@@ -236,6 +240,7 @@ pub fn refine_rotated(
                 sigma_px: sig,
                 iterations: it,
                 status: status::OK,
+                chi2_per_px: chi2 / npx,
             };
         }
     }
