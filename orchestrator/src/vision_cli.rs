@@ -5,7 +5,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{bail, Context, Result};
 use pixelstage_interfaces::launch::{Launch, PatternKind};
 use pixelstage_interfaces::msg::status;
-use pixelstage_vision::locate::fit::{refine, Model};
+use pixelstage_vision::locate::fit::{refine_multistart, Model};
 use pixelstage_vision::locate::fit_rotated::refine_rotated;
 use pixelstage_vision::locate::{ImageView, TargetLocator};
 use pixelstage_vision::render::{Camera, Pose, Renderer};
@@ -157,7 +157,7 @@ pub fn locate(l: &Launch, method_fit: bool, files: &[PathBuf]) -> Result<bool> {
                                 y_um: wy - ty,
                                 theta_rad: 0.0,
                             };
-                            refine(&cam, &em, &view, init, &mut model)
+                            refine_multistart(&cam, &em, &view, init, &mut model)
                         } else {
                             let (s, c) = th.sin_cos();
                             let init = Pose {

@@ -10,7 +10,7 @@ use pixelstage_interfaces::msg::{status, FrameHeader, Measurement};
 use pixelstage_interfaces::names::Channel;
 use pixelstage_node::{Ctx, Now, Outcome, Worker};
 
-use crate::locate::fit::{refine, Model};
+use crate::locate::fit::{refine_multistart, Model};
 use crate::locate::{ImageView, TargetLocator};
 use crate::render::{Camera, Pose};
 use crate::scene::Scene;
@@ -71,7 +71,7 @@ impl LocatorWorker<'_> {
                 y_um: wy - dy,
                 theta_rad: 0.0,
             };
-            let r = refine(&self.cam, &em, &view, init, model);
+            let r = refine_multistart(&self.cam, &em, &view, init, model);
             // Only where the model explains the frame down to its noise.
             if r.status == status::OK && r.chi2_per_px < 4.0 {
                 let (u, v) = self.cam.project(r.pose.x_um + dx, r.pose.y_um + dy);

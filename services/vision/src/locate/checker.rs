@@ -351,6 +351,39 @@ mod tests {
     }
 
     #[test]
+    fn corners_placed_between_stripes_are_found_by_the_restarted_fit() {
+        // The display moves the corner by intensity of the boundary stripe; the
+        // paper's method may land a stripe off; the fit restarted a stripe either
+        // side finds it.
+        let (mut r, scene, _) = setup();
+        let mut model = crate::locate::fit::Model::default();
+        for x in [-23.0f64, -73.0, -173.0] {
+            let em = scene.emission(x, 0.0);
+            let pose = Pose {
+                x_um: -x + 1.0,
+                y_um: 0.5,
+                theta_rad: 0.0,
+            };
+            let img = r.render_vec(&em, &[pose], 3);
+            let view = ImageView::new(&img, r.cam.width, r.cam.height, r.cam.width).unwrap();
+            let f = CheckerLocator::new().locate(&view);
+            assert!(f.ok());
+            let (wx, wy) = r.cam.unproject(f.x_px, f.y_px);
+            let init = Pose {
+                x_um: wx - x,
+                y_um: wy,
+                theta_rad: 0.0,
+            };
+            let rf = crate::locate::fit::refine_multistart(&r.cam, &em, &view, init, &mut model);
+            assert!(rf.chi2_per_px < 2.0, "{rf:?}");
+            assert!(
+                (rf.pose.x_um - pose.x_um).abs() < 0.05 && (rf.pose.y_um - pose.y_um).abs() < 0.05,
+                "{rf:?}"
+            );
+        }
+    }
+
+    #[test]
     fn flat_frame_is_not_found() {
         let img = vec![128u8; 640 * 480];
         let view = ImageView::new(&img, 640, 480, 640).unwrap();
