@@ -285,6 +285,61 @@ fn invert_diag2(f: [[f64; 4]; 4]) -> [f64; 2] {
     out
 }
 
+/// [`refine`], restarted where the first fit does not explain the frame: the
+/// stripes and the black matrix make the error surface periodic, and the paper's
+/// methods can start a stripe (or, where a blended row places the corner between
+/// pixels, half a row) away from the truth. The other starts are the neighbouring
+/// stripe and half-row offsets; the fit with the smallest residual wins.
+pub fn refine_multistart(
+    cam: &Camera,
+    em: &Emission,
+    img: &ImageView,
+    init: Pose,
+    model: &mut Model,
+) -> Refined {
+    let first = refine(cam, em, img, init, model);
+    if first.status == status::OK && first.chi2_per_px < 4.0 {
+        return first;
+    }
+    let px = if em.cols() > 1 {
+        em.col_x_um[1] - em.col_x_um[0]
+    } else {
+        0.0
+    };
+    let py = if em.rows() > 1 {
+        em.row_y_um[1] - em.row_y_um[0]
+    } else {
+        0.0
+    };
+    let mut best = first;
+    for (sx, sy) in [
+        (1.0, 0.0),
+        (-1.0, 0.0),
+        (0.0, 0.5),
+        (0.0, -0.5),
+        (1.0, 0.5),
+        (1.0, -0.5),
+        (-1.0, 0.5),
+        (-1.0, -0.5),
+    ] {
+        let start = Pose {
+            x_um: init.x_um + sx * px,
+            y_um: init.y_um + sy * py,
+            ..init
+        };
+        let r = refine(cam, em, img, start, model);
+        let better = r.status == status::OK
+            && (best.status != status::OK || r.chi2_per_px < best.chi2_per_px);
+        if better {
+            best = r;
+            if best.chi2_per_px < 4.0 {
+                break;
+            }
+        }
+    }
+    best
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -382,59 +437,4 @@ mod tests {
             );
         }
     }
-}
-
-/// [`refine`], restarted where the first fit does not explain the frame: the
-/// stripes and the black matrix make the error surface periodic, and the paper's
-/// methods can start a stripe (or, where a blended row places the corner between
-/// pixels, half a row) away from the truth. The other starts are the neighbouring
-/// stripe and half-row offsets; the fit with the smallest residual wins.
-pub fn refine_multistart(
-    cam: &Camera,
-    em: &Emission,
-    img: &ImageView,
-    init: Pose,
-    model: &mut Model,
-) -> Refined {
-    let first = refine(cam, em, img, init, model);
-    if first.status == status::OK && first.chi2_per_px < 4.0 {
-        return first;
-    }
-    let px = if em.cols() > 1 {
-        em.col_x_um[1] - em.col_x_um[0]
-    } else {
-        0.0
-    };
-    let py = if em.rows() > 1 {
-        em.row_y_um[1] - em.row_y_um[0]
-    } else {
-        0.0
-    };
-    let mut best = first;
-    for (sx, sy) in [
-        (1.0, 0.0),
-        (-1.0, 0.0),
-        (0.0, 0.5),
-        (0.0, -0.5),
-        (1.0, 0.5),
-        (1.0, -0.5),
-        (-1.0, 0.5),
-        (-1.0, -0.5),
-    ] {
-        let start = Pose {
-            x_um: init.x_um + sx * px,
-            y_um: init.y_um + sy * py,
-            ..init
-        };
-        let r = refine(cam, em, img, start, model);
-        let better = r.status == status::OK
-            && (best.status != status::OK || r.chi2_per_px < best.chi2_per_px);
-        if better {
-            best = r;
-            if best.chi2_per_px < 4.0 {
-                break;
-            }
-        }
-    }
-    best
 }
