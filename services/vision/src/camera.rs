@@ -24,9 +24,12 @@ struct CameraWorker<'a> {
     emission: Option<((f64, f64), Emission)>,
     truth: Inbox<StageTruth>,
     display: Inbox<Display>,
-    last_truth: StageTruth,
+    /// Recent true poses, oldest first (for motion blur over the exposure).
+    history: std::collections::VecDeque<StageTruth>,
     last_display: Display,
     frames: Publisher<Svc, [u8], FrameHeader>,
+    /// Scratch: the poses over the exposure.
+    poses: Vec<Pose>,
     period: u64,
     seq: u64,
 }
@@ -37,25 +40,50 @@ impl Worker for CameraWorker<'_> {
     }
 
     fn tick(&mut self, now: &Now) -> Result<Outcome> {
-        if let Some(t) = self.truth.latest(now)? {
-            self.last_truth = t;
-        }
+        let hist = &mut self.history;
+        self.truth.drain(now, |t| {
+            if hist.len() == hist.capacity() {
+                hist.pop_front();
+            }
+            hist.push_back(t);
+        })?;
         if let Some(d) = self.display.latest(now)? {
             self.last_display = d;
         }
-        let (t, d) = (self.last_truth, self.last_display);
-        let pose = Pose {
-            x_um: t.x_um,
-            y_um: t.y_um,
-            theta_rad: t.theta_rad,
+        let d = self.last_display;
+        // The exposure ends at the newest pose; motion blur is the mean of the
+        // images at poses spread evenly over it, one per 0.1 px of motion (at least
+        // the two ends; a stage at rest gives one pose).
+        let t_end = self.history.back().map_or(now.t_ns, |t| t.stamp.t_ns);
+        let exposure_ns = (self.ctx.spec.camera.exposure_us * 1e3) as u64;
+        let t_start = t_end.saturating_sub(exposure_ns) as f64;
+        let (p0, p1) = (
+            pose_at(&self.history, t_start),
+            pose_at(&self.history, t_end as f64),
+        );
+        let motion_px = (p1.x_um - p0.x_um).hypot(p1.y_um - p0.y_um) / self.renderer.cam.um_per_px;
+        let n = if p0 == p1 {
+            1
+        } else {
+            (2 + (motion_px / 0.1) as usize).min(16)
         };
+        self.poses.clear();
+        for i in 0..n {
+            let f = if n == 1 {
+                1.0
+            } else {
+                i as f64 / (n - 1) as f64
+            };
+            self.poses
+                .push(pose_at(&self.history, t_start + f * exposure_ns as f64));
+        }
         // What the LCD shows: rebuilt only when the display state changes.
         let key = (d.target_x_um, d.target_y_um);
         if self.emission.as_ref().is_none_or(|(k, _)| *k != key) {
             self.emission = Some((key, self.scene.emission(key.0, key.1)));
         }
         let em = &self.emission.as_ref().expect("set above").1;
-        self.renderer.ideal(em, &[pose]);
+        self.renderer.ideal(em, &self.poses);
         let cam = &self.renderer.cam;
         let (w, h) = (cam.width, cam.height);
         let mut sample = self
@@ -64,11 +92,13 @@ impl Worker for CameraWorker<'_> {
             .map_err(|e| anyhow!("loan frame: {e:?}"))?;
         let seed = self.ctx.spec.run.seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ self.seq;
         self.renderer.expose(seed, sample.payload_mut(), w);
-        // The exposure is centred on the pose's time of validity.
-        let stamp = self.ctx.stamp(now, t.stamp.t_ns.max(now.t_ns), self.seq);
+        // The frame's time is the middle of its exposure.
+        let stamp = self
+            .ctx
+            .stamp(now, t_end.saturating_sub(exposure_ns / 2), self.seq);
         *sample.user_header_mut() = FrameHeader {
             stamp,
-            exposure_ns: (self.ctx.spec.camera.exposure_us * 1e3) as u64,
+            exposure_ns,
             width: w as u32,
             height: h as u32,
             stride: w as u32,
@@ -88,6 +118,35 @@ impl Worker for CameraWorker<'_> {
     }
 }
 
+/// The pose at time `t` (ns), linear between the recorded ones (the first or last
+/// outside them; the origin before any).
+fn pose_at(h: &std::collections::VecDeque<StageTruth>, t: f64) -> Pose {
+    let p = |s: &StageTruth| Pose {
+        x_um: s.x_um,
+        y_um: s.y_um,
+        theta_rad: s.theta_rad,
+    };
+    let Some(first) = h.front() else {
+        return Pose::default();
+    };
+    if t <= first.stamp.t_ns as f64 {
+        return p(first);
+    }
+    for w in h.iter().zip(h.iter().skip(1)) {
+        let (a, b) = w;
+        let (ta, tb) = (a.stamp.t_ns as f64, b.stamp.t_ns as f64);
+        if t <= tb && tb > ta {
+            let f = (t - ta) / (tb - ta);
+            return Pose {
+                x_um: a.x_um + f * (b.x_um - a.x_um),
+                y_um: a.y_um + f * (b.y_um - a.y_um),
+                theta_rad: a.theta_rad + f * (b.theta_rad - a.theta_rad),
+            };
+        }
+    }
+    p(h.back().expect("not empty"))
+}
+
 /// Run the camera process until the run stops.
 pub fn run(ctx: &Ctx) -> Result<()> {
     let l = &ctx.spec;
@@ -104,7 +163,8 @@ pub fn run(ctx: &Ctx) -> Result<()> {
         emission: None,
         truth: Inbox::new(ctx, Channel::StageTruth, |m: &StageTruth| &m.stamp)?,
         display: Inbox::new(ctx, Channel::Display, |m: &Display| &m.stamp)?,
-        last_truth: StageTruth::default(),
+        history: std::collections::VecDeque::with_capacity(64),
+        poses: Vec::with_capacity(16),
         last_display: Display::default(),
         frames,
         period: l.frame_ticks(),

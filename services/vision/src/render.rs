@@ -589,6 +589,31 @@ mod tests {
     }
 
     #[test]
+    fn motion_blur_is_the_mean_over_the_exposure() {
+        let mut r = Renderer::new(camera());
+        let em = one_pixel_scene();
+        let (a, b) = (
+            Pose {
+                x_um: 0.0,
+                ..Pose::default()
+            },
+            Pose {
+                x_um: 44.8,
+                ..Pose::default()
+            },
+        );
+        let blurred = r.ideal(&em, &[a, b]).to_vec();
+        let ia = r.ideal(&em, &[a]).to_vec();
+        let ib = r.ideal(&em, &[b]).to_vec();
+        let worst = blurred
+            .iter()
+            .zip(ia.iter().zip(&ib))
+            .map(|(m, (x, y))| (m - 0.5 * (x + y)).abs())
+            .fold(0.0f32, f32::max);
+        assert!(worst < 1e-3, "{worst}");
+    }
+
+    #[test]
     fn rotated_path_agrees_with_the_exact_separable_one_at_small_angle() {
         let mut r = Renderer::new(camera());
         let em = one_pixel_scene();
