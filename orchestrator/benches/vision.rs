@@ -372,7 +372,35 @@ fn main() {
             ef.push((fu - u).hypot(fv - v));
             eb.push(bd.radial_px);
         }
+        // Bias at angles: the rotation-free fit on unquantised noise-free frames.
+        let mut worst_bias = 0.0f64;
+        for deg in [-max_deg, -max_deg / 2.0, max_deg / 3.0, max_deg] {
+            let th: f64 = deg.to_radians();
+            let (sn, cs) = th.sin_cos();
+            let (ox, oy) = (0.37 * upx, -0.21 * upx);
+            let pose = Pose {
+                x_um: ox - (cs * at.0 - sn * at.1),
+                y_um: oy - (sn * at.0 + cs * at.1),
+                theta_rad: th,
+            };
+            let mu = ba.r.ideal(&em, &[pose]).to_vec();
+            let (w, black) = (ba.cam.width, ba.cam.black_dn);
+            let init = Pose {
+                x_um: pose.x_um + 5.0,
+                y_um: pose.y_um - 4.0,
+                theta_rad: th + 0.002,
+            };
+            let rf = refine_rotated(&ba.cam, &em, |uu, vv| black + mu[vv * w + uu] as f64, init);
+            let (fx, fy) = rf.pose.apply(at.0, at.1);
+            let (fu, fv) = ba.cam.project(fx, fy);
+            let (u, v) = ba.cam.project(ox, oy);
+            worst_bias = worst_bias.max((fu - u).hypot(fv - v));
+        }
         let name = format!("{pattern:?}").to_lowercase();
+        println!(
+            "  {name}, noise-free bias of the rotation-free fit at 4 angles up to +-{max_deg} deg: worst {worst_bias:.2e} px = {:.4} x CRLB",
+            worst_bias / rms(&eb)
+        );
         println!(
             "  {name}, random angles within +-{max_deg} deg, {}/{frames} frames: CRLB {:.5} px; paper's method ratio {:.2}; model fit (rotation free) ratio {:.2}",
             ef.len(),

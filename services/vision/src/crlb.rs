@@ -24,40 +24,6 @@ pub struct Bound {
     pub radial_px: f64,
 }
 
-/// Invert a symmetric positive-definite 4x4 matrix (Gauss-Jordan); None if singular.
-fn invert4(m: [[f64; 4]; 4]) -> Option<[[f64; 4]; 4]> {
-    let mut a = m;
-    let mut inv = [[0.0; 4]; 4];
-    for (i, row) in inv.iter_mut().enumerate() {
-        row[i] = 1.0;
-    }
-    for col in 0..4 {
-        let piv = (col..4).max_by(|&i, &j| a[i][col].abs().total_cmp(&a[j][col].abs()))?;
-        if a[piv][col].abs() < 1e-300 {
-            return None;
-        }
-        a.swap(col, piv);
-        inv.swap(col, piv);
-        let d = a[col][col];
-        for k in 0..4 {
-            a[col][k] /= d;
-            inv[col][k] /= d;
-        }
-        for row in 0..4 {
-            if row != col {
-                let f = a[row][col];
-                if f != 0.0 {
-                    for k in 0..4 {
-                        a[row][k] -= f * a[col][k];
-                        inv[row][k] -= f * inv[col][k];
-                    }
-                }
-            }
-        }
-    }
-    Some(inv)
-}
-
 /// The bound on the position of `em` seen at `pose` by `r`'s camera. `step_um` is the
 /// finite-difference step (0.01 px is plenty for blurred images).
 pub fn position_bound(r: &mut Renderer, em: &Emission, pose: &Pose) -> Option<Bound> {
@@ -97,8 +63,10 @@ pub fn position_bound(r: &mut Renderer, em: &Emission, pose: &Pose) -> Option<Bo
             }
         }
     }
-    let inv = invert4(f)?;
-    let (vx, vy) = (inv[0][0], inv[1][1]);
+    let [vx, vy] = crate::linalg::inverse_diagonal::<4, 2>(f);
+    if !(vx.is_finite() && vy.is_finite()) {
+        return None;
+    }
     Some(Bound {
         sigma_px: [vx.sqrt(), vy.sqrt()],
         radial_px: (vx + vy).sqrt(),

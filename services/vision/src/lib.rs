@@ -5,6 +5,7 @@ pub mod calibrate;
 pub mod camera;
 pub mod crlb;
 pub mod display;
+pub mod linalg;
 pub mod locate;
 pub mod locator;
 pub mod noise;

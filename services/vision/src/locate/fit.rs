@@ -158,33 +158,6 @@ impl Model {
     }
 }
 
-/// Solve a 4x4 system (Gaussian elimination with partial pivoting).
-fn solve4(mut m: [[f64; 4]; 4], mut r: [f64; 4]) -> Option<([f64; 4], [[f64; 4]; 4])> {
-    let orig = m;
-    for col in 0..4 {
-        let piv = (col..4).max_by(|&i, &j| m[i][col].abs().total_cmp(&m[j][col].abs()))?;
-        if m[piv][col].abs() < 1e-300 {
-            return None;
-        }
-        m.swap(col, piv);
-        r.swap(col, piv);
-        for row in col + 1..4 {
-            let f = m[row][col] / m[col][col];
-            let pivot_row = m[col];
-            for (dst, src) in m[row].iter_mut().zip(pivot_row).skip(col) {
-                *dst -= f * src;
-            }
-            r[row] -= f * r[col];
-        }
-    }
-    let mut x = [0.0; 4];
-    for i in (0..4).rev() {
-        let s: f64 = (i + 1..4).map(|k| m[i][k] * x[k]).sum();
-        x[i] = (r[i] - s) / m[i][i];
-    }
-    Some((x, orig))
-}
-
 /// Refine the stage pose from `init` so that the model of `em` best explains `img`.
 pub fn refine(
     cam: &Camera,
@@ -242,10 +215,10 @@ pub fn refine_with(
                 }
             }
         }
-        let Some((delta, f)) = solve4(a, bvec) else {
+        let Some(delta) = crate::linalg::solve(a, bvec) else {
             break;
         };
-        fisher = f;
+        fisher = a;
         chi2_px = chi2 / npx;
         if !delta.iter().all(|v| v.is_finite()) || delta[0].abs() > 5.0 || delta[1].abs() > 5.0 {
             break;
@@ -260,7 +233,7 @@ pub fn refine_with(
             break;
         }
     }
-    let sigma = invert_diag2(fisher);
+    let sigma = crate::linalg::inverse_diagonal::<4, 2>(fisher).map(|v| v.max(0.0).sqrt());
     Refined {
         pose,
         gain,
@@ -270,19 +243,6 @@ pub fn refine_with(
         status: if ok { status::OK } else { status::FIT_FAILED },
         chi2_per_px: chi2_px,
     }
-}
-
-/// Square roots of the first two diagonal entries of the inverse of `f`.
-fn invert_diag2(f: [[f64; 4]; 4]) -> [f64; 2] {
-    let mut out = [f64::NAN; 2];
-    for (k, o) in out.iter_mut().enumerate() {
-        let mut e = [0.0; 4];
-        e[k] = 1.0;
-        if let Some((x, _)) = solve4(f, e) {
-            *o = x[k].max(0.0).sqrt();
-        }
-    }
-    out
 }
 
 /// [`refine`], restarted where the first fit does not explain the frame: the

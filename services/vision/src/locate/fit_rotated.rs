@@ -9,6 +9,7 @@
 //! Phi and phi are tabulated (every 1/256, linear in between: below 1e-6).
 
 use crate::display::Emission;
+use crate::linalg::{inverse_diagonal, solve};
 use crate::locate::fit::Refined;
 use crate::render::{gauss_legendre, Camera, Pose};
 use pixelstage_interfaces::msg::status;
@@ -62,32 +63,6 @@ fn boxed(t: &Tables, p: f64, c: f64, h: f64, s: f64) -> (f64, f64) {
     let (a1, b1) = phis(t, (c + h - p) / s);
     let (a0, b0) = phis(t, (c - h - p) / s);
     (a1 - a0, -(b1 - b0) / s)
-}
-
-/// Solve an N x N system; returns the solution and the matrix.
-fn solve<const N: usize>(mut m: [[f64; N]; N], mut r: [f64; N]) -> Option<[f64; N]> {
-    for col in 0..N {
-        let piv = (col..N).max_by(|&i, &j| m[i][col].abs().total_cmp(&m[j][col].abs()))?;
-        if m[piv][col].abs() < 1e-300 {
-            return None;
-        }
-        m.swap(col, piv);
-        r.swap(col, piv);
-        for row in col + 1..N {
-            let f = m[row][col] / m[col][col];
-            let pr = m[col];
-            for (d, s) in m[row].iter_mut().zip(pr).skip(col) {
-                *d -= f * s;
-            }
-            r[row] -= f * r[col];
-        }
-    }
-    let mut x = [0.0; N];
-    for i in (0..N).rev() {
-        let s: f64 = (i + 1..N).map(|k| m[i][k] * x[k]).sum();
-        x[i] = (r[i] - s) / m[i][i];
-    }
-    Some(x)
 }
 
 /// Refine translation and rotation from `init` so that the model of `em` best
@@ -225,14 +200,7 @@ pub fn refine_rotated(
         gain += delta[3];
         offset += delta[4];
         if delta[0].abs() < 1e-6 && delta[1].abs() < 1e-6 && delta[2].abs() < 1e-8 {
-            let mut sig = [f64::NAN; 2];
-            for (i, sg) in sig.iter_mut().enumerate() {
-                let mut e = [0.0; 5];
-                e[i] = 1.0;
-                if let Some(x) = solve(last, e) {
-                    *sg = x[i].max(0.0).sqrt();
-                }
-            }
+            let sig = inverse_diagonal::<5, 2>(last).map(|v| v.max(0.0).sqrt());
             return Refined {
                 pose,
                 gain,

@@ -45,7 +45,22 @@ pub fn fit_perpendicular(v: &[(f64, f64)], h: &[(f64, f64)], x0: f64, y0: f64) -
     // Normal equations in (a, c, b).
     let m = [[n1, 0.0, sy], [0.0, n2, -sx2], [sy, -sx2, syy + sxx]];
     let rhs = [sx, sy2, sxy_v - sxy_h];
-    let [a, c, b] = solve3(m, rhs)?;
+    let [a, c, b] = crate::linalg::solve(m, rhs)?;
+    perpendicular_from(v, h, x0, y0, a, b, c)
+}
+
+/// The fit of the lines `x = a + b (y - y0)` and `y = c - b (x - x0)` to `v` and `h`:
+/// their intersection and the offsets' standard uncertainties from the residuals.
+fn perpendicular_from(
+    v: &[(f64, f64)],
+    h: &[(f64, f64)],
+    x0: f64,
+    y0: f64,
+    a: f64,
+    b: f64,
+    c: f64,
+) -> Option<Fit> {
+    let (n1, n2) = (v.len() as f64, h.len() as f64);
     let x = (a + b * (c - y0) + b * b * x0) / (1.0 + b * b);
     let y = c - b * (x - x0);
     let rv: f64 = v
@@ -56,8 +71,6 @@ pub fn fit_perpendicular(v: &[(f64, f64)], h: &[(f64, f64)], x0: f64, y0: f64) -
         .iter()
         .map(|&(xx, yy)| (yy - c + b * (xx - x0)).powi(2))
         .sum();
-    let sigma_a = (rv / (n1 - 2.0).max(1.0)).sqrt() / n1.sqrt();
-    let sigma_c = (rh / (n2 - 2.0).max(1.0)).sqrt() / n2.sqrt();
     if !(x.is_finite() && y.is_finite() && b.is_finite()) {
         return None;
     }
@@ -65,35 +78,9 @@ pub fn fit_perpendicular(v: &[(f64, f64)], h: &[(f64, f64)], x0: f64, y0: f64) -
         x,
         y,
         b,
-        sigma_a,
-        sigma_c,
+        sigma_a: (rv / (n1 - 2.0).max(1.0)).sqrt() / n1.sqrt(),
+        sigma_c: (rh / (n2 - 2.0).max(1.0)).sqrt() / n2.sqrt(),
     })
-}
-
-/// Solve a 3x3 linear system by Gaussian elimination with partial pivoting.
-pub fn solve3(mut m: [[f64; 3]; 3], mut r: [f64; 3]) -> Option<[f64; 3]> {
-    for col in 0..3 {
-        let piv = (col..3).max_by(|&i, &j| m[i][col].abs().total_cmp(&m[j][col].abs()))?;
-        if m[piv][col].abs() < 1e-12 {
-            return None;
-        }
-        m.swap(col, piv);
-        r.swap(col, piv);
-        for row in col + 1..3 {
-            let f = m[row][col] / m[col][col];
-            let pivot_row = m[col];
-            for (dst, src) in m[row].iter_mut().zip(pivot_row).skip(col) {
-                *dst -= f * src;
-            }
-            r[row] -= f * r[col];
-        }
-    }
-    let mut x = [0.0; 3];
-    for i in (0..3).rev() {
-        let s: f64 = (i + 1..3).map(|k| m[i][k] * x[k]).sum();
-        x[i] = (r[i] - s) / m[i][i];
-    }
-    Some(x)
 }
 
 /// The paper's form of the constrained fit: the common slope found by Newton-Raphson
@@ -143,24 +130,7 @@ pub fn fit_perpendicular_nr(
         b = next;
         if done {
             let (_, _, a, c) = ds(b);
-            let x = (a + b * (c - y0) + b * b * x0) / (1.0 + b * b);
-            let y = c - b * (x - x0);
-            let rv: f64 = v
-                .iter()
-                .map(|&(yy, xx)| (xx - a - b * (yy - y0)).powi(2))
-                .sum();
-            let rh: f64 = h
-                .iter()
-                .map(|&(xx, yy)| (yy - c + b * (xx - x0)).powi(2))
-                .sum();
-            let fit = Fit {
-                x,
-                y,
-                b,
-                sigma_a: (rv / (n1 - 2.0).max(1.0)).sqrt() / n1.sqrt(),
-                sigma_c: (rh / (n2 - 2.0).max(1.0)).sqrt() / n2.sqrt(),
-            };
-            return Some((fit, true));
+            return perpendicular_from(v, h, x0, y0, a, b, c).map(|f| (f, true));
         }
     }
     unconstrained(v, h, x0, y0).map(|f| (f, false))
