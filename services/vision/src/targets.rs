@@ -107,6 +107,31 @@ impl Basis {
             .collect()
     }
 
+    /// The basis code whose shift is nearest `s_um`.
+    pub fn nearest(&self, s_um: f64) -> u8 {
+        self.codes
+            .iter()
+            .zip(&self.shifts_um)
+            .min_by(|a, b| (a.1 - s_um).abs().total_cmp(&(b.1 - s_um).abs()))
+            .map_or(0, |(c, _)| *c)
+    }
+
+    /// Codes for the pixels `along` a line (their offsets from the crossing, in LCD
+    /// pixels): those within `near` of the crossing, which a locator cannot read
+    /// apart from the other line, take the nearest basis state; the fraction is
+    /// mixed over the others, so that what a locator sees averages to `s_um`.
+    pub fn mix_along(&self, s_um: f64, along: &[i64], near: i64) -> Vec<u8> {
+        let far: Vec<usize> = (0..along.len())
+            .filter(|&i| along[i].abs() > near)
+            .collect();
+        let mixed = self.mix(s_um, far.len());
+        let mut out = vec![self.nearest(s_um); along.len()];
+        for (i, c) in far.into_iter().zip(mixed) {
+            out[i] = c;
+        }
+        out
+    }
+
     /// Mean shift the codes of [`Basis::mix`] give, um.
     pub fn mean_shift_um(&self, codes: &[u8]) -> f64 {
         let sum: f64 = codes
@@ -232,9 +257,12 @@ pub fn crosshair(
     // Side stripe of the vertical line, on the rows of its arms (not the crossing).
     let v_rows: Vec<i64> = (j0..=j1).filter(|jj| *jj < j || *jj >= j + n_r).collect();
     let side_k = if rx >= 0.0 { k + n_s } else { k - 1 };
+    // Pixels within three LCD pixels of the crossing are not mixed (see mix_along).
+    const NEAR: i64 = 3;
+    let along: Vec<i64> = v_rows.iter().map(|jj| jj - j_mid).collect();
     for (jj, code) in v_rows
         .iter()
-        .zip(bases.horizontal.mix(rx.abs(), v_rows.len()))
+        .zip(bases.horizontal.mix_along(rx.abs(), &along, NEAR))
     {
         fb.set(side_k, *jj, code);
     }
@@ -246,9 +274,10 @@ pub fn crosshair(
         })
         .collect();
     let side_j = if ry >= 0.0 { j + n_r } else { j - 1 };
+    let along: Vec<i64> = h_cols.iter().map(|ii| ii - i_mid).collect();
     for (ii, code) in h_cols
         .iter()
-        .zip(bases.vertical.mix(ry.abs(), h_cols.len()))
+        .zip(bases.vertical.mix_along(ry.abs(), &along, NEAR))
     {
         fb.set_pixel(*ii, side_j, code);
     }
