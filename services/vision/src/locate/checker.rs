@@ -106,16 +106,7 @@ impl CheckerLocator {
                 });
             };
             (x, y, b) = (f.x, f.y, f.b);
-            out = Found {
-                x_px: f.x,
-                y_px: f.y,
-                theta_rad: f.b.atan(),
-                sigma_px: [f.sigma_a, f.sigma_c],
-                points: self.vpts.len() + self.hpts.len(),
-                status: status::OK,
-                contrast_dn: 0.0,
-                um_per_px: f64::NAN,
-            };
+            out = Found::from_fit(&f, self.vpts.len() + self.hpts.len(), 0.0);
         }
         out
     }
@@ -131,7 +122,6 @@ impl CheckerLocator {
         let (w, h) = (img.width as f64, img.height as f64);
         // The corner itself (both edges there) and the coarse corner's uncertainty.
         let keep_out = 2.0 + search as f64;
-        let min_peak = 1.0;
         for d in (keep_out as i64)..(reach as i64) {
             for dir in [-1.0, 1.0] {
                 let yy = y0 + dir * d as f64;
@@ -145,14 +135,9 @@ impl CheckerLocator {
                     continue;
                 }
                 let g = |x: isize| prewitt_x(img, x as usize, yi as usize).abs();
-                let best = (xi - search..=xi + search).max_by(|&a, &c| g(a).total_cmp(&g(c)));
-                if let Some(p) = best {
-                    if g(p) > min_peak {
-                        if let Some(dx) = gauss3(g(p - 1), g(p), g(p + 1)) {
-                            self.vpts.push((yi as f64, p as f64 + dx));
-                            vpk.push(g(p));
-                        }
-                    }
+                if let Some((x, peak)) = edge_point(g, xi, search) {
+                    self.vpts.push((yi as f64, x));
+                    vpk.push(peak);
                 }
             }
             for dir in [-1.0, 1.0] {
@@ -167,20 +152,27 @@ impl CheckerLocator {
                     continue;
                 }
                 let g = |y: isize| prewitt_y(img, xi as usize, y as usize).abs();
-                let best = (yi - search..=yi + search).max_by(|&a, &c| g(a).total_cmp(&g(c)));
-                if let Some(p) = best {
-                    if g(p) > min_peak {
-                        if let Some(dy) = gauss3(g(p - 1), g(p), g(p + 1)) {
-                            self.hpts.push((xi as f64, p as f64 + dy));
-                            hpk.push(g(p));
-                        }
-                    }
+                if let Some((y, peak)) = edge_point(g, yi, search) {
+                    self.hpts.push((xi as f64, y));
+                    hpk.push(peak);
                 }
             }
         }
         keep_strong(&mut self.vpts, &vpk);
         keep_strong(&mut self.hpts, &hpk);
     }
+}
+
+/// The fine edge point across one section: the strongest gradient `g` within
+/// `search` of `centre`, refined by a Gaussian through it and its neighbours;
+/// returns (position, peak gradient).
+fn edge_point(g: impl Fn(isize) -> f64, centre: isize, search: isize) -> Option<(f64, f64)> {
+    let p = (centre - search..=centre + search).max_by(|&a, &c| g(a).total_cmp(&g(c)))?;
+    let peak = g(p);
+    if peak <= 1.0 {
+        return None;
+    }
+    gauss3(g(p - 1), peak, g(p + 1)).map(|d| (p as f64 + d, peak))
 }
 
 /// Keep the points whose peak is at least 40 % of the median peak.

@@ -130,7 +130,7 @@ impl CrosshairLocator {
         };
         let r = self.refine(img, x0, y0, b0, w0);
         if r.status == status::OK {
-            self.track = Some((r.x_px, r.y_px, r.theta_rad.tan(), self.track_width(w0)));
+            self.track = Some((r.x_px, r.y_px, r.theta_rad.tan(), w0));
         } else if self.track.is_some() {
             // Lost: search the whole frame once before giving up.
             self.track = None;
@@ -143,10 +143,6 @@ impl CrosshairLocator {
             }
         }
         r
-    }
-
-    fn track_width(&self, w: f64) -> f64 {
-        w
     }
 
     fn refine(&mut self, img: &ImageView, x0: f64, y0: f64, b0: f64, w: f64) -> Found {
@@ -174,16 +170,7 @@ impl CrosshairLocator {
                     x = f.x;
                     y = f.y;
                     b = f.b;
-                    result = Found {
-                        x_px: f.x,
-                        y_px: f.y,
-                        theta_rad: f.b.atan(),
-                        sigma_px: [f.sigma_a, f.sigma_c],
-                        points: self.vpts.len() + self.hpts.len(),
-                        status: status::OK,
-                        contrast_dn: contrast,
-                        um_per_px: f64::NAN,
-                    };
+                    result = Found::from_fit(&f, self.vpts.len() + self.hpts.len(), contrast);
                 }
                 None => return Found::failed(status::FIT_FAILED),
             }

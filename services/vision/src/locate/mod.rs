@@ -258,6 +258,20 @@ impl Found {
         }
     }
 
+    /// A found target from a perpendicular line fit over `points` edge points.
+    pub fn from_fit(f: &lines::Fit, points: usize, contrast_dn: f64) -> Self {
+        Self {
+            x_px: f.x,
+            y_px: f.y,
+            theta_rad: f.b.atan(),
+            sigma_px: [f.sigma_a, f.sigma_c],
+            points,
+            status: status::OK,
+            contrast_dn,
+            um_per_px: f64::NAN,
+        }
+    }
+
     /// True if the target was found.
     pub fn ok(&self) -> bool {
         self.status == status::OK
