@@ -295,11 +295,7 @@ fn main() {
             rng.random_range(-2.0..2.0) * upx,
             rng.random_range(-2.0..2.0) * upx,
         );
-        let pose = Pose {
-            x_um: ox - at.0,
-            y_um: oy - at.1,
-            theta_rad: 0.0,
-        };
+        let pose = Pose::placing(at, (ox, oy), 0.0);
         let em = bc.scene.emission(at.0, at.1);
         let bd = position_bound(&mut bc.r, &em, &pose).expect("bound");
         let (u, v) = bc.cam.project(ox, oy);
@@ -341,12 +337,7 @@ fn main() {
                 rng.random_range(-2.0..2.0) * upx,
                 rng.random_range(-2.0..2.0) * upx,
             );
-            let (sn, cs) = th.sin_cos();
-            let pose = Pose {
-                x_um: ox - (cs * at.0 - sn * at.1),
-                y_um: oy - (sn * at.0 + cs * at.1),
-                theta_rad: th,
-            };
+            let pose = Pose::placing(at, (ox, oy), th);
             let bd = position_bound(&mut ba.r, &em, &pose).expect("bound");
             let img = ba.r.render_vec(&em, &[pose], 40_000 + k);
             let view = ImageView::new(&img, ba.cam.width, ba.cam.height, ba.cam.width).unwrap();
@@ -356,12 +347,7 @@ fn main() {
             }
             let (u, v) = ba.cam.project(ox, oy);
             let (wx, wy) = ba.cam.unproject(f.x_px, f.y_px);
-            let (sn, cs) = f.theta_rad.sin_cos();
-            let init = Pose {
-                x_um: wx - (cs * at.0 - sn * at.1),
-                y_um: wy - (sn * at.0 + cs * at.1),
-                theta_rad: f.theta_rad,
-            };
+            let init = Pose::placing(at, (wx, wy), f.theta_rad);
             let rf = refine_rotated(&ba.cam, &em, |uu, vv| view.row(vv)[uu] as f64, init);
             if rf.status != pixelstage_interfaces::msg::status::OK {
                 continue;
@@ -376,13 +362,8 @@ fn main() {
         let mut worst_bias = 0.0f64;
         for deg in [-max_deg, -max_deg / 2.0, max_deg / 3.0, max_deg] {
             let th: f64 = deg.to_radians();
-            let (sn, cs) = th.sin_cos();
             let (ox, oy) = (0.37 * upx, -0.21 * upx);
-            let pose = Pose {
-                x_um: ox - (cs * at.0 - sn * at.1),
-                y_um: oy - (sn * at.0 + cs * at.1),
-                theta_rad: th,
-            };
+            let pose = Pose::placing(at, (ox, oy), th);
             let mu = ba.r.ideal(&em, &[pose]).to_vec();
             let (w, black) = (ba.cam.width, ba.cam.black_dn);
             let init = Pose {
@@ -430,11 +411,7 @@ fn main() {
             rng.random_range(-2.0..2.0) * upx,
             rng.random_range(-2.0..2.0) * upx,
         );
-        let pose = Pose {
-            x_um: ox - at.0,
-            y_um: oy - at.1,
-            theta_rad: 0.0,
-        };
+        let pose = Pose::placing(at, (ox, oy), 0.0);
         let em = bc.scene.emission(at.0, at.1);
         cv_bound.push(
             position_bound(&mut bc.r, &em, &pose)

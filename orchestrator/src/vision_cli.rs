@@ -53,13 +53,7 @@ pub fn render(
     let scene = Scene::from_launch(l);
     let (tx, ty) = target_on_lcd(l);
     // Put the stage so that the target's centre is at (x, y) in the world.
-    let theta = theta_deg.to_radians();
-    let (s, c) = theta.sin_cos();
-    let pose = Pose {
-        x_um: x_um - (c * tx - s * ty),
-        y_um: y_um - (s * tx + c * ty),
-        theta_rad: theta,
-    };
+    let pose = Pose::placing((tx, ty), (x_um, y_um), theta_deg.to_radians());
     let em = scene.emission(tx, ty);
     let mut r = Renderer::new(cam);
     let img = match seed {
@@ -159,12 +153,7 @@ pub fn locate(l: &Launch, method_fit: bool, files: &[PathBuf]) -> Result<bool> {
                             };
                             refine_multistart(&cam, &em, &view, init, &mut model)
                         } else {
-                            let (s, c) = th.sin_cos();
-                            let init = Pose {
-                                x_um: wx - (c * tx - s * ty),
-                                y_um: wy - (s * tx + c * ty),
-                                theta_rad: th,
-                            };
+                            let init = Pose::placing((tx, ty), (wx, wy), th);
                             refine_rotated(&cam, &em, |u, v| view.row(v)[u] as f64, init)
                         };
                         // A frame the model cannot explain down to its noise is not

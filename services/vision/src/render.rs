@@ -117,6 +117,17 @@ pub struct Pose {
 }
 
 impl Pose {
+    /// The stage pose, rotated by `theta_rad`, that puts LCD point `lcd` (um) at
+    /// world point `world` (um).
+    pub fn placing(lcd: (f64, f64), world: (f64, f64), theta_rad: f64) -> Self {
+        let (s, c) = theta_rad.sin_cos();
+        Self {
+            x_um: world.0 - (c * lcd.0 - s * lcd.1),
+            y_um: world.1 - (s * lcd.0 + c * lcd.1),
+            theta_rad,
+        }
+    }
+
     /// World position of LCD point (x, y) um.
     pub fn apply(&self, x: f64, y: f64) -> (f64, f64) {
         let (s, c) = self.theta_rad.sin_cos();
@@ -586,6 +597,13 @@ mod tests {
             su / s,
             sv / s
         );
+    }
+
+    #[test]
+    fn placing_puts_the_lcd_point_where_asked() {
+        let p = Pose::placing((30.0, -40.0), (5.0, 6.0), 0.3);
+        let (x, y) = p.apply(30.0, -40.0);
+        assert!((x - 5.0).abs() < 1e-12 && (y - 6.0).abs() < 1e-12);
     }
 
     #[test]
