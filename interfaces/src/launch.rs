@@ -271,6 +271,9 @@ pub struct CameraSection {
     pub quadrature: u32,
     /// Seed of the fixed-pattern noise.
     pub fixed_pattern_seed: u64,
+    /// Dark and flat frames averaged at start for the in-camera flat-field
+    /// correction (0: off).
+    pub flat_field_frames: u32,
 }
 
 impl Default for CameraSection {
@@ -291,6 +294,7 @@ impl Default for CameraSection {
             dsnu_dn: 0.3,
             quadrature: 4,
             fixed_pattern_seed: 1,
+            flat_field_frames: 0,
         }
     }
 }
@@ -688,6 +692,14 @@ impl Launch {
         c.non_negative("camera", "dsnu_dn", cam.dsnu_dn)?;
         if !(cam.prnu.is_finite() && (0.0..0.5).contains(&cam.prnu)) {
             return Err(c.fail("camera", "prnu", cam.prnu, "must be 0 to 0.5"));
+        }
+        if cam.flat_field_frames > 10_000 {
+            return Err(c.fail(
+                "camera",
+                "flat_field_frames",
+                cam.flat_field_frames,
+                "must be 0 (off) to 10000",
+            ));
         }
         if !(1..=6).contains(&cam.quadrature) {
             return Err(c.fail("camera", "quadrature", cam.quadrature, "must be 1 to 6"));

@@ -219,11 +219,18 @@ fn main() {
     // 4. Fig. 25/26: 2 um commands issued by intensity, one frame each, stage still.
     let mut steps = serde_json::Map::new();
     let mut step_series = Vec::new();
-    for basis in [BasisKind::Paper, BasisKind::Full] {
+    // The paper's bases, every code, and every code with the camera's flat-field
+    // correction (100 dark and 100 flat frames).
+    for (name, basis, ffc) in [
+        ("paper", BasisKind::Paper, 0),
+        ("full", BasisKind::Full, 0),
+        ("full_ffc", BasisKind::Full, 100),
+    ] {
         let mut lb = l.clone();
         lb.display.basis = basis;
+        lb.camera.flat_field_frames = ffc;
         let mut bb = Bench::new(&lb);
-        let name = format!("{basis:?}").to_lowercase();
+        let name = name.to_string();
         // The sensor reading is the target's measured world position (the display
         // moves it; the stage is still) by the paper's centroid method, which does not
         // know the command. (The model fit knows what the display shows, so it would

@@ -56,6 +56,9 @@ pub struct Camera {
     pub quadrature: usize,
     /// Seed of the fixed-pattern noise (the camera's "serial number").
     pub fixed_pattern_seed: u64,
+    /// Frames of each kind (dark, flat) the camera averages at start for its
+    /// in-camera flat-field correction; 0: none.
+    pub flat_field_frames: u32,
 }
 
 impl Camera {
@@ -75,6 +78,7 @@ impl Camera {
             dsnu_dn: c.dsnu_dn,
             quadrature: c.quadrature as usize,
             fixed_pattern_seed: c.fixed_pattern_seed,
+            flat_field_frames: c.flat_field_frames,
         }
     }
 
@@ -231,6 +235,9 @@ pub struct Renderer {
     /// and last pixel, profile), reused when a row repeats (a line's arm).
     profiles: Vec<(Vec<f64>, i64, i64, Vec<f64>)>,
     nodes: Vec<(f64, f64)>,
+    /// In-camera flat-field correction, when calibrated: per pixel the measured dark
+    /// level and the gain that maps the measured flat response to its mean.
+    ffc: Option<(Vec<f32>, Vec<f32>)>,
 }
 
 impl Renderer {
@@ -244,7 +251,7 @@ impl Renderer {
         let gain = (0..n)
             .map(|_| (1.0 + cam.prnu * g.sample() as f64) as f32)
             .collect();
-        Self {
+        let mut r = Self {
             cam,
             dark,
             gain,
@@ -252,7 +259,54 @@ impl Renderer {
             dirty: (0, 0),
             profiles: Vec::new(),
             nodes: gauss_legendre(cam.quadrature.clamp(1, 6)),
+            ffc: None,
+        };
+        if cam.flat_field_frames > 0 {
+            r.calibrate_flat_field(cam.flat_field_frames);
         }
+        r
+    }
+
+    /// The camera's flat-field calibration, as a lab does it (EMVA 1288 section 8):
+    /// the mean of `frames` dark frames gives each pixel's dark level (black level
+    /// and DSNU), the mean of `frames` frames of uniform light at 90 % of the signal
+    /// range its response (PRNU); every later frame is corrected in the camera,
+    /// `(raw - dark) * mean_response / response + black`, and quantised again. What
+    /// remains of the fixed pattern is the calibration's own temporal noise, reduced
+    /// by the square root of `frames`.
+    pub fn calibrate_flat_field(&mut self, frames: u32) {
+        let n = self.cam.width * self.cam.height;
+        let mut buf: Vec<MaybeUninit<u8>> = vec![MaybeUninit::uninit(); n];
+        self.ffc = None;
+        let mut mean = |r: &mut Self, level: f32, base: u64| -> Vec<f32> {
+            r.signal.iter_mut().for_each(|s| *s = level);
+            r.dirty = (0, r.cam.height);
+            let mut acc = vec![0f64; n];
+            for k in 0..frames {
+                r.expose(base + k as u64, &mut buf, r.cam.width);
+                for (a, b) in acc.iter_mut().zip(&buf) {
+                    // SAFETY: expose wrote every byte of the buffer.
+                    *a += unsafe { b.assume_init() } as f64;
+                }
+            }
+            acc.iter().map(|a| (a / frames as f64) as f32).collect()
+        };
+        let dark = mean(self, 0.0, 0xDA2C_0000_0000);
+        let flat = mean(self, (0.9 * self.cam.signal_dn) as f32, 0xF1A7_0000_0000);
+        self.signal.iter_mut().for_each(|s| *s = 0.0);
+        let response: Vec<f32> = flat.iter().zip(&dark).map(|(f, d)| f - d).collect();
+        let avg = response.iter().map(|&v| v as f64).sum::<f64>() / n as f64;
+        let scale = response
+            .iter()
+            .map(|&v| {
+                if v > 0.0 {
+                    (avg / v as f64) as f32
+                } else {
+                    1.0
+                }
+            })
+            .collect();
+        self.ffc = Some((dark, scale));
     }
 
     /// Expected signal above dark (DN, before PRNU) of `em` seen at the mean of
@@ -470,6 +524,8 @@ impl Renderer {
         let read = c.read_noise_dn as f32;
         let read2 = read * read;
         let inv_k = (1.0 / c.gain_e_per_dn) as f32;
+        let ffc = self.ffc.as_ref().map(|(d, g)| (d.as_slice(), g.as_slice()));
+        let black = c.black_dn as f32;
         for row in 0..c.height {
             let o = row * c.width;
             let line = &mut out[row * stride..row * stride + c.width];
@@ -488,7 +544,16 @@ impl Renderer {
                         dark[x] + sg + (read2 + sg * inv_k).sqrt() * z[j]
                     };
                     // Round half up; the cast saturates to 0..=255 (and avoids a libm call).
-                    px.write((dn + 0.5) as u8);
+                    let q = (dn + 0.5) as u8;
+                    match ffc {
+                        Some((d, g)) => {
+                            let v = (q as f32 - d[o + x]) * g[o + x] + black;
+                            px.write((v + 0.5) as u8);
+                        }
+                        None => {
+                            px.write(q);
+                        }
+                    }
                 }
             }
             if stride > c.width && row + 1 < c.height {
@@ -701,5 +766,50 @@ mod tests {
         let p = [Pose::default()];
         assert_eq!(r.render_vec(&em, &p, 3), r.render_vec(&em, &p, 3));
         assert_ne!(r.render_vec(&em, &p, 3), r.render_vec(&em, &p, 4));
+    }
+
+    #[test]
+    fn flat_field_correction_removes_most_of_the_fixed_pattern() {
+        // A strong fixed pattern (PRNU 3 %, DSNU 2 DN) on a lit crosshair: the mean of
+        // many frames minus the noise-free frame is the fixed pattern (plus what is
+        // left of the temporal noise). The camera's flat-field correction from 200
+        // frames of each kind must remove most of it.
+        let mut cam = camera();
+        cam.width = 96;
+        cam.height = 96;
+        cam.prnu = 0.03;
+        cam.dsnu_dn = 2.0;
+        let d = DisplayModel::default();
+        let mut fb = Framebuffer::black(-6, -2, 12, 4);
+        for k in -6..6 {
+            for j in -2..2 {
+                fb.set(k, j, 200);
+            }
+        }
+        let em = Emission::new(&d, &fb);
+        let p = [Pose::default()];
+        let pattern_rms = |r: &mut Renderer| {
+            let truth: Vec<f64> = {
+                let black = r.cam.black_dn;
+                r.ideal(&em, &p).iter().map(|&s| black + s as f64).collect()
+            };
+            let frames = 200;
+            let mut acc = vec![0.0; truth.len()];
+            for k in 0..frames {
+                for (a, v) in acc.iter_mut().zip(r.render_vec(&em, &p, 1000 + k)) {
+                    *a += v as f64 / frames as f64;
+                }
+            }
+            let e2: f64 = acc.iter().zip(&truth).map(|(a, t)| (a - t).powi(2)).sum();
+            (e2 / truth.len() as f64).sqrt()
+        };
+        let raw = pattern_rms(&mut Renderer::new(cam));
+        cam.flat_field_frames = 200;
+        let corrected = pattern_rms(&mut Renderer::new(cam));
+        assert!(raw > 1.5, "fixed pattern {raw} DN rms");
+        assert!(
+            corrected < raw / 3.0,
+            "raw {raw} DN, corrected {corrected} DN"
+        );
     }
 }

@@ -258,7 +258,7 @@ pub fn crosshair(
     let v_rows: Vec<i64> = (j0..=j1).filter(|jj| *jj < j || *jj >= j + n_r).collect();
     let side_k = if rx >= 0.0 { k + n_s } else { k - 1 };
     // Pixels within three LCD pixels of the crossing are not mixed (see mix_along).
-    const NEAR: i64 = 3;
+    const NEAR: i64 = 2;
     let along: Vec<i64> = v_rows.iter().map(|jj| jj - j_mid).collect();
     for (jj, code) in v_rows
         .iter()

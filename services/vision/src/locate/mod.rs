@@ -121,24 +121,17 @@ impl<'a> ImageView<'a> {
         }
     }
 
-    /// Intensity-weighted centroid (x) of row `y` over pixels `x_lo..=x_hi` after
-    /// subtracting `bg`; returns (centroid, mass). None if the window leaves the frame.
+    /// Intensity-weighted centroid (x) of row `y` over the window `x_lo..x_hi` (pixel
+    /// `x` covers `x - 0.5..x + 0.5`; the end pixels count by the part of them inside
+    /// the window, so that the window is exactly symmetric about its centre and a
+    /// background error does not pull the centroid) after subtracting `bg`; returns
+    /// (centroid, mass). None if the window leaves the frame.
     pub fn centroid_row(&self, y: isize, x_lo: f64, x_hi: f64, bg: f64) -> Option<(f64, f64)> {
         if y < 0 || y as usize >= self.height {
             return None;
         }
-        let (a, b) = (x_lo.ceil(), x_hi.floor());
-        if a < 0.0 || b >= self.width as f64 || b < a {
-            return None;
-        }
-        let (a, b) = (a as usize, b as usize);
-        let (mut m, mut mx) = (0.0, 0.0);
-        for (x, &v) in self.row(y as usize)[a..=b].iter().enumerate() {
-            let w = v as f64 - bg;
-            m += w;
-            mx += w * (a + x) as f64;
-        }
-        (m > 0.0).then(|| (mx / m, m))
+        let row = self.row(y as usize);
+        window_centroid(|x| row[x], self.width, x_lo, x_hi, bg)
     }
 
     /// True if the two pixels at each end of row `y`'s window `x_lo..=x_hi` are below
@@ -158,24 +151,43 @@ impl<'a> ImageView<'a> {
         (at(a) + at(a + 1)) / 2.0 < dark && (at(b) + at(b - 1)) / 2.0 < dark
     }
 
-    /// Intensity-weighted centroid (y) of column `x` over rows `y_lo..=y_hi`.
+    /// [`ImageView::centroid_row`] down column `x` (centroid in y).
     pub fn centroid_col(&self, x: isize, y_lo: f64, y_hi: f64, bg: f64) -> Option<(f64, f64)> {
         if x < 0 || x as usize >= self.width {
             return None;
         }
-        let (a, b) = (y_lo.ceil(), y_hi.floor());
-        if a < 0.0 || b >= self.height as f64 || b < a {
-            return None;
-        }
-        let (mut m, mut my) = (0.0, 0.0);
         let x = x as usize;
-        for y in a as usize..=b as usize {
-            let w = self.data[y * self.stride + x] as f64 - bg;
-            m += w;
-            my += w * y as f64;
-        }
-        (m > 0.0).then(|| (my / m, m))
+        window_centroid(
+            |y| self.data[y * self.stride + x],
+            self.height,
+            y_lo,
+            y_hi,
+            bg,
+        )
     }
+}
+
+/// Centroid of `value(0..len)` over the window `lo..hi` with fractional end pixels.
+fn window_centroid(
+    value: impl Fn(usize) -> u8,
+    len: usize,
+    lo: f64,
+    hi: f64,
+    bg: f64,
+) -> Option<(f64, f64)> {
+    let (a, b) = ((lo + 0.5).floor(), (hi - 0.5).ceil());
+    if !(a >= 0.0 && b < len as f64 && hi > lo) {
+        return None;
+    }
+    let (mut m, mut mc) = (0.0, 0.0);
+    for p in a as usize..=b as usize {
+        let c = p as f64;
+        let w = (hi.min(c + 0.5) - lo.max(c - 0.5)).max(0.0);
+        let v = w * (value(p) as f64 - bg);
+        m += v;
+        mc += v * c;
+    }
+    (m > 0.0).then(|| (mc / m, m))
 }
 
 /// Background (median), bright level (99.9th percentile) and noise (1.4826 x MAD
@@ -203,11 +215,25 @@ pub fn histogram_stats(img: &ImageView, roi: Roi) -> Option<(f64, f64, f64)> {
         }
         255.0
     };
-    let median = quantile(0.5);
     let hi = quantile(0.999);
+    // The median, interpolated within its bin (values spread evenly over v - 0.5 ..
+    // v + 0.5): a background to a small fraction of a DN, not rounded to a whole one.
+    let median = {
+        let half = n as f64 / 2.0;
+        let mut acc = 0.0;
+        let mut m = 255.0;
+        for (v, &c) in hist.iter().enumerate() {
+            if c > 0 && acc + c as f64 >= half {
+                m = v as f64 - 0.5 + (half - acc) / c as f64;
+                break;
+            }
+            acc += c as f64;
+        }
+        m
+    };
     let mut dev = [0u32; 256];
     for (v, &c) in hist.iter().enumerate() {
-        dev[(v as f64 - median).abs() as usize] += c;
+        dev[((v as f64 - median).abs().round() as usize).min(255)] += c;
     }
     let mut acc = 0;
     let mut mad = 0.0;
@@ -303,6 +329,23 @@ mod tests {
         let view = ImageView::new(&img, 100, 10, 100).unwrap();
         let all = view.clip(0.0, 0.0, 100.0, 10.0);
         let (bg, hi, _) = histogram_stats(&view, all).unwrap();
-        assert_eq!((bg, hi), (10.0, 200.0));
+        // The median interpolated in its bin: 500 of the 990 values of 10 below it.
+        assert!((bg - (9.5 + 500.0 / 990.0)).abs() < 1e-12, "{bg}");
+        assert_eq!(hi, 200.0);
+    }
+
+    #[test]
+    fn background_error_pulls_the_centroid_only_towards_the_window_centre() {
+        // A profile centred on 9 in a window centred on 9.3 (5.3..13.3) with the
+        // background under-estimated by 1 DN: the flat excess, 8 DN px, sits at the
+        // window's centre exactly (the end pixels count by their part inside).
+        let mut img = vec![0u8; 20];
+        img[8] = 50;
+        img[9] = 100;
+        img[10] = 50;
+        let v = ImageView::new(&img, 20, 1, 20).unwrap();
+        let (c, m) = v.centroid_row(0, 5.3, 13.3, -1.0).unwrap();
+        assert!((m - 208.0).abs() < 1e-9, "{m}");
+        assert!((c - (200.0 * 9.0 + 8.0 * 9.3) / 208.0).abs() < 1e-9, "{c}");
     }
 }
