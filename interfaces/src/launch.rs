@@ -345,6 +345,78 @@ pub enum PlantKind {
     Corrected,
     /// Eq. 12 exactly as printed (unstable; for comparison).
     Printed,
+    /// A continuous DC motor on a ball screw (armature, inertia, viscous and Coulomb
+    /// friction) whose linear part is the corrected Eq. 12, integrated within ticks.
+    Dcmotor,
+}
+
+/// The controller of each axis.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ControllerKind {
+    /// PI on the time-consistent vision error.
+    Pi,
+    /// Smith predictor with the corrected Eq. 12 as its model.
+    Smith,
+    /// Modified Smith predictor (its model replaced by identified ones).
+    Msp,
+}
+
+/// How the PI's gains are given.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum PiFormKind {
+    /// LabVIEW: kp and the integral time ti_min in minutes.
+    Labview,
+    /// Parallel: kp and ki_per_s.
+    Parallel,
+}
+
+/// What the servo loop feeds back.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum FeedbackKind {
+    /// The camera's measurement of the LCD (direct sensing of the tool point).
+    Vision,
+    /// The axis encoders, the kinematic model outside the loop (conventional).
+    Encoder,
+}
+
+/// `[stage]`: the machine errors of the stage carrying the LCD (all zero by default).
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct StageSection {
+    /// Squareness error between X and Y, urad.
+    pub squareness_urad: f64,
+    /// Straightness of the X guide (lateral deviation), amplitude, um.
+    pub straightness_x_um: f64,
+    /// Straightness of the Y guide, amplitude, um.
+    pub straightness_y_um: f64,
+    /// Period of the straightness errors along the guides, mm.
+    pub straightness_period_mm: f64,
+    /// Scale error of X, ppm.
+    pub scale_x_ppm: f64,
+    /// Scale error of Y, ppm.
+    pub scale_y_ppm: f64,
+    /// Thermal drift of the LCD in the world, um/s (x, y).
+    pub thermal_um_per_s: [f64; 2],
+    /// Rotation about Z per mm of X travel, urad/mm.
+    pub yaw_urad_per_mm: f64,
+}
+
+impl Default for StageSection {
+    fn default() -> Self {
+        Self {
+            squareness_urad: 0.0,
+            straightness_x_um: 0.0,
+            straightness_y_um: 0.0,
+            straightness_period_mm: 4.0,
+            scale_x_ppm: 0.0,
+            scale_y_ppm: 0.0,
+            thermal_um_per_s: [0.0, 0.0],
+            yaw_urad_per_mm: 0.0,
+        }
+    }
 }
 
 /// `[motion]`: the servo loop.
@@ -361,6 +433,26 @@ pub struct MotionSection {
     pub drive_limit_v: f64,
     /// Feed forward the setpoint's velocity and acceleration through the plant model.
     pub feedforward: bool,
+    /// Controller of each axis.
+    pub controller: ControllerKind,
+    /// Form of the PI's gains.
+    pub pi_form: PiFormKind,
+    /// Integral gain of the parallel form, V per mm and s.
+    pub ki_per_s: f64,
+    /// Feedback: vision or encoder.
+    pub feedback: FeedbackKind,
+    /// PWM resolution of the H-bridge, counts over the supply (0: ideal).
+    pub pwm_counts: u32,
+    /// Encoder resolution, counts per mm (0: ideal).
+    pub encoder_counts_per_mm: f64,
+    /// Watchdog: a measurement older than this at arrival is not acted on, ms
+    /// (0: the vision delay plus three frame periods).
+    pub watchdog_age_ms: f64,
+    /// Watchdog: a measurement further than this from the command is not acted on, um.
+    pub watchdog_max_err_um: f64,
+    /// Watchdog: how long the loop runs on its predictor without a measurement before
+    /// it holds position on the encoders, ms.
+    pub watchdog_predict_ms: f64,
 }
 
 impl Default for MotionSection {
@@ -371,6 +463,15 @@ impl Default for MotionSection {
             ti_min: 0.5,
             drive_limit_v: 12.0,
             feedforward: true,
+            controller: ControllerKind::Pi,
+            pi_form: PiFormKind::Labview,
+            ki_per_s: 0.14,
+            feedback: FeedbackKind::Vision,
+            pwm_counts: 2000,
+            encoder_counts_per_mm: 56_000.0,
+            watchdog_age_ms: 0.0,
+            watchdog_max_err_um: 2000.0,
+            watchdog_predict_ms: 200.0,
         }
     }
 }
@@ -454,6 +555,9 @@ pub struct Launch {
     /// `[motion]`.
     #[serde(default)]
     pub motion: MotionSection,
+    /// `[stage]`.
+    #[serde(default)]
+    pub stage: StageSection,
     /// `[[process]]`, in start order.
     #[serde(default, rename = "process")]
     pub processes: Vec<ProcessEntry>,
@@ -717,6 +821,27 @@ impl Launch {
         c.positive("motion", "kp", m.kp)?;
         c.positive("motion", "ti_min", m.ti_min)?;
         c.positive("motion", "drive_limit_v", m.drive_limit_v)?;
+        c.non_negative("motion", "ki_per_s", m.ki_per_s)?;
+        c.non_negative("motion", "encoder_counts_per_mm", m.encoder_counts_per_mm)?;
+        c.non_negative("motion", "watchdog_age_ms", m.watchdog_age_ms)?;
+        c.positive("motion", "watchdog_max_err_um", m.watchdog_max_err_um)?;
+        c.non_negative("motion", "watchdog_predict_ms", m.watchdog_predict_ms)?;
+        let st = &self.stage;
+        for (k, v) in [
+            ("squareness_urad", st.squareness_urad),
+            ("straightness_x_um", st.straightness_x_um),
+            ("straightness_y_um", st.straightness_y_um),
+            ("scale_x_ppm", st.scale_x_ppm),
+            ("scale_y_ppm", st.scale_y_ppm),
+            ("thermal_um_per_s", st.thermal_um_per_s[0]),
+            ("thermal_um_per_s", st.thermal_um_per_s[1]),
+            ("yaw_urad_per_mm", st.yaw_urad_per_mm),
+        ] {
+            if !v.is_finite() {
+                return Err(c.fail("stage", k, v, "must be a finite number"));
+            }
+        }
+        c.positive("stage", "straightness_period_mm", st.straightness_period_mm)?;
 
         self.validate_processes(&c)
     }

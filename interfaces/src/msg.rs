@@ -268,6 +268,11 @@ pub struct Telemetry {
     /// Servo ticks missed so far (realtime mode: the loop woke too late); the plant
     /// kept moving under the held drive command through them.
     pub missed_ticks: u64,
+    /// Watchdog state: 0 acting on fresh measurements, 1 running on the predictor,
+    /// 2 holding position on the encoders.
+    pub watchdog: u64,
+    /// Ticks spent predicting or holding so far.
+    pub watchdog_ticks: u64,
 }
 
 /// Motion (plant) -> camera: the true stage pose (simulation only).

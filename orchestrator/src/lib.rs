@@ -6,6 +6,7 @@
 //! hidden `service ROLE` subcommand, or any program a launch file names.
 
 pub mod clock;
+pub mod control_cli;
 pub mod procs;
 pub mod record;
 pub mod report;
@@ -18,7 +19,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context, Result};
 use clap::{Parser, Subcommand};
-use pixelstage_interfaces::launch::{ClockMode, Launch, Role};
+use pixelstage_interfaces::launch::{ClockMode, FeedbackKind, Launch, Role};
 use pixelstage_interfaces::{ipc, names};
 use serde::Serialize;
 
@@ -77,6 +78,23 @@ enum Command {
         /// PNG files (8- or 16-bit grayscale).
         #[arg(required = true)]
         files: Vec<PathBuf>,
+    },
+    /// Simulate controller and plant alone (the paper's Fig. 27-29): unit step at
+    /// t = 0, 1 ms tick, delay in the feedback path; prints the metrics as JSON and
+    /// writes response.csv and response.png.
+    Step(control_cli::StepArgs),
+    /// The same path on the same machine errors under encoder feedback and under
+    /// vision feedback: errors side by side (compare.json, compare.png).
+    CompareFeedback {
+        /// Launch file; default: the built-in deploy/compare-feedback.toml.
+        #[arg(long)]
+        launch: Option<PathBuf>,
+        /// Output folder.
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Print no progress.
+        #[arg(long, short)]
+        quiet: bool,
     },
     /// Run one service in this process (used by `run` for builtin processes).
     #[command(hide = true)]
@@ -192,6 +210,29 @@ pub fn main_entry() -> ExitCode {
                 }
             }
         }
+        Command::Step(args) => match control_cli::step(&args, None) {
+            Ok(true) => ExitCode::SUCCESS,
+            Ok(false) => {
+                eprintln!("error: the loop is unstable with these gains and this delay");
+                ExitCode::FAILURE
+            }
+            Err(e) => {
+                eprintln!("error: {e:#}");
+                ExitCode::from(2)
+            }
+        },
+        Command::CompareFeedback { launch, out, quiet } => {
+            pixelstage_node::init_logging();
+            pixelstage_node::install_termination_handler();
+            match compare_feedback(launch, out, quiet) {
+                Ok(Outcome::Completed) => ExitCode::SUCCESS,
+                Ok(Outcome::Interrupted) => ExitCode::from(130),
+                Err(e) => {
+                    eprintln!("error: {e:#}");
+                    ExitCode::FAILURE
+                }
+            }
+        }
         Command::Run(args) => {
             pixelstage_node::init_logging();
             pixelstage_node::install_termination_handler();
@@ -208,6 +249,7 @@ pub fn main_entry() -> ExitCode {
 }
 
 /// How `run` ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum Outcome {
     Completed,
     Interrupted,
@@ -310,11 +352,22 @@ fn load_launch(args: &RunArgs) -> Result<(Launch, String, String)> {
 
 fn run(args: RunArgs) -> Result<Outcome> {
     let (launch, text, launch_name) = load_launch(&args)?;
+    run_launch(&launch, &text, launch_name, &args).map(|r| r.0)
+}
+
+/// Run an experiment already loaded; returns how it ended and the recorded rows.
+fn run_launch(
+    launch: &Launch,
+    text: &str,
+    launch_name: String,
+    args: &RunArgs,
+) -> Result<(Outcome, Vec<record::Row>)> {
+    let launch = launch.clone();
     // Validate the whole experiment before anything starts.
     let path = pixelstage_supervisor::trajectory(&launch)?;
     pixelstage_supervisor::check_travel(&launch, &path)
         .with_context(|| format!("{launch_name}: [path]"))?;
-    let plans = procs::plan(&launch, &text, &launch_name)?;
+    let plans = procs::plan(&launch, text, &launch_name)?;
 
     let run_id = match &args.run_id {
         Some(id) => {
@@ -335,7 +388,7 @@ fn run(args: RunArgs) -> Result<Outcome> {
         let _ = std::fs::remove_file(latest);
         let _ = std::os::unix::fs::symlink(out.file_name().unwrap_or_default(), latest);
     }
-    std::fs::write(out.join("launch.toml"), &text)?;
+    std::fs::write(out.join("launch.toml"), text)?;
 
     ipc::quiet_logs();
     let r = run_started(&launch, &plans, &run_id, &out, launch_name, args.quiet);
@@ -354,7 +407,7 @@ fn run_started(
     out: &Path,
     launch_name: String,
     quiet: bool,
-) -> Result<Outcome> {
+) -> Result<(Outcome, Vec<record::Row>)> {
     let spec_json = serde_json::to_string(launch)?;
     let mut master = Master::new(run_id, launch)?;
     let mut procs = procs::spawn_all(plans, run_id, &spec_json, &out.join("logs"))?;
@@ -458,11 +511,114 @@ fn run_started(
         serde_json::to_string_pretty(&summary)?,
     )?;
     print_summary(&summary, out);
-    Ok(match stop {
+    let outcome = match stop {
         Stop::Done => Outcome::Completed,
         Stop::Interrupted => Outcome::Interrupted,
-    })
+    };
+    Ok((outcome, std::mem::take(&mut rec.rows)))
 }
+
+/// `pixelstage compare-feedback`: the launch file's path on its machine errors, once
+/// under encoder feedback and once under vision feedback; errors side by side.
+fn compare_feedback(
+    launch_path: Option<PathBuf>,
+    out: Option<PathBuf>,
+    quiet: bool,
+) -> Result<Outcome> {
+    let (text, name) = match &launch_path {
+        Some(p) => (
+            std::fs::read_to_string(p).with_context(|| format!("{}: cannot read", p.display()))?,
+            p.display().to_string(),
+        ),
+        None => (
+            COMPARE_FEEDBACK_TEXT.to_string(),
+            "deploy/compare-feedback.toml (built in)".to_string(),
+        ),
+    };
+    let base = Launch::parse(&text, &name)?;
+    let out = out
+        .unwrap_or_else(|| PathBuf::from("out").join(format!("compare-feedback-{}", utc_stamp())));
+    std::fs::create_dir_all(&out).with_context(|| format!("cannot create {}", out.display()))?;
+    let mut results = Vec::new();
+    for fb in [FeedbackKind::Encoder, FeedbackKind::Vision] {
+        let mut l = base.clone();
+        l.motion.feedback = fb;
+        let label = format!("{fb:?}").to_lowercase();
+        let args = RunArgs {
+            launch: None,
+            duration: None,
+            out: Some(out.join(&label)),
+            clock: None,
+            run_id: None,
+            quiet,
+        };
+        eprintln!("pixelstage compare-feedback: {label} feedback");
+        let (outcome, rows) = run_launch(&l, &text, name.clone(), &args)?;
+        if outcome == Outcome::Interrupted {
+            return Ok(outcome);
+        }
+        results.push((label, rows));
+    }
+    let stats = |rows: &[record::Row]| {
+        let e: Vec<f64> = rows
+            .iter()
+            .map(|r| (r.cmd[0] - r.truth[0]).hypot(r.cmd[1] - r.truth[1]))
+            .collect();
+        let rms = (e.iter().map(|v| v * v).sum::<f64>() / e.len().max(1) as f64).sqrt();
+        (rms, e.iter().copied().fold(0.0, f64::max))
+    };
+    let mut json = serde_json::Map::new();
+    let mut series = Vec::new();
+    let colors = [
+        plotters::style::RGBColor(214, 39, 40),
+        plotters::style::RGBColor(31, 119, 180),
+    ];
+    for (k, (label, rows)) in results.iter().enumerate() {
+        let (rms, max) = stats(rows);
+        println!("  {label} feedback: positioning error RMS {rms:.3} um, max {max:.3} um");
+        json.insert(
+            label.clone(),
+            serde_json::json!({"rms_um": rms, "max_um": max}),
+        );
+        series.push(report::Series {
+            label: if k == 0 {
+                "encoder feedback"
+            } else {
+                "vision feedback"
+            },
+            points: rows
+                .iter()
+                .map(|r| (r.t_s, (r.cmd[0] - r.truth[0]).hypot(r.cmd[1] - r.truth[1])))
+                .collect(),
+            color: colors[k],
+            markers: false,
+        });
+    }
+    let st = &base.stage;
+    json.insert("machine".into(), serde_json::to_value(st)?);
+    std::fs::write(
+        out.join("compare.json"),
+        serde_json::to_string_pretty(&json)?,
+    )?;
+    report::plot_series(
+        &out.join("compare.png"),
+        &format!(
+            "positioning error: squareness {} urad, straightness {} / {} um, drift {:?} um/s",
+            st.squareness_urad, st.straightness_x_um, st.straightness_y_um, st.thermal_um_per_s
+        ),
+        "t (s)",
+        "|desired - true LCD position| (um)",
+        &series,
+    )?;
+    println!(
+        "  outputs in {}: compare.json, compare.png, encoder/, vision/",
+        out.display()
+    );
+    Ok(Outcome::Completed)
+}
+
+/// The built-in launch file of `compare-feedback`.
+pub const COMPARE_FEEDBACK_TEXT: &str = include_str!("../../deploy/compare-feedback.toml");
 
 fn print_summary(s: &Summary, out: &Path) {
     let t = &s.tracking_error_um;

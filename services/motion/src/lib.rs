@@ -4,6 +4,9 @@
 //! two-axis loop; [`service`] wires that loop to iceoryx2.
 
 pub mod controller;
+pub mod dcmotor;
 pub mod plant;
 pub mod service;
 pub mod servo;
+pub mod stage;
+pub mod step;

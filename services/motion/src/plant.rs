@@ -23,6 +23,17 @@
 //! assert!((g.den_at_one()).abs() < 1e-12); // an exact integrator
 //! ```
 
+/// An axis plant: drive voltage in, axis position out, advanced one control tick at a
+/// time.
+pub trait AxisPlant: Send + std::fmt::Debug {
+    /// Apply drive voltage `u_v` (V, as commanded) over one tick of `dt_s`; returns the axis position after it, mm.
+    fn step(&mut self, u_v: f64, dt_s: f64) -> f64;
+    /// Axis position now, mm.
+    fn position_mm(&self) -> f64;
+    /// Axis velocity now, mm/s.
+    fn velocity_mm_s(&self) -> f64;
+}
+
 /// Numerator of Eq. 12 (coefficients of z^2, z, 1).
 pub const EQ12_NUM: [f64; 3] = [1.3445e-6, 4.7939e-6, 1.06079e-6];
 /// Denominator of Eq. 12 below the leading z^3 (coefficients of z^2, z, 1).
@@ -113,6 +124,21 @@ impl Tf3 {
         }
         let s = disc.sqrt();
         Some(((-c1 + s) / 2.0, (-c1 - s) / 2.0))
+    }
+}
+
+impl AxisPlant for Tf3 {
+    /// One sample of the discrete model (its own sample time; `dt_s` must be it).
+    fn step(&mut self, u_v: f64, _dt_s: f64) -> f64 {
+        Tf3::step(self, u_v)
+    }
+
+    fn position_mm(&self) -> f64 {
+        self.output()
+    }
+
+    fn velocity_mm_s(&self) -> f64 {
+        (self.y[0] - self.y[1]) / 1e-3
     }
 }
 

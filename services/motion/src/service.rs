@@ -52,8 +52,8 @@ impl Worker for Motion<'_> {
                 true_y_um: o.truth[1],
                 meas_x_um: meas[0],
                 meas_y_um: meas[1],
-                enc_x_um: o.truth[0],
-                enc_y_um: o.truth[1],
+                enc_x_um: o.enc[0],
+                enc_y_um: o.enc[1],
                 ctrl_err_x_um: o.ctrl_err[0],
                 ctrl_err_y_um: o.ctrl_err[1],
                 u_x_v: o.u[0],
@@ -61,6 +61,8 @@ impl Worker for Motion<'_> {
                 measurements: self.servo.measurements,
                 rejected: self.servo.rejected,
                 missed_ticks: self.servo.missed_ticks,
+                watchdog: o.watch as u64,
+                watchdog_ticks: self.servo.watchdog_ticks,
             },
         )?;
         let t_next = now.t_ns + self.ctx.spec.tick_ns();
@@ -79,9 +81,9 @@ impl Motion<'_> {
             &self.truth,
             StageTruth {
                 stamp: self.ctx.stamp(now, t_ns, seq),
-                x_um: p[0],
-                y_um: p[1],
-                theta_rad: 0.0,
+                x_um: p.0,
+                y_um: p.1,
+                theta_rad: p.2,
             },
         )?;
         Ok(())

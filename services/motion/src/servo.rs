@@ -10,21 +10,37 @@
 //! (kept in a ring of recent commands), not with the current command. With velocity
 //! feed-forward the loop then corrects only what the feed-forward missed.
 
-use pixelstage_interfaces::launch::{Launch, PlantKind};
+use pixelstage_interfaces::launch::{ControllerKind, FeedbackKind, Launch, PiFormKind, PlantKind};
 use pixelstage_interfaces::msg::{Measurement, Setpoint};
 
-use crate::controller::Pi;
-use crate::plant::{MotorModel, Tf3};
+use crate::controller::{Pi, SmithModel};
+use crate::dcmotor::{DcMotor, DcMotorParams, Encoder, HBridge};
+use crate::plant::{AxisPlant, MotorModel, Tf3};
+use crate::stage::MachineErrors;
 
-/// One axis: plant, controller, feed-forward model.
-#[derive(Debug, Clone)]
+/// One axis: plant, controller, feed-forward model, predictor model.
+#[derive(Debug)]
 pub struct Axis {
     /// The simulated plant (position in mm, input in V).
-    pub plant: Tf3,
+    pub plant: Box<dyn AxisPlant>,
     /// The feedback controller (error in mm, output in V).
     pub pi: Pi,
     /// Feed-forward model (None: no feed-forward).
     pub ff: Option<MotorModel>,
+    /// The Smith predictor's model, driven by the applied drive commands; it also
+    /// carries the loop through a watchdog's prediction phase.
+    pub model: SmithModel,
+}
+
+/// The watchdog's state.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Watch {
+    /// Acting on fresh measurements (or encoders, in encoder feedback).
+    Ok = 0,
+    /// No fresh measurement: running on the predictor.
+    Predicting = 1,
+    /// Predicted too long: holding position on the encoders.
+    Holding = 2,
 }
 
 /// Inputs latched at a tick.
@@ -92,26 +108,35 @@ impl Desired {
 pub struct TickOut {
     /// Commanded position, um.
     pub cmd: [f64; 2],
-    /// True plant position at the tick, um.
+    /// True world position of the LCD origin at the tick (what the camera sees), um.
     pub truth: [f64; 2],
+    /// Encoder reading of each axis at the tick, um.
+    pub enc: [f64; 2],
     /// Error the controller acted on, um.
     pub ctrl_err: [f64; 2],
-    /// Drive command, V.
+    /// Drive command applied, V.
     pub u: [f64; 2],
+    /// Watchdog state (see [`Watch`]).
+    pub watch: u32,
 }
 
 /// The servo loop of both axes.
-#[derive(Debug, Clone)]
+#[derive(Debug)]
 pub struct ServoLoop {
     /// X and Y.
     pub axes: [Axis; 2],
+    controller: ControllerKind,
+    feedback: FeedbackKind,
+    stage: MachineErrors,
+    bridge: Option<HBridge>,
+    encoder: Option<Encoder>,
     tick_s: f64,
     tick_ns: u64,
     /// Commanded positions of recent ticks, um, indexed by tick % len.
     history: Vec<[f64; 2]>,
-    /// Latest measured position, um, and its exposure time.
+    /// Latest accepted measurement: position, um, and its exposure tick.
     meas: Option<([f64; 2], u64)>,
-    /// Error held between measurements, um.
+    /// Time-consistent error of the latest measurement, um.
     held_err: [f64; 2],
     /// Valid measurements used.
     pub measurements: u64,
@@ -119,42 +144,87 @@ pub struct ServoLoop {
     pub rejected: u64,
     /// Ticks the loop missed (it was not run in time); the plant coasted through them.
     pub missed_ticks: u64,
+    /// Ticks spent predicting or holding for want of measurements.
+    pub watchdog_ticks: u64,
     last_u: [f64; 2],
+    max_age_ticks: u64,
+    max_err_um: f64,
+    predict_ticks: u64,
+    watch: Watch,
+    hold: [f64; 2],
+    /// The current tick (the plants' state belongs to it).
+    now_tick: u64,
 }
 
 impl ServoLoop {
-    /// The loop described by a launch file's `[motion]`.
+    /// The loop described by a launch file's `[motion]` and `[stage]`.
     pub fn from_launch(l: &Launch) -> Self {
         let tick_s = l.tick_ns() as f64 * 1e-9;
-        let plant = match l.motion.plant {
-            PlantKind::Corrected => Tf3::eq12_corrected(),
-            PlantKind::Printed => Tf3::eq12_printed(),
+        let m = &l.motion;
+        let plant = || -> Box<dyn AxisPlant> {
+            match m.plant {
+                PlantKind::Corrected => Box::new(Tf3::eq12_corrected()),
+                PlantKind::Printed => Box::new(Tf3::eq12_printed()),
+                PlantKind::Dcmotor => {
+                    match DcMotor::new(DcMotorParams::matching_eq12().with_default_friction()) {
+                        Ok(d) => Box::new(d),
+                        // The built-in parameters are valid (tested); fall back regardless.
+                        Err(_) => Box::new(Tf3::eq12_corrected()),
+                    }
+                }
+            }
         };
         // The feed-forward always inverts the corrected model: the printed one has no
         // steady velocity gain.
-        let ff = if l.motion.feedforward {
+        let ff = if m.feedforward {
             MotorModel::from_tf(&Tf3::eq12_corrected(), tick_s)
         } else {
             None
         };
-        let axis = Axis {
-            plant,
-            pi: Pi::new(l.motion.kp, l.motion.ti_min, l.motion.drive_limit_v),
-            ff,
-        };
         // Enough history to look back over the vision delay and a few frames more.
         let len = (l.tau_ticks() + 4 * l.frame_ticks() + 64) as usize;
+        let pi = || match m.pi_form {
+            PiFormKind::Labview => Pi::labview(m.kp, m.ti_min, m.drive_limit_v),
+            PiFormKind::Parallel => Pi::parallel(m.kp, m.ki_per_s, m.drive_limit_v),
+        };
+        let axis = || Axis {
+            plant: plant(),
+            pi: pi(),
+            ff,
+            model: SmithModel::new(Tf3::eq12_corrected(), len),
+        };
+        let max_age_ticks = if m.watchdog_age_ms > 0.0 {
+            (m.watchdog_age_ms * 1e6 / l.tick_ns() as f64).round() as u64
+        } else {
+            l.tau_ticks() + 3 * l.frame_ticks()
+        };
         Self {
-            axes: [axis.clone(), axis],
+            axes: [axis(), axis()],
+            controller: m.controller,
+            feedback: m.feedback,
+            stage: MachineErrors::from_section(&l.stage),
+            bridge: (m.pwm_counts > 0)
+                .then(|| HBridge::new(m.drive_limit_v, m.pwm_counts).ok())
+                .flatten(),
+            encoder: (m.encoder_counts_per_mm > 0.0)
+                .then(|| Encoder::new(m.encoder_counts_per_mm).ok())
+                .flatten(),
             tick_s,
             tick_ns: l.tick_ns(),
-            history: vec![[0.0; 2]; len],
+            history: vec![[0.0; 2]; len.max(max_age_ticks as usize + 2)],
             meas: None,
             held_err: [0.0; 2],
             measurements: 0,
             rejected: 0,
             missed_ticks: 0,
+            watchdog_ticks: 0,
             last_u: [0.0; 2],
+            max_age_ticks,
+            max_err_um: m.watchdog_max_err_um,
+            predict_ticks: (m.watchdog_predict_ms * 1e6 / l.tick_ns() as f64).round() as u64,
+            watch: Watch::Ok,
+            hold: [0.0; 2],
+            now_tick: 0,
         }
     }
 
@@ -163,48 +233,130 @@ impl ServoLoop {
         self.meas.map(|(p, _)| p)
     }
 
-    /// Offer a measurement released to this tick (`tick` is the current tick).
+    /// The watchdog's state after the last tick.
+    pub fn watch(&self) -> Watch {
+        self.watch
+    }
+
+    /// Offer a measurement released to this tick (`tick` is the current tick). It is
+    /// not acted on if flagged bad, not finite, from the future, older than the
+    /// watchdog's age, or further than its range from what was commanded then.
     pub fn accept(&mut self, m: &Measurement, tick: u64) {
         let ok = m.status == pixelstage_interfaces::msg::status::OK
             && m.pos_x_um.is_finite()
             && m.pos_y_um.is_finite();
         let exp_tick = m.stamp.t_ns / self.tick_ns;
-        let too_old = tick.saturating_sub(exp_tick) as usize >= self.history.len();
+        let age = tick.saturating_sub(exp_tick);
+        let too_old = age > self.max_age_ticks || age as usize >= self.history.len();
         if !ok || too_old || exp_tick > tick {
             self.rejected += 1;
             return;
         }
         let p = [m.pos_x_um, m.pos_y_um];
         let cmd_then = self.history[(exp_tick as usize) % self.history.len()];
-        self.held_err = [cmd_then[0] - p[0], cmd_then[1] - p[1]];
-        self.meas = Some((p, m.stamp.t_ns));
+        let err = [cmd_then[0] - p[0], cmd_then[1] - p[1]];
+        if err[0].hypot(err[1]) > self.max_err_um {
+            self.rejected += 1;
+            return;
+        }
+        self.held_err = err;
+        self.meas = Some((p, exp_tick));
         self.measurements += 1;
+    }
+
+    /// Axis positions now, um.
+    fn axis_um(&self) -> [f64; 2] {
+        [
+            self.axes[0].plant.position_mm() * 1000.0,
+            self.axes[1].plant.position_mm() * 1000.0,
+        ]
+    }
+
+    fn read_encoders(&self, q: [f64; 2]) -> [f64; 2] {
+        match &self.encoder {
+            Some(e) => q.map(|v| e.read(v * 1e-3) * 1e3),
+            None => q,
+        }
     }
 
     /// Run tick `tick` with the desired motion `d`; applies the drive commands to the
     /// plants over the next tick.
     pub fn tick(&mut self, tick: u64, d: &Desired) -> TickOut {
+        self.now_tick = tick;
         let cmd = [d.x_um, d.y_um];
         let len = self.history.len();
         self.history[(tick as usize) % len] = cmd;
         let vel = [d.vx_um_s, d.vy_um_s];
         let acc = [d.ax_um_s2, d.ay_um_s2];
+        let q = self.axis_um();
+        let enc = self.read_encoders(q);
+        let (tx, ty, _) = self.stage.pose(q, tick as f64 * self.tick_s);
+        // The watchdog: how old is the newest measurement?
+        let prev = self.watch;
+        self.watch = match (self.feedback, self.meas) {
+            (FeedbackKind::Encoder, _) | (_, None) => Watch::Ok,
+            (FeedbackKind::Vision, Some((_, k))) => {
+                let age = tick.saturating_sub(k);
+                if age <= self.max_age_ticks {
+                    Watch::Ok
+                } else if age <= self.max_age_ticks + self.predict_ticks {
+                    Watch::Predicting
+                } else {
+                    Watch::Holding
+                }
+            }
+        };
+        if self.watch == Watch::Holding && prev != Watch::Holding {
+            self.hold = enc;
+        }
+        if self.watch != Watch::Ok {
+            self.watchdog_ticks += 1;
+        }
         let mut out = TickOut {
             cmd,
-            ctrl_err: self.held_err,
+            truth: [tx, ty],
+            enc,
+            watch: self.watch as u32,
             ..TickOut::default()
         };
-        for (i, axis) in self.axes.iter_mut().enumerate() {
-            out.truth[i] = axis.plant.output() * 1000.0;
-            let ff = axis
-                .ff
-                .map_or(0.0, |m| m.feedforward_v(vel[i] * 1e-3, acc[i] * 1e-3));
-            let u = axis.pi.update(self.held_err[i] * 1e-3, self.tick_s, ff);
-            out.u[i] = u;
-            self.last_u[i] = u;
-            axis.plant.step(u);
+        for i in 0..2 {
+            let axis = &mut self.axes[i];
+            let predicted = |axis: &Axis| match self.meas {
+                Some((p, k)) => p[i] + 1e3 * (axis.model.output() - axis.model.output_at(k)),
+                None => axis.model.output() * 1e3,
+            };
+            let err = match (self.feedback, self.watch) {
+                (FeedbackKind::Encoder, _) => cmd[i] - enc[i],
+                (FeedbackKind::Vision, Watch::Holding) => self.hold[i] - enc[i],
+                (FeedbackKind::Vision, Watch::Ok) if self.controller == ControllerKind::Pi => {
+                    self.held_err[i]
+                }
+                (FeedbackKind::Vision, _) if self.meas.is_none() => 0.0,
+                (FeedbackKind::Vision, _) => cmd[i] - predicted(axis),
+            };
+            let ff = match (self.watch, axis.ff) {
+                (Watch::Holding, _) | (_, None) => 0.0,
+                (_, Some(m)) => m.feedforward_v(vel[i] * 1e-3, acc[i] * 1e-3),
+            };
+            let u = axis.pi.update(err * 1e-3, self.tick_s, ff);
+            let applied = self.bridge.map_or(u, |b| b.apply(u));
+            out.ctrl_err[i] = err;
+            out.u[i] = applied;
+            self.last_u[i] = applied;
+            axis.plant.step(applied, self.tick_s);
+            axis.model.step(applied);
         }
         out
+    }
+
+    /// Adopt identified coefficients `(b, a)` for the predictor of axis `i` (the
+    /// modified Smith predictor); ignored unless the controller is `msp`.
+    pub fn adopt_model(&mut self, i: usize, b: [f64; 3], a: [f64; 3], version: u64) -> bool {
+        if self.controller != ControllerKind::Msp || i > 1 {
+            return false;
+        }
+        self.axes[i].model.set_coefficients(b, a, version);
+        true
     }
 
     /// The loop was not run for `ticks` ticks (realtime mode, woken late): the plant
@@ -212,18 +364,22 @@ impl ServoLoop {
     pub fn coast(&mut self, ticks: u64) {
         for (axis, &u) in self.axes.iter_mut().zip(&self.last_u) {
             for _ in 0..ticks {
-                axis.plant.step(u);
+                axis.plant.step(u, self.tick_s);
+                axis.model.step(u);
             }
         }
         self.missed_ticks += ticks;
     }
 
-    /// True plant position after the last tick's step, um.
-    pub fn truth_now(&self) -> [f64; 2] {
-        [
-            self.axes[0].plant.output() * 1000.0,
-            self.axes[1].plant.output() * 1000.0,
-        ]
+    /// True world pose of the LCD after the last tick's step (um, um, rad).
+    pub fn truth_now(&self) -> (f64, f64, f64) {
+        let t = (self.now_tick + 1) as f64 * self.tick_s;
+        self.stage.pose(self.axis_um(), t)
+    }
+
+    /// Encoder readings after the last tick's step, um.
+    pub fn encoders_now(&self) -> [f64; 2] {
+        self.read_encoders(self.axis_um())
     }
 }
 
@@ -234,6 +390,21 @@ mod tests {
 
     /// Close the loop in process with an ideal sensor delayed by tau.
     fn step_run(l: &Launch, step_um: f64, secs: f64) -> Vec<TickOut> {
+        step_run_until(l, step_um, secs, u64::MAX)
+    }
+
+    /// [`step_run`] with the sensor going silent from tick `silent_from`.
+    fn step_run_until(l: &Launch, step_um: f64, secs: f64, silent_from: u64) -> Vec<TickOut> {
+        let d = Desired {
+            x_um: step_um,
+            ..Desired::default()
+        };
+        run_to(l, d, secs, silent_from)
+    }
+
+    /// Hold the desired position `d` from t = 0 for `secs`; the sensor (the true
+    /// world position, delayed by tau, every frame) goes silent from `silent_from`.
+    fn run_to(l: &Launch, d: Desired, secs: f64, silent_from: u64) -> Vec<TickOut> {
         let mut s = ServoLoop::from_launch(l);
         let tau = l.tau_ticks();
         let frame = l.frame_ticks();
@@ -245,12 +416,8 @@ mod tests {
                 let (_, m) = pending.pop_front().unwrap();
                 s.accept(&m, k);
             }
-            let d = Desired {
-                x_um: step_um,
-                ..Desired::default()
-            };
             let o = s.tick(k, &d);
-            if k % frame == 0 {
+            if k % frame == 0 && k < silent_from {
                 let m = Measurement {
                     stamp: Stamp {
                         t_ns: k * 1_000_000,
@@ -349,5 +516,102 @@ mod tests {
         s.accept(&future, 10);
         assert_eq!((s.measurements, s.rejected), (0, 2));
         assert!(s.measured().is_none());
+    }
+
+    #[test]
+    fn vision_feedback_removes_the_machine_errors_encoder_feedback_leaves() {
+        // A 1 mm move in y on a machine with 100 urad squareness, 5 um straightness
+        // and 1 um/s thermal drift: the encoders put the axes where commanded and the
+        // LCD is off by the machine errors; the camera sees the LCD, and the loop puts
+        // it where commanded.
+        let mut l = launch();
+        l.stage.squareness_urad = 100.0;
+        l.stage.straightness_y_um = 5.0;
+        l.stage.thermal_um_per_s = [1.0, 0.5];
+        let run = |l: &Launch| {
+            let d = Desired {
+                y_um: 1000.0,
+                ..Desired::default()
+            };
+            *run_to(l, d, 6.0, u64::MAX).last().unwrap()
+        };
+        let v = run(&l);
+        let v0 = run(&launch());
+        l.motion.feedback = FeedbackKind::Encoder;
+        let e = run(&l);
+        let err = |o: &TickOut| (o.truth[0] - o.cmd[0]).hypot(o.truth[1] - o.cmd[1]);
+        // Encoder: 0.1 um of squareness + 5 sin(2 pi 1000/4000) um of straightness
+        // + 6 um and 3 um of drift.
+        assert!(err(&e) > 8.0, "encoder feedback error {} um", err(&e));
+        // Vision: where the same loop on a perfect machine is (the PI's slow integral
+        // tail is the same in both), within a micrometre.
+        let d = (v.truth[0] - v0.truth[0]).hypot(v.truth[1] - v0.truth[1]);
+        assert!(
+            d < 1.0,
+            "vision feedback: {d} um from the perfect machine's run"
+        );
+    }
+
+    #[test]
+    fn watchdog_predicts_then_holds_when_measurements_stop() {
+        let mut l = launch();
+        l.motion.controller = ControllerKind::Smith;
+        l.motion.kp = 16.0;
+        // The sensor goes silent at 3 s while the command moves on.
+        let out = step_run_until(&l, 1000.0, 4.0, 3000);
+        let watch = |k: usize| out[k].watch;
+        assert_eq!(watch(2900), Watch::Ok as u32);
+        // Age limit: tau (100 ms) + 3 frames (60 ms) after the last measurement
+        // (exposed at 2980 ms, released at 3080 ms), then 200 ms on the predictor.
+        assert_eq!(watch(3200), Watch::Predicting as u32);
+        assert_eq!(watch(3500), Watch::Holding as u32);
+        // Holding: the axes stay where they were.
+        let held = out[3500].enc;
+        let end = out.last().unwrap().enc;
+        assert!((held[0] - end[0]).abs() < 1.0, "{held:?} -> {end:?}");
+    }
+
+    #[test]
+    fn out_of_range_measurements_are_not_acted_on() {
+        let mut s = ServoLoop::from_launch(&launch());
+        s.tick(0, &Desired::default());
+        let far = Measurement {
+            stamp: Stamp::default(),
+            pos_x_um: 5000.0,
+            status: status::OK,
+            ..Measurement::default()
+        };
+        s.accept(&far, 1);
+        assert_eq!((s.measurements, s.rejected), (0, 1));
+    }
+
+    #[test]
+    fn smith_predictor_in_the_loop_settles_faster_than_the_pi() {
+        let mut l = launch();
+        l.motion.feedforward = false;
+        let settle = |out: &[TickOut]| {
+            out.iter()
+                .rposition(|o| (o.truth[0] - 1000.0).abs() > 50.0)
+                .unwrap_or(0)
+        };
+        let pi = step_run(&l, 1000.0, 4.0);
+        l.motion.controller = ControllerKind::Smith;
+        l.motion.kp = 16.0;
+        let sp = step_run(&l, 1000.0, 4.0);
+        assert!(
+            settle(&sp) * 2 < settle(&pi),
+            "Smith {} ms, PI {} ms to the 5 % band",
+            settle(&sp),
+            settle(&pi)
+        );
+    }
+
+    #[test]
+    fn dc_motor_plant_closes_the_same_loop() {
+        let mut l = launch();
+        l.motion.plant = PlantKind::Dcmotor;
+        let out = step_run(&l, 1000.0, 4.0);
+        let end = out.last().unwrap().truth[0];
+        assert!((end - 1000.0).abs() < 20.0, "{end}");
     }
 }
