@@ -273,6 +273,8 @@ pub struct Telemetry {
     pub watchdog: u64,
     /// Ticks spent predicting or holding so far.
     pub watchdog_ticks: u64,
+    /// Realtime mode: how late the servo loop woke for this tick, ns (0 in lockstep).
+    pub tick_late_ns: u64,
 }
 
 /// Motion (plant) -> camera: the true stage pose (simulation only).

@@ -9,6 +9,7 @@ use pixelstage_motion::step::{simulate, ControllerKind, ModelEstimator, StepConf
 use plotters::style::RGBColor;
 
 use crate::report::{plot_series, Series};
+use pixelstage_supervisor::identify::Identifier;
 
 /// Arguments of `pixelstage step`.
 #[derive(Debug, clap::Args)]
@@ -126,10 +127,20 @@ pub fn config(a: &StepArgs) -> Result<StepConfig> {
     Ok(c)
 }
 
+/// The modified Smith predictor's estimator: the supervisor's online identifier.
+pub struct Msp(pub Identifier);
+
+impl ModelEstimator for Msp {
+    fn observe(&mut self, u: f64, y: f64) -> Option<([f64; 3], [f64; 3])> {
+        self.0.observe(u, y).map(|m| (m.b, m.a))
+    }
+}
+
 /// Run `pixelstage step`; prints the JSON summary. Returns false for an unstable loop.
-pub fn step(a: &StepArgs, estimator: Option<&mut dyn ModelEstimator>) -> Result<bool> {
+pub fn step(a: &StepArgs) -> Result<bool> {
     let c = config(a)?;
-    let r = simulate(&c, estimator);
+    let mut msp = Msp(Identifier::default());
+    let r = simulate(&c, Some(&mut msp));
     let m = StepMetrics::measure(&r.y, c.tick_s, 0.0, c.step_mm);
     let out = a
         .out

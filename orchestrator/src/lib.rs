@@ -210,7 +210,7 @@ pub fn main_entry() -> ExitCode {
                 }
             }
         }
-        Command::Step(args) => match control_cli::step(&args, None) {
+        Command::Step(args) => match control_cli::step(&args) {
             Ok(true) => ExitCode::SUCCESS,
             Ok(false) => {
                 eprintln!("error: the loop is unstable with these gains and this delay");
@@ -282,6 +282,8 @@ struct Summary {
     measurements_received: u64,
     measurements_rejected: u64,
     missed_ticks: u64,
+    /// Realtime mode: how late the servo loop woke for its ticks.
+    tick_jitter: record::Percentiles,
     tracking_error_um: Tracking,
     final_error_um: [f64; 2],
     outputs: Vec<String>,
@@ -500,6 +502,7 @@ fn run_started(
         measurements_received: rec.measurements,
         measurements_rejected: rec.rejected,
         missed_ticks: rec.missed_ticks,
+        tick_jitter: record::Percentiles::of(&rec.tick_late),
         tracking_error_um: rec.tracking,
         final_error_um: last.map_or([f64::NAN; 2], |r| {
             [r.cmd[0] - r.truth[0], r.cmd[1] - r.truth[1]]
@@ -642,6 +645,13 @@ fn print_summary(s: &Summary, out: &Path) {
         "  measurements: {} received, {} rejected; servo ticks missed: {}",
         s.measurements_received, s.measurements_rejected, s.missed_ticks
     );
+    if s.tick_jitter.n > 0 {
+        let j = &s.tick_jitter;
+        println!(
+            "  servo tick wake-up lateness: p50 {:.1} us, p99 {:.1} us, max {:.1} us ({} ticks)",
+            j.p50_us, j.p99_us, j.max_us, j.n
+        );
+    }
     println!(
         "  tracking error (commanded - true): RMS {:.3} um, max {:.3} um; last second RMS {:.3} um; final ({:.3}, {:.3}) um",
         t.radial.rms_um, t.radial.max_um, t.radial_last_second.rms_um, s.final_error_um[0], s.final_error_um[1]

@@ -74,7 +74,34 @@ pub struct Recorder {
     pub rejected: u64,
     /// Servo ticks the loop missed (realtime mode).
     pub missed_ticks: u64,
+    /// How late the servo loop woke for each tick, ns (realtime mode).
+    pub tick_late: hdrhistogram::Histogram<u64>,
     last_second_from_s: f64,
+}
+
+/// Percentiles of a latency histogram, us.
+#[derive(Debug, Clone, Copy, Default, serde::Serialize)]
+pub struct Percentiles {
+    /// Samples.
+    pub n: u64,
+    /// Median, us.
+    pub p50_us: f64,
+    /// 99th percentile, us.
+    pub p99_us: f64,
+    /// Largest, us.
+    pub max_us: f64,
+}
+
+impl Percentiles {
+    /// Of a histogram in ns.
+    pub fn of(h: &hdrhistogram::Histogram<u64>) -> Self {
+        Self {
+            n: h.len(),
+            p50_us: h.value_at_quantile(0.5) as f64 * 1e-3,
+            p99_us: h.value_at_quantile(0.99) as f64 * 1e-3,
+            max_us: h.max() as f64 * 1e-3,
+        }
+    }
 }
 
 fn num(v: f64) -> String {
@@ -104,6 +131,9 @@ impl Recorder {
             measurements: 0,
             rejected: 0,
             missed_ticks: 0,
+            // 1 ns to 100 s at three significant digits.
+            tick_late: hdrhistogram::Histogram::new_with_bounds(1, 100_000_000_000, 3)
+                .context("latency histogram")?,
             last_second_from_s: duration_s - 1.0,
         })
     }
@@ -149,6 +179,9 @@ impl Recorder {
         self.measurements = t.measurements;
         self.rejected = t.rejected;
         self.missed_ticks = t.missed_ticks;
+        if t.tick_late_ns > 0 {
+            self.tick_late.saturating_record(t.tick_late_ns);
+        }
         Ok(())
     }
 

@@ -63,6 +63,7 @@ impl Worker for Motion<'_> {
                 missed_ticks: self.servo.missed_ticks,
                 watchdog: o.watch as u64,
                 watchdog_ticks: self.servo.watchdog_ticks,
+                tick_late_ns: now.late_ns,
             },
         )?;
         let t_next = now.t_ns + self.ctx.spec.tick_ns();
@@ -108,6 +109,7 @@ pub fn run(ctx: &Ctx) -> Result<()> {
         t_ns: 0,
         lockstep: true,
         epoch_ns: 0,
+        late_ns: 0,
     };
     m.send_truth(&start, 0, 0)?;
     pixelstage_node::run(ctx, &mut m)

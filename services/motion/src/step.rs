@@ -223,12 +223,21 @@ impl StepMetrics {
         let tail = &y[n - (n / 20).max(1)..];
         let fin = tail.iter().sum::<f64>() / tail.len() as f64;
         let sse = (rel(fin) - 1.0).abs() * 100.0;
-        // Stable: finite, and over the last fifth the deviation is small and not
-        // growing against the fifth before it.
-        let dev = |s: &[f64]| s.iter().map(|&v| (rel(v) - 1.0).abs()).fold(0.0, f64::max);
+        // Stable: finite, and over the last fifth the output varies little (2 % of
+        // the step) and not much more than over the fifth before (a growing
+        // oscillation grows by far more), or less than 0.2 % at all (the slow tail
+        // of a long integral time): it has come to rest, wherever a disturbance left
+        // it.
+        let range = |s: &[f64]| {
+            let (lo, hi) = s.iter().fold((f64::MAX, f64::MIN), |(lo, hi), &v| {
+                (lo.min(rel(v)), hi.max(rel(v)))
+            });
+            hi - lo
+        };
         let (a, b) = (&y[3 * n / 5..4 * n / 5], &y[4 * n / 5..]);
         let finite = y.iter().all(|v| v.is_finite());
-        let stable = finite && dev(b) < 0.05 && dev(b) <= dev(a) + 1e-9;
+        let (ra, rb) = (range(a), range(b));
+        let stable = finite && (rb < 0.002 || (rb < 0.02 && rb <= 1.25 * ra));
         let crossings = y
             .windows(2)
             .filter(|w| (rel(w[0]) - 1.0).signum() != (rel(w[1]) - 1.0).signum())

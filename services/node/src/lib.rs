@@ -151,6 +151,8 @@ pub struct Now {
     pub lockstep: bool,
     /// CLOCK_MONOTONIC of t = 0 (realtime mode).
     pub epoch_ns: u64,
+    /// Realtime mode: how late the worker woke for this tick, ns (0 in lockstep).
+    pub late_ns: u64,
 }
 
 impl Now {
@@ -390,6 +392,7 @@ pub fn run<W: Worker>(ctx: &Ctx, worker: &mut W) -> Result<()> {
                     t_ns: t.tick * tick_ns,
                     lockstep: true,
                     epoch_ns: 0,
+                    late_ns: 0,
                 };
                 let out = worker
                     .tick(&now)
@@ -439,13 +442,16 @@ fn run_realtime<W: Worker>(ctx: &Ctx, ports: &ClockPorts, worker: &mut W) -> Res
         }
         let target = epoch_ns + due.saturating_mul(tick_ns);
         sleep_until(target);
-        let t = monotonic_ns().saturating_sub(epoch_ns);
+        let woke = monotonic_ns();
+        let t = woke.saturating_sub(epoch_ns);
         let tick = (t / tick_ns).max(last_tick.map_or(0, |k| k + 1));
         let now = Now {
             tick,
             t_ns: tick * tick_ns,
             lockstep: false,
             epoch_ns,
+            // Late against the scheduled wake-up (more than a tick: ticks were missed).
+            late_ns: woke.saturating_sub(target),
         };
         let out = worker
             .tick(&now)

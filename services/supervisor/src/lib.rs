@@ -1,8 +1,10 @@
 //! The supervisor service: toolpaths, what the display shows, and (later issues)
 //! path planning and online system identification.
 
+pub mod identify;
 pub mod path;
 pub mod service;
+pub mod sysid;
 
 use pixelstage_interfaces::launch::{Launch, PathKind};
 

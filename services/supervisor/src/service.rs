@@ -86,6 +86,7 @@ pub fn run(ctx: &Ctx) -> Result<()> {
         t_ns: 0,
         lockstep: true,
         epoch_ns: 0,
+        late_ns: 0,
     };
     s.publish(&start)?;
     pixelstage_node::run(ctx, &mut s)

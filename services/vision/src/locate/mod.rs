@@ -179,24 +179,44 @@ fn window_centroid(
     if !(a >= 0.0 && b < len as f64 && hi > lo) {
         return None;
     }
+    let (a, b) = (a as usize, b as usize);
+    // Interior pixels count whole; the two end pixels by their part inside.
     let (mut m, mut mc) = (0.0, 0.0);
-    for p in a as usize..=b as usize {
-        let c = p as f64;
-        let w = (hi.min(c + 0.5) - lo.max(c - 0.5)).max(0.0);
-        let v = w * (value(p) as f64 - bg);
+    for p in a + 1..b {
+        let v = value(p) as f64 - bg;
         m += v;
-        mc += v * c;
+        mc += v * p as f64;
+    }
+    let end = |p: usize| {
+        let c = p as f64;
+        (hi.min(c + 0.5) - lo.max(c - 0.5)).max(0.0) * (value(p) as f64 - bg)
+    };
+    let va = end(a);
+    m += va;
+    mc += va * a as f64;
+    if b > a {
+        let vb = end(b);
+        m += vb;
+        mc += vb * b as f64;
     }
     (m > 0.0).then(|| (mc / m, m))
 }
 
 /// Background (median), bright level (99.9th percentile) and noise (1.4826 x MAD
-/// about the median) of the pixels in `roi`; None for an empty rectangle.
+/// about the median) of the pixels in `roi` (of every other row and column when it
+/// holds more than 16384); None for an empty rectangle.
 pub fn histogram_stats(img: &ImageView, roi: Roi) -> Option<(f64, f64, f64)> {
     let mut hist = [0u32; 256];
     let mut n = 0u32;
-    for y in roi.y0..roi.y1 {
-        for &v in &img.row(y)[roi.x0..roi.x1] {
+    // A large rectangle is sampled on every other row and column: a quarter of its
+    // pixels still pin the levels down to a small fraction of a DN.
+    let step = if (roi.x1 - roi.x0) * (roi.y1 - roi.y0) > 16_384 {
+        2
+    } else {
+        1
+    };
+    for y in (roi.y0..roi.y1).step_by(step) {
+        for &v in img.row(y)[roi.x0..roi.x1].iter().step_by(step) {
             hist[v as usize] += 1;
             n += 1;
         }
