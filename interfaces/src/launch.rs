@@ -360,6 +360,10 @@ pub enum ControllerKind {
     Smith,
     /// Modified Smith predictor (its model replaced by identified ones).
     Msp,
+    /// Encoders in the loop, vision measuring what they miss: the PI acts on the
+    /// command against the encoder position plus the machine error (world minus
+    /// axis) the camera measured, extrapolated over the vision delay.
+    Dual,
 }
 
 /// How the PI's gains are given.
@@ -441,6 +445,9 @@ pub struct MotionSection {
     pub ki_per_s: f64,
     /// Feedback: vision or encoder.
     pub feedback: FeedbackKind,
+    /// Gain of the simulated plant relative to Eq. 12 (1: the controller's model is
+    /// exact; else a plant/model mismatch for the modified Smith predictor).
+    pub plant_gain: f64,
     /// PWM resolution of the H-bridge, counts over the supply (0: ideal).
     pub pwm_counts: u32,
     /// Encoder resolution, counts per mm (0: ideal).
@@ -467,6 +474,7 @@ impl Default for MotionSection {
             pi_form: PiFormKind::Labview,
             ki_per_s: 0.14,
             feedback: FeedbackKind::Vision,
+            plant_gain: 1.0,
             pwm_counts: 2000,
             encoder_counts_per_mm: 56_000.0,
             watchdog_age_ms: 0.0,
@@ -822,6 +830,7 @@ impl Launch {
         c.positive("motion", "ti_min", m.ti_min)?;
         c.positive("motion", "drive_limit_v", m.drive_limit_v)?;
         c.non_negative("motion", "ki_per_s", m.ki_per_s)?;
+        c.positive("motion", "plant_gain", m.plant_gain)?;
         c.non_negative("motion", "encoder_counts_per_mm", m.encoder_counts_per_mm)?;
         c.non_negative("motion", "watchdog_age_ms", m.watchdog_age_ms)?;
         c.positive("motion", "watchdog_max_err_um", m.watchdog_max_err_um)?;

@@ -275,6 +275,29 @@ pub struct Telemetry {
     pub watchdog_ticks: u64,
     /// Realtime mode: how late the servo loop woke for this tick, ns (0 in lockstep).
     pub tick_late_ns: u64,
+    /// Plant models the predictor has adopted so far (modified Smith predictor).
+    pub models_adopted: u64,
+}
+
+/// Supervisor -> motion: a plant model identified online for one axis, in the form
+/// of Eq. 12 (u in V, y in mm, 1 ms samples).
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("pixelstage::PlantModel")]
+#[repr(C)]
+pub struct PlantModel {
+    /// `stamp.t_ns`: the tick whose data the estimate includes; `stamp.seq`: the
+    /// version (1, 2, ... per axis).
+    pub stamp: Stamp,
+    /// Axis: 0 = X, 1 = Y.
+    pub axis: u64,
+    /// Numerator (z^2, z, 1), mm/V.
+    pub b: [f64; 3],
+    /// Denominator below z^3 (z^2, z, 1).
+    pub a: [f64; 3],
+    /// Steady velocity gain, mm/s per V.
+    pub kv_mm_s_per_v: f64,
+    /// Mechanical time constant, s.
+    pub tau_m_s: f64,
 }
 
 /// Motion (plant) -> camera: the true stage pose (simulation only).

@@ -68,6 +68,18 @@ fn pixelstage(args: &[&str]) -> String {
     String::from_utf8_lossy(&o.stdout).into_owned()
 }
 
+/// `pixelstage run` of a launch file into `out`.
+fn run_launch(launch: &Path, out: &Path) {
+    pixelstage(&[
+        "run",
+        "--quiet",
+        "--launch",
+        launch.to_str().expect("path"),
+        "--out",
+        out.to_str().expect("path"),
+    ]);
+}
+
 /// Step metrics of a full-system run's x axis from its trace (the step starts at
 /// `t0` s and goes to `target` um).
 fn trace_metrics(dir: &Path, t0: f64, target: f64) -> (StepMetrics, Vec<(f64, f64)>) {
@@ -291,14 +303,7 @@ fn main() {
     for name in ["step-smith-100ms", "step-pi-100ms"] {
         let out = dir.join(name);
         let launch = root.join(format!("deploy/{name}.toml"));
-        pixelstage(&[
-            "run",
-            "--quiet",
-            "--launch",
-            launch.to_str().expect("path"),
-            "--out",
-            out.to_str().expect("path"),
-        ]);
+        run_launch(&launch, &out);
         let (m, pts) = trace_metrics(&out, 0.2, 500.0);
         println!(
             "   {name:<18} rise {:.3} s, settling 2 % {:.3} s / 5 % {:.3} s, overshoot {:.2} %",
@@ -314,6 +319,35 @@ fn main() {
         ("t after the step (s)", "position / step"),
         &full_plot,
     );
+
+    // 3b. The modified Smith predictor through the full system, identification in
+    // the supervisor, on a plant 1.27 times stronger than the model.
+    println!(
+        "   MSP against SP through the full system (deploy/msp-mismatch.toml, plant gain 1.27):"
+    );
+    let msp_text = std::fs::read_to_string(root.join("deploy/msp-mismatch.toml")).expect("launch");
+    let sp_text = msp_text.replacen("controller = \"msp\"", "controller = \"smith\"", 1);
+    let mut full_msp = serde_json::Map::new();
+    for (name, text) in [("msp", msp_text), ("smith", sp_text)] {
+        let launch = dir.join(format!("full-{name}.toml"));
+        std::fs::write(&launch, text).expect("write launch");
+        let out = dir.join(format!("full-{name}"));
+        run_launch(&launch, &out);
+        let (m, _) = trace_metrics(&out, 0.2, 500.0);
+        let s: serde_json::Value = serde_json::from_str(
+            &std::fs::read_to_string(out.join("summary.json")).expect("summary"),
+        )
+        .expect("json");
+        println!(
+            "   {name:<18} rise {:.3} s, settling 2 % {:.3} s, overshoot {:.2} %, models adopted {}",
+            m.rise_s, m.settling_2pct_s, m.overshoot_pct, s["models_adopted"]
+        );
+        full_msp.insert(
+            name.into(),
+            serde_json::json!({"metrics": m, "models_adopted": s["models_adopted"]}),
+        );
+    }
+    results.insert("full_system_msp_vs_sp".into(), full_msp.into());
 
     // 4. Encoder against vision feedback.
     println!("4. Encoder against vision feedback (deploy/compare-feedback.toml):");

@@ -284,6 +284,8 @@ struct Summary {
     missed_ticks: u64,
     /// Realtime mode: how late the servo loop woke for its ticks.
     tick_jitter: record::Percentiles,
+    /// Identified plant models the servo loop adopted (controller = "msp").
+    models_adopted: u64,
     tracking_error_um: Tracking,
     final_error_um: [f64; 2],
     outputs: Vec<String>,
@@ -503,6 +505,7 @@ fn run_started(
         measurements_rejected: rec.rejected,
         missed_ticks: rec.missed_ticks,
         tick_jitter: record::Percentiles::of(&rec.tick_late),
+        models_adopted: rec.models_adopted,
         tracking_error_um: rec.tracking,
         final_error_um: last.map_or([f64::NAN; 2], |r| {
             [r.cmd[0] - r.truth[0], r.cmd[1] - r.truth[1]]
@@ -645,6 +648,12 @@ fn print_summary(s: &Summary, out: &Path) {
         "  measurements: {} received, {} rejected; servo ticks missed: {}",
         s.measurements_received, s.measurements_rejected, s.missed_ticks
     );
+    if s.models_adopted > 0 {
+        println!(
+            "  plant models identified online and adopted: {}",
+            s.models_adopted
+        );
+    }
     if s.tick_jitter.n > 0 {
         let j = &s.tick_jitter;
         println!(

@@ -74,6 +74,8 @@ pub struct Recorder {
     pub rejected: u64,
     /// Servo ticks the loop missed (realtime mode).
     pub missed_ticks: u64,
+    /// Identified plant models the servo loop adopted (modified Smith predictor).
+    pub models_adopted: u64,
     /// How late the servo loop woke for each tick, ns (realtime mode).
     pub tick_late: hdrhistogram::Histogram<u64>,
     last_second_from_s: f64,
@@ -131,6 +133,7 @@ impl Recorder {
             measurements: 0,
             rejected: 0,
             missed_ticks: 0,
+            models_adopted: 0,
             // 1 ns to 100 s at three significant digits.
             tick_late: hdrhistogram::Histogram::new_with_bounds(1, 100_000_000_000, 3)
                 .context("latency histogram")?,
@@ -179,6 +182,7 @@ impl Recorder {
         self.measurements = t.measurements;
         self.rejected = t.rejected;
         self.missed_ticks = t.missed_ticks;
+        self.models_adopted = t.models_adopted;
         if t.tick_late_ns > 0 {
             self.tick_late.saturating_record(t.tick_late_ns);
         }

@@ -67,7 +67,7 @@ fn main() {
     println!("  baseline, Eq. 12 difference equation only:        {baseline:8.1} ns");
     let mut results = serde_json::Map::new();
     results.insert("baseline_ns".into(), baseline.into());
-    let cases: [(&str, ControllerKind, PlantKind); 4] = [
+    let cases: [(&str, ControllerKind, PlantKind); 5] = [
         ("pi, Eq. 12 plant", ControllerKind::Pi, PlantKind::Corrected),
         (
             "smith, Eq. 12 plant",
@@ -77,6 +77,11 @@ fn main() {
         (
             "msp, Eq. 12 plant",
             ControllerKind::Msp,
+            PlantKind::Corrected,
+        ),
+        (
+            "dual, Eq. 12 plant",
+            ControllerKind::Dual,
             PlantKind::Corrected,
         ),
         (

@@ -5,7 +5,7 @@
 
 use anyhow::Result;
 use pixelstage_interfaces::ipc::{self, Pub};
-use pixelstage_interfaces::msg::{Measurement, Setpoint, StageTruth, Telemetry};
+use pixelstage_interfaces::msg::{Measurement, PlantModel, Setpoint, StageTruth, Telemetry};
 use pixelstage_interfaces::names::Channel;
 use pixelstage_node::{Ctx, Inbox, Now, Outcome, Worker};
 
@@ -16,6 +16,7 @@ struct Motion<'a> {
     servo: ServoLoop,
     measurements: Inbox<Measurement>,
     setpoints: Inbox<Setpoint>,
+    models: Inbox<PlantModel>,
     setpoint: Option<Setpoint>,
     last_tick: Option<u64>,
     telemetry: Pub<Telemetry>,
@@ -33,6 +34,9 @@ impl Worker for Motion<'_> {
         let servo = &mut self.servo;
         let tick = now.tick;
         self.measurements.drain(now, |m| servo.accept(&m, tick))?;
+        self.models.drain(now, |m| {
+            servo.adopt_model(m.axis as usize, m.b, m.a, m.stamp.seq);
+        })?;
         if let Some(sp) = self.setpoints.latest(now)? {
             self.setpoint = Some(sp);
         }
@@ -64,6 +68,7 @@ impl Worker for Motion<'_> {
                 watchdog: o.watch as u64,
                 watchdog_ticks: self.servo.watchdog_ticks,
                 tick_late_ns: now.late_ns,
+                models_adopted: self.servo.models_adopted,
             },
         )?;
         let t_next = now.t_ns + self.ctx.spec.tick_ns();
@@ -98,6 +103,7 @@ pub fn run(ctx: &Ctx) -> Result<()> {
         servo: ServoLoop::from_launch(&ctx.spec),
         measurements: Inbox::new(ctx, Channel::Measurement, |m: &Measurement| &m.stamp)?,
         setpoints: Inbox::new(ctx, Channel::Setpoint, |s: &Setpoint| &s.stamp)?,
+        models: Inbox::new(ctx, Channel::PlantModel, |m: &PlantModel| &m.stamp)?,
         setpoint: None,
         last_tick: None,
         telemetry: ctx.publisher(Channel::Telemetry)?,

@@ -120,6 +120,9 @@ pub struct TickOut {
     pub watch: u32,
 }
 
+/// Measurements over which the dual loop fits the machine error's trend.
+const MACHINE_ERR_N: usize = 8;
+
 /// The servo loop of both axes.
 #[derive(Debug)]
 pub struct ServoLoop {
@@ -127,6 +130,7 @@ pub struct ServoLoop {
     pub axes: [Axis; 2],
     controller: ControllerKind,
     feedback: FeedbackKind,
+    plant_gain: f64,
     stage: MachineErrors,
     bridge: Option<HBridge>,
     encoder: Option<Encoder>,
@@ -134,6 +138,12 @@ pub struct ServoLoop {
     tick_ns: u64,
     /// Commanded positions of recent ticks, um, indexed by tick % len.
     history: Vec<[f64; 2]>,
+    /// Encoder readings of recent ticks, um, indexed like `history`.
+    enc_history: Vec<[f64; 2]>,
+    /// Machine errors (measured world position minus the encoders at exposure) of
+    /// the last measurements: (exposure time s, error um), a ring.
+    machine_err: [(f64, [f64; 2]); MACHINE_ERR_N],
+    machine_err_len: usize,
     /// Latest accepted measurement: position, um, and its exposure tick.
     meas: Option<([f64; 2], u64)>,
     /// Time-consistent error of the latest measurement, um.
@@ -146,6 +156,10 @@ pub struct ServoLoop {
     pub missed_ticks: u64,
     /// Ticks spent predicting or holding for want of measurements.
     pub watchdog_ticks: u64,
+    /// Identified plant models adopted (modified Smith predictor).
+    pub models_adopted: u64,
+    /// Identified plant models refused as implausible.
+    pub rejected_models: u64,
     last_u: [f64; 2],
     max_age_ticks: u64,
     max_err_um: f64,
@@ -202,6 +216,7 @@ impl ServoLoop {
             axes: [axis(), axis()],
             controller: m.controller,
             feedback: m.feedback,
+            plant_gain: m.plant_gain,
             stage: MachineErrors::from_section(&l.stage),
             bridge: (m.pwm_counts > 0)
                 .then(|| HBridge::new(m.drive_limit_v, m.pwm_counts).ok())
@@ -212,12 +227,17 @@ impl ServoLoop {
             tick_s,
             tick_ns: l.tick_ns(),
             history: vec![[0.0; 2]; len.max(max_age_ticks as usize + 2)],
+            enc_history: vec![[0.0; 2]; len.max(max_age_ticks as usize + 2)],
+            machine_err: [(0.0, [0.0; 2]); MACHINE_ERR_N],
+            machine_err_len: 0,
             meas: None,
             held_err: [0.0; 2],
             measurements: 0,
             rejected: 0,
             missed_ticks: 0,
             watchdog_ticks: 0,
+            models_adopted: 0,
+            rejected_models: 0,
             last_u: [0.0; 2],
             max_age_ticks,
             max_err_um: m.watchdog_max_err_um,
@@ -262,6 +282,34 @@ impl ServoLoop {
         self.held_err = err;
         self.meas = Some((p, exp_tick));
         self.measurements += 1;
+        let enc = self.enc_history[(exp_tick as usize) % self.enc_history.len()];
+        self.machine_err.rotate_right(1);
+        self.machine_err[0] = (
+            exp_tick as f64 * self.tick_s,
+            [p[0] - enc[0], p[1] - enc[1]],
+        );
+        self.machine_err_len = (self.machine_err_len + 1).min(MACHINE_ERR_N);
+    }
+
+    /// The machine error (world minus axis), um, at time `t_s`: the least-squares
+    /// line through the last measurements' errors, evaluated at `t_s` (the newest
+    /// error alone while there are fewer than three).
+    fn machine_error_at(&self, t_s: f64) -> [f64; 2] {
+        let pts = &self.machine_err[..self.machine_err_len];
+        if pts.len() < 3 {
+            return pts.first().map_or([0.0; 2], |p| p.1);
+        }
+        let n = pts.len() as f64;
+        let mt = pts.iter().map(|p| p.0).sum::<f64>() / n;
+        let stt: f64 = pts.iter().map(|p| (p.0 - mt).powi(2)).sum();
+        let mut out = [0.0; 2];
+        for (i, o) in out.iter_mut().enumerate() {
+            let me = pts.iter().map(|p| p.1[i]).sum::<f64>() / n;
+            let ste: f64 = pts.iter().map(|p| (p.0 - mt) * (p.1[i] - me)).sum();
+            let slope = if stt > 0.0 { ste / stt } else { 0.0 };
+            *o = me + slope * (t_s - mt);
+        }
+        out
     }
 
     /// Axis positions now, um.
@@ -290,6 +338,7 @@ impl ServoLoop {
         let acc = [d.ax_um_s2, d.ay_um_s2];
         let q = self.axis_um();
         let enc = self.read_encoders(q);
+        self.enc_history[(tick as usize) % len] = enc;
         let (tx, ty, _) = self.stage.pose(q, tick as f64 * self.tick_s);
         // The watchdog: how old is the newest measurement?
         let prev = self.watch;
@@ -312,6 +361,13 @@ impl ServoLoop {
         if self.watch != Watch::Ok {
             self.watchdog_ticks += 1;
         }
+        // The dual loop's machine error: extrapolated while measurements are fresh,
+        // the newest one held while the watchdog predicts.
+        let machine = match (self.controller, self.watch) {
+            (ControllerKind::Dual, Watch::Ok) => self.machine_error_at(tick as f64 * self.tick_s),
+            (ControllerKind::Dual, _) => self.machine_err[0].1,
+            _ => [0.0; 2],
+        };
         let mut out = TickOut {
             cmd,
             truth: [tx, ty],
@@ -328,6 +384,9 @@ impl ServoLoop {
             let err = match (self.feedback, self.watch) {
                 (FeedbackKind::Encoder, _) => cmd[i] - enc[i],
                 (FeedbackKind::Vision, Watch::Holding) => self.hold[i] - enc[i],
+                (FeedbackKind::Vision, _) if self.controller == ControllerKind::Dual => {
+                    cmd[i] - (enc[i] + machine[i])
+                }
                 (FeedbackKind::Vision, Watch::Ok) if self.controller == ControllerKind::Pi => {
                     self.held_err[i]
                 }
@@ -343,19 +402,32 @@ impl ServoLoop {
             out.ctrl_err[i] = err;
             out.u[i] = applied;
             self.last_u[i] = applied;
-            axis.plant.step(applied, self.tick_s);
+            axis.plant.step(applied * self.plant_gain, self.tick_s);
             axis.model.step(applied);
         }
         out
     }
 
     /// Adopt identified coefficients `(b, a)` for the predictor of axis `i` (the
-    /// modified Smith predictor); ignored unless the controller is `msp`.
+    /// modified Smith predictor); ignored unless the controller is `msp`, or if the
+    /// model is not a stable integrating one (its poles other than z = 1 inside the
+    /// unit circle, a positive gain).
     pub fn adopt_model(&mut self, i: usize, b: [f64; 3], a: [f64; 3], version: u64) -> bool {
         if self.controller != ControllerKind::Msp || i > 1 {
             return false;
         }
+        let candidate = Tf3::new(b, a);
+        let plausible = b.iter().chain(&a).all(|v| v.is_finite())
+            && candidate.num_at_one() > 0.0
+            && candidate
+                .motor_poles()
+                .is_some_and(|(p1, p2)| p1.abs() < 1.0 && p2.abs() < 1.0);
+        if !plausible {
+            self.rejected_models += 1;
+            return false;
+        }
         self.axes[i].model.set_coefficients(b, a, version);
+        self.models_adopted += 1;
         true
     }
 
@@ -364,7 +436,7 @@ impl ServoLoop {
     pub fn coast(&mut self, ticks: u64) {
         for (axis, &u) in self.axes.iter_mut().zip(&self.last_u) {
             for _ in 0..ticks {
-                axis.plant.step(u, self.tick_s);
+                axis.plant.step(u * self.plant_gain, self.tick_s);
                 axis.model.step(u);
             }
         }
@@ -550,6 +622,13 @@ mod tests {
             d < 1.0,
             "vision feedback: {d} um from the perfect machine's run"
         );
+        // The dual loop (encoders inside, the camera's machine error added) with a
+        // stiff gain ends on the command itself.
+        l.motion.feedback = FeedbackKind::Vision;
+        l.motion.controller = ControllerKind::Dual;
+        l.motion.kp = 50.0;
+        let dual = run(&l);
+        assert!(err(&dual) < 0.3, "dual loop error {} um", err(&dual));
     }
 
     #[test]
@@ -613,5 +692,45 @@ mod tests {
         let out = step_run(&l, 1000.0, 4.0);
         let end = out.last().unwrap().truth[0];
         assert!((end - 1000.0).abs() < 20.0, "{end}");
+    }
+
+    #[global_allocator]
+    static COUNTING: pixelstage_node::alloc_count::Counting =
+        pixelstage_node::alloc_count::Counting;
+
+    #[test]
+    fn ticks_do_not_allocate() {
+        for controller in [
+            ControllerKind::Pi,
+            ControllerKind::Smith,
+            ControllerKind::Msp,
+            ControllerKind::Dual,
+        ] {
+            let mut l = launch();
+            l.motion.controller = controller;
+            l.motion.plant = PlantKind::Dcmotor;
+            let mut s = ServoLoop::from_launch(&l);
+            let m = Measurement {
+                status: status::OK,
+                ..Measurement::default()
+            };
+            let before = pixelstage_node::alloc_count::count();
+            for k in 0..5000u64 {
+                if k % 20 == 0 {
+                    s.accept(&m, k);
+                }
+                let d = Desired {
+                    x_um: k as f64,
+                    vx_um_s: 1000.0,
+                    ..Desired::default()
+                };
+                s.tick(k, &d);
+            }
+            s.coast(3);
+            let b = Tf3::eq12_corrected().b;
+            s.adopt_model(0, b, Tf3::eq12_corrected().a, 1);
+            let after = pixelstage_node::alloc_count::count();
+            assert_eq!(after - before, 0, "{controller:?}: allocations in the loop");
+        }
     }
 }

@@ -10,6 +10,8 @@
 //! tick k. [`Inbox`] enforces it: in lockstep mode it holds back any message whose
 //! publication stamp is not earlier than the tick being handled.
 
+pub mod alloc_count;
+
 use std::collections::VecDeque;
 use std::fmt::Debug;
 use std::sync::atomic::{AtomicBool, Ordering};

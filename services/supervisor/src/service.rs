@@ -1,16 +1,63 @@
 //! The supervisor process: at every display update it decides what the LCD shows
-//! and publishes the matching setpoint.
+//! and publishes the matching setpoint. With the modified Smith predictor it also
+//! identifies each axis's plant online from the motion telemetry (drive command and
+//! encoder reading of every tick) and publishes the models worth adopting.
 //!
 //! The target sits on the camera's axis when the stage is where the path wants it,
 //! so the LCD shows the target at minus the desired stage position.
 
 use anyhow::Result;
 use pixelstage_interfaces::ipc::{self, Pub};
-use pixelstage_interfaces::msg::{pattern, Display, Setpoint};
+use pixelstage_interfaces::launch::ControllerKind;
+use pixelstage_interfaces::msg::{pattern, Display, PlantModel, Setpoint, Telemetry};
 use pixelstage_interfaces::names::Channel;
-use pixelstage_node::{Ctx, Now, Outcome, Worker};
+use pixelstage_node::{Ctx, Inbox, Now, Outcome, Worker};
 
+use crate::identify::Identifier;
 use crate::path::Trajectory;
+
+/// Online identification of both axes.
+struct Identification {
+    telemetry: Inbox<Telemetry>,
+    axes: [Identifier; 2],
+    models: Pub<PlantModel>,
+}
+
+impl Identification {
+    /// Feed the telemetry released to `now`; publish the models that are due.
+    fn run(&mut self, ctx: &Ctx, now: &Now) -> Result<bool> {
+        let mut due: [Option<(crate::sysid::ArxModel, u64)>; 2] = [None, None];
+        let axes = &mut self.axes;
+        self.telemetry.drain(now, |t| {
+            for (i, (u, enc)) in [(t.u_x_v, t.enc_x_um), (t.u_y_v, t.enc_y_um)]
+                .into_iter()
+                .enumerate()
+            {
+                if let Some(m) = axes[i].observe(u, enc * 1e-3) {
+                    due[i] = Some((m, t.stamp.t_ns));
+                }
+            }
+        })?;
+        let mut sent = false;
+        for (i, d) in due.iter().enumerate() {
+            if let Some((m, t_ns)) = d {
+                ipc::send(
+                    &self.models,
+                    PlantModel {
+                        stamp: ctx.stamp(now, *t_ns, self.axes[i].version),
+                        axis: i as u64,
+                        b: m.b,
+                        a: m.a,
+                        kv_mm_s_per_v: m.velocity_gain(),
+                        tau_m_s: m.mechanical_time_constant().unwrap_or(f64::NAN),
+                    },
+                )?;
+                sent = true;
+            }
+        }
+        Ok(sent)
+    }
+}
 
 struct Supervisor<'a> {
     ctx: &'a Ctx,
@@ -20,6 +67,7 @@ struct Supervisor<'a> {
     seq: u64,
     display: Pub<Display>,
     setpoint: Pub<Setpoint>,
+    identification: Option<Identification>,
 }
 
 impl Supervisor<'_> {
@@ -61,9 +109,15 @@ impl Supervisor<'_> {
 impl Worker for Supervisor<'_> {
     fn tick(&mut self, now: &Now) -> Result<Outcome> {
         self.publish(now)?;
+        let mut published = Channel::Display.bit() | Channel::Setpoint.bit();
+        if let Some(id) = &mut self.identification {
+            if id.run(self.ctx, now)? {
+                published |= Channel::PlantModel.bit();
+            }
+        }
         Ok(Outcome {
             next_due: (now.tick / self.period + 1) * self.period,
-            published: Channel::Display.bit() | Channel::Setpoint.bit(),
+            published,
         })
     }
 }
@@ -79,6 +133,15 @@ pub fn run(ctx: &Ctx) -> Result<()> {
         seq: 0,
         display: ctx.publisher(Channel::Display)?,
         setpoint: ctx.publisher(Channel::Setpoint)?,
+        identification: if ctx.spec.motion.controller == ControllerKind::Msp {
+            Some(Identification {
+                telemetry: Inbox::new(ctx, Channel::Telemetry, |t: &Telemetry| &t.stamp)?,
+                axes: [Identifier::default(), Identifier::default()],
+                models: ctx.publisher(Channel::PlantModel)?,
+            })
+        } else {
+            None
+        },
     };
     // What the LCD shows at t = 0, before the first tick.
     let start = Now {

@@ -2470,37 +2470,11 @@ mod tests {
         }
     }
 
-    /// Counts heap allocations made by this thread.
-    mod alloc_count {
-        use std::alloc::{GlobalAlloc, Layout, System};
-        use std::cell::Cell;
+    #[global_allocator]
+    static COUNTING: pixelstage_node::alloc_count::Counting =
+        pixelstage_node::alloc_count::Counting;
 
-        thread_local! {
-            static COUNT: Cell<u64> = const { Cell::new(0) };
-        }
-
-        pub struct Counting;
-
-        // SAFETY: forwards to the system allocator; only counts.
-        unsafe impl GlobalAlloc for Counting {
-            unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-                let _ = COUNT.try_with(|c| c.set(c.get() + 1));
-                // SAFETY: same contract as the caller's.
-                unsafe { System.alloc(layout) }
-            }
-            unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-                // SAFETY: same contract as the caller's.
-                unsafe { System.dealloc(ptr, layout) }
-            }
-        }
-
-        #[global_allocator]
-        static GLOBAL: Counting = Counting;
-
-        pub fn count() -> u64 {
-            COUNT.with(|c| c.get())
-        }
-    }
+    use pixelstage_node::alloc_count;
 
     #[test]
     fn updates_do_not_allocate() {

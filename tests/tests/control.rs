@@ -1,0 +1,127 @@
+//! End to end: the control experiments of the motion issue, through the real
+//! `pixelstage` program (its processes talk over iceoryx2 shared memory).
+
+mod common;
+
+use common::*;
+
+/// Peak of the true x position in a run's trace, um.
+fn peak_x(out: &std::path::Path) -> f64 {
+    let text = std::fs::read_to_string(out.join("trace.csv")).expect("trace.csv");
+    text.lines()
+        .skip(1)
+        .filter_map(|l| l.split(',').nth(3)?.parse::<f64>().ok())
+        .fold(f64::MIN, f64::max)
+}
+
+#[test]
+fn modified_smith_predictor_adopts_identified_models_and_removes_the_overshoot() {
+    // The plant's gain is 1.27 times the controllers' model. The Smith predictor
+    // overshoots the 0.5 mm step; the supervisor identifies the plant from the
+    // telemetry, the motion process adopts the models, and the MSP does not.
+    let dir = scratch("msp");
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let msp_text = std::fs::read_to_string(root.join("deploy/msp-mismatch.toml")).unwrap();
+    let sp_text = msp_text.replacen("controller = \"msp\"", "controller = \"smith\"", 1);
+    assert_ne!(msp_text, sp_text);
+    let mut peaks = Vec::new();
+    for (name, text) in [("msp", &msp_text), ("smith", &sp_text)] {
+        let launch = write_launch(&dir, &format!("{name}.toml"), text);
+        let out = dir.join(name);
+        let o = run(&[
+            "--launch",
+            launch.to_str().unwrap(),
+            "--duration",
+            "2",
+            "--out",
+            out.to_str().unwrap(),
+        ]);
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let s = summary(&out);
+        let adopted = s["models_adopted"].as_u64().unwrap();
+        if name == "msp" {
+            assert!(adopted >= 2, "models adopted: {adopted}");
+        } else {
+            assert_eq!(adopted, 0);
+        }
+        peaks.push(peak_x(&out));
+    }
+    let overshoot = |p: f64| (p - 500.0) / 5.0;
+    assert!(
+        overshoot(peaks[1]) > 3.0,
+        "Smith overshoot {} %",
+        overshoot(peaks[1])
+    );
+    assert!(
+        overshoot(peaks[0]) < 1.5,
+        "MSP overshoot {} %",
+        overshoot(peaks[0])
+    );
+}
+
+#[test]
+fn compare_feedback_shows_vision_feedback_removing_machine_errors() {
+    let dir = scratch("compare");
+    let out = dir.join("out");
+    let o = pixelstage()
+        .args(["compare-feedback", "--quiet", "--out"])
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let c: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("compare.json")).unwrap()).unwrap();
+    let enc = c["encoder"]["rms_um"].as_f64().unwrap();
+    let vis = c["vision"]["rms_um"].as_f64().unwrap();
+    assert!(enc > 5.0, "encoder feedback RMS {enc} um");
+    assert!(vis < enc / 3.0, "vision {vis} um against encoder {enc} um");
+    assert!(out.join("compare.png").exists());
+}
+
+#[test]
+fn step_reproduces_the_smith_predictor_and_reports_an_unstable_pi() {
+    let dir = scratch("step-cli");
+    let o = pixelstage()
+        .args(["step", "--controller", "smith", "--p", "16", "--i", "0.5"])
+        .args(["--delay-ms", "100", "--out"])
+        .arg(dir.join("smith"))
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let j: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let rise = j["rise_s"].as_f64().unwrap();
+    // Table 3: 0.225 s.
+    assert!((rise - 0.225).abs() < 0.0225, "rise {rise} s");
+    assert!(j["overshoot_pct"].as_f64().unwrap() < 5.0);
+    assert!(dir.join("smith/response.csv").exists() && dir.join("smith/response.png").exists());
+    // Twice the PI gain that oscillates in Fig. 29: unstable, said so, no figures.
+    let o = pixelstage()
+        .args(["step", "--controller", "pi", "--p", "32", "--out"])
+        .arg(dir.join("pi"))
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(1));
+    let j: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(j["stable"], false);
+    assert!(j.get("rise_s").is_none());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("unstable"));
+}
+
+#[test]
+fn step_rejects_bad_gains_and_delays_with_a_clear_message() {
+    for (args, marker) in [
+        (vec!["--p", "-1"], "--p -1"),
+        (vec!["--p", "NaN"], "--p NaN"),
+        (vec!["--i", "-0.5"], "--i -0.5"),
+        (vec!["--i", "inf"], "--i inf"),
+        (vec!["--delay-ms", "100.5"], "whole number of 1 ms ticks"),
+        (vec!["--controller", "pid"], "unknown controller"),
+        (vec!["--plant", "linear"], "unknown plant"),
+    ] {
+        let o = pixelstage().arg("step").args(&args).output().unwrap();
+        assert_eq!(o.status.code(), Some(2), "{args:?}");
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(err.contains(marker), "{args:?}: {err}");
+        assert!(o.stdout.is_empty(), "{args:?}: figures printed");
+    }
+}
