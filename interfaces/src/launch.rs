@@ -448,8 +448,13 @@ pub struct MotionSection {
     /// Gain of the simulated plant relative to Eq. 12 (1: the controller's model is
     /// exact; else a plant/model mismatch for the modified Smith predictor).
     pub plant_gain: f64,
-    /// PWM resolution of the H-bridge, counts over the supply (0: ideal).
+    /// PWM resolution of the H-bridge, duty counts over the supply per PWM period
+    /// (0: ideal).
     pub pwm_counts: u32,
+    /// PWM periods per servo tick over which the duty is dithered (the FPGA sets
+    /// the duty every period): the tick's mean drive has `pwm_counts` times this
+    /// many levels.
+    pub pwm_periods_per_tick: u32,
     /// Encoder resolution, counts per mm (0: ideal).
     pub encoder_counts_per_mm: f64,
     /// Watchdog: a measurement older than this at arrival is not acted on, ms
@@ -476,6 +481,7 @@ impl Default for MotionSection {
             feedback: FeedbackKind::Vision,
             plant_gain: 1.0,
             pwm_counts: 2000,
+            pwm_periods_per_tick: 20,
             encoder_counts_per_mm: 56_000.0,
             watchdog_age_ms: 0.0,
             watchdog_max_err_um: 2000.0,
@@ -831,6 +837,14 @@ impl Launch {
         c.positive("motion", "drive_limit_v", m.drive_limit_v)?;
         c.non_negative("motion", "ki_per_s", m.ki_per_s)?;
         c.positive("motion", "plant_gain", m.plant_gain)?;
+        if m.pwm_periods_per_tick == 0 || m.pwm_periods_per_tick > 1000 {
+            return Err(c.fail(
+                "motion",
+                "pwm_periods_per_tick",
+                m.pwm_periods_per_tick,
+                "must be 1 to 1000",
+            ));
+        }
         c.non_negative("motion", "encoder_counts_per_mm", m.encoder_counts_per_mm)?;
         c.non_negative("motion", "watchdog_age_ms", m.watchdog_age_ms)?;
         c.positive("motion", "watchdog_max_err_um", m.watchdog_max_err_um)?;

@@ -219,7 +219,11 @@ impl ServoLoop {
             plant_gain: m.plant_gain,
             stage: MachineErrors::from_section(&l.stage),
             bridge: (m.pwm_counts > 0)
-                .then(|| HBridge::new(m.drive_limit_v, m.pwm_counts).ok())
+                .then(|| {
+                    // Dithered over the PWM periods of a tick: that many more levels.
+                    let levels = m.pwm_counts.saturating_mul(m.pwm_periods_per_tick.max(1));
+                    HBridge::new(m.drive_limit_v, levels).ok()
+                })
                 .flatten(),
             encoder: (m.encoder_counts_per_mm > 0.0)
                 .then(|| Encoder::new(m.encoder_counts_per_mm).ok())
