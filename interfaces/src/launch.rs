@@ -114,6 +114,8 @@ pub enum PathKind {
     Step,
     /// Points t,x,y from the CSV file `file`.
     Csv,
+    /// A G-code part program in `file` (G0 G1 G2 G3, F, G20/G21, G90/G91).
+    Gcode,
 }
 
 /// `[path]`: what the stage should do.
@@ -134,7 +136,8 @@ pub struct PathSection {
     pub y_mm: f64,
     /// Time before the path starts, s.
     pub start_s: f64,
-    /// CSV file (`kind = "csv"`), relative to the launch file's folder.
+    /// CSV or G-code file (`kind = "csv"` / `"gcode"`), relative to the launch file's
+    /// folder.
     pub file: Option<PathBuf>,
 }
 
@@ -771,6 +774,9 @@ impl Launch {
             if !v.is_finite() {
                 return Err(c.fail("path", k, v, "must be finite"));
             }
+        }
+        if p.kind == PathKind::Gcode && p.file.is_none() {
+            return Err(c.fail("path", "kind", "\"gcode\"", "needs path.file"));
         }
         if p.kind == PathKind::Csv && p.file.is_none() {
             return Err(c.fail("path", "kind", "\"csv\"", "needs path.file"));

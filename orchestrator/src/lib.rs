@@ -19,7 +19,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context, Result};
 use clap::{Parser, Subcommand};
-use pixelstage_interfaces::launch::{ClockMode, FeedbackKind, Launch, Role};
+use pixelstage_interfaces::launch::{ClockMode, FeedbackKind, Launch, PathKind, Role};
 use pixelstage_interfaces::{ipc, names};
 use serde::Serialize;
 
@@ -119,6 +119,11 @@ pub struct RunArgs {
     /// Override run.clock.
     #[arg(long, value_enum)]
     clock: Option<ClockArg>,
+    /// Run the launch file's experiment on this toolpath: G-code (.nc, .ngc, .gcode)
+    /// or CSV (.csv: t_s,x_mm,y_mm or x_mm,y_mm at the path's feed rate); validated
+    /// whole before any process starts.
+    #[arg(long)]
+    toolpath: Option<PathBuf>,
     /// Run id (prefix of every service name and of the iceoryx2 domain); default: random.
     #[arg(long)]
     run_id: Option<String>,
@@ -346,6 +351,29 @@ fn load_launch(args: &RunArgs) -> Result<(Launch, String, String)> {
         }
         launch.run.duration_s = d;
     }
+    if let Some(tp) = &args.toolpath {
+        let ext = tp
+            .extension()
+            .and_then(|e| e.to_str())
+            .map(str::to_ascii_lowercase)
+            .unwrap_or_default();
+        launch.path.kind = match ext.as_str() {
+            "nc" | "ngc" | "gcode" => PathKind::Gcode,
+            "csv" => PathKind::Csv,
+            _ => bail!(
+                "--toolpath {}: unknown kind of toolpath (G-code: .nc, .ngc, .gcode; CSV: .csv)",
+                tp.display()
+            ),
+        };
+        let abs = std::fs::canonicalize(tp)
+            .with_context(|| format!("--toolpath {}: cannot open", tp.display()))?;
+        launch.path.file = Some(abs);
+        // Duration: the launch file's, or long enough for the toolpath and a second.
+        let t = pixelstage_supervisor::trajectory(&launch)?;
+        if args.duration.is_none() {
+            launch.run.duration_s = launch.run.duration_s.max((t.duration_s() + 1.0).ceil());
+        }
+    }
     match args.clock {
         Some(ClockArg::Lockstep) => launch.run.clock = ClockMode::Lockstep,
         Some(ClockArg::Realtime) => launch.run.clock = ClockMode::Realtime,
@@ -553,6 +581,7 @@ fn compare_feedback(
         let args = RunArgs {
             launch: None,
             duration: None,
+            toolpath: None,
             out: Some(out.join(&label)),
             clock: None,
             run_id: None,

@@ -1,6 +1,7 @@
 //! The supervisor service: toolpaths, what the display shows, and (later issues)
 //! path planning and online system identification.
 
+pub mod gcode;
 pub mod identify;
 pub mod path;
 pub mod service;
@@ -23,7 +24,19 @@ pub fn trajectory(l: &Launch) -> anyhow::Result<Trajectory> {
                 .file
                 .as_ref()
                 .ok_or_else(|| anyhow::anyhow!("path.kind = \"csv\" needs path.file"))?;
-            path::load_csv(file)?
+            path::load_csv(file, v, a, p.start_s)?
+        }
+        PathKind::Gcode => {
+            let file = p
+                .file
+                .as_ref()
+                .ok_or_else(|| anyhow::anyhow!("path.kind = \"gcode\" needs path.file"))?;
+            let text = std::fs::read_to_string(file)
+                .map_err(|e| anyhow::anyhow!("{}: cannot read: {e}", file.display()))?;
+            let moves = gcode::parse(&text, &file.display().to_string())?;
+            let pieces: Vec<(path::Geom, f64)> =
+                moves.iter().map(|m| (m.geom, m.speed_um_s)).collect();
+            Trajectory::from_moves(&pieces, a, p.start_s)
         }
     })
 }

@@ -141,10 +141,17 @@ impl Trajectory {
     /// Pieces travelled one after the other from `t_start` s, each with its own
     /// trapezoidal profile.
     pub fn from_pieces(geoms: &[Geom], vmax: f64, amax: f64, t_start: f64) -> Self {
+        let moves: Vec<(Geom, f64)> = geoms.iter().map(|g| (*g, vmax)).collect();
+        Self::from_moves(&moves, amax, t_start)
+    }
+
+    /// Pieces with their own speed limits (um/s), one after the other from `t_start`
+    /// s, each with a trapezoidal profile under `amax` (exact stop between pieces).
+    pub fn from_moves(moves: &[(Geom, f64)], amax: f64, t_start: f64) -> Self {
         let mut t = t_start;
-        let mut pieces = Vec::with_capacity(geoms.len());
-        for g in geoms {
-            let profile = Trapezoid::new(geom_len(g), vmax, amax);
+        let mut pieces = Vec::with_capacity(moves.len());
+        for (g, vmax) in moves {
+            let profile = Trapezoid::new(geom_len(g), *vmax, amax);
             pieces.push(Piece {
                 geom: *g,
                 t0: t,
@@ -352,16 +359,31 @@ pub enum CsvError {
     },
 }
 
-/// Parse a CSV path: lines `t_s,x_mm,y_mm`; an optional header line; `#` comments.
-/// Times must increase strictly; every value must be finite.
-pub fn parse_csv(text: &str, file: &str) -> Result<Trajectory, CsvError> {
-    const FIELDS: [&str; 3] = ["t_s", "x_mm", "y_mm"];
+/// How a CSV path of bare points (`x_mm,y_mm`) is travelled.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Feed {
+    /// Speed along the path, um/s.
+    pub speed_um_s: f64,
+    /// Acceleration limit, um/s^2.
+    pub accel_um_s2: f64,
+    /// Start time, s.
+    pub start_s: f64,
+}
+
+/// Parse a CSV path: lines `t_s,x_mm,y_mm` (time-stamped points, linear in between),
+/// or `x_mm,y_mm` (points joined by lines from the origin, travelled at `feed`); an
+/// optional header line naming the columns; `#` comments. Times must increase
+/// strictly; every value must be finite.
+pub fn parse_csv(text: &str, file: &str, feed: Feed) -> Result<Trajectory, CsvError> {
+    const TIMED: [&str; 3] = ["t_s", "x_mm", "y_mm"];
+    const POINTS: [&str; 2] = ["x_mm", "y_mm"];
     let err = |line: usize, message: String| CsvError::Line {
         file: file.to_string(),
         line,
         message,
     };
-    let mut samples: Vec<(f64, [f64; 2])> = Vec::new();
+    let mut fields: Option<&[&str]> = None;
+    let mut rows: Vec<(usize, Vec<f64>)> = Vec::new();
     for (i, raw) in text.lines().enumerate() {
         let line = i + 1;
         let content = raw.split('#').next().unwrap_or("").trim();
@@ -369,36 +391,50 @@ pub fn parse_csv(text: &str, file: &str) -> Result<Trajectory, CsvError> {
             continue;
         }
         let cols: Vec<&str> = content.split(',').map(str::trim).collect();
-        if samples.is_empty() && cols.first().is_some_and(|c| c.parse::<f64>().is_err()) {
-            if cols == FIELDS {
-                continue; // header
+        if rows.is_empty()
+            && fields.is_none()
+            && cols.first().is_some_and(|c| c.parse::<f64>().is_err())
+        {
+            if cols == TIMED {
+                fields = Some(&TIMED);
+                continue;
             }
-            if i == 0
-                || text
-                    .lines()
-                    .take(i)
-                    .all(|l| l.trim().is_empty() || l.trim().starts_with('#'))
-            {
-                return Err(err(
-                    line,
-                    format!("header must be \"t_s,x_mm,y_mm\", found {content:?}"),
-                ));
+            if cols == POINTS {
+                fields = Some(&POINTS);
+                continue;
             }
-        }
-        if cols.len() != 3 {
             return Err(err(
                 line,
-                format!("expected 3 fields (t_s,x_mm,y_mm), found {}", cols.len()),
+                format!("header must be \"t_s,x_mm,y_mm\" or \"x_mm,y_mm\", found {content:?}"),
             ));
         }
-        let mut v = [0.0; 3];
+        let names: &[&str] = match fields {
+            Some(f) => f,
+            None => {
+                let f: &[&str] = if cols.len() == 2 { &POINTS } else { &TIMED };
+                fields = Some(f);
+                f
+            }
+        };
+        if cols.len() != names.len() {
+            return Err(err(
+                line,
+                format!(
+                    "expected {} fields ({}), found {}",
+                    names.len(),
+                    names.join(","),
+                    cols.len()
+                ),
+            ));
+        }
+        let mut v = Vec::with_capacity(names.len());
         for (j, c) in cols.iter().enumerate() {
             let x: f64 = c.parse().map_err(|_| {
                 err(
                     line,
                     format!(
                         "field {} (column {}) = {c:?}: not a number",
-                        FIELDS[j],
+                        names[j],
                         j + 1
                     ),
                 )
@@ -406,40 +442,79 @@ pub fn parse_csv(text: &str, file: &str) -> Result<Trajectory, CsvError> {
             if !x.is_finite() {
                 return Err(err(
                     line,
-                    format!("field {} (column {}) = {c:?}: not finite", FIELDS[j], j + 1),
+                    format!("field {} (column {}) = {c:?}: not finite", names[j], j + 1),
                 ));
             }
-            v[j] = x;
+            v.push(x);
         }
-        if let Some(&(t_prev, _)) = samples.last() {
-            if v[0] <= t_prev {
-                return Err(err(
-                    line,
-                    format!(
-                        "field t_s = {}: time must increase (previous {t_prev})",
-                        v[0]
-                    ),
-                ));
+        if names.len() == 3 {
+            if let Some((_, prev)) = rows.last() {
+                if v[0] <= prev[0] {
+                    return Err(err(
+                        line,
+                        format!(
+                            "field t_s = {}: time must increase (previous {})",
+                            v[0], prev[0]
+                        ),
+                    ));
+                }
+            } else if v[0] < 0.0 {
+                return Err(err(line, format!("field t_s = {}: must be >= 0", v[0])));
             }
-        } else if v[0] < 0.0 {
-            return Err(err(line, format!("field t_s = {}: must be >= 0", v[0])));
         }
-        samples.push((v[0], [v[1] * 1000.0, v[2] * 1000.0]));
+        rows.push((line, v));
     }
-    if samples.len() < 2 {
+    if fields == Some(&POINTS) {
+        if rows.is_empty() {
+            return Err(err(0, "needs at least one point".to_string()));
+        }
+        let mut at = [0.0, 0.0];
+        let mut moves = Vec::with_capacity(rows.len());
+        for (_, v) in &rows {
+            let p = [v[0] * 1000.0, v[1] * 1000.0];
+            if p != at {
+                moves.push((Geom::Line { p0: at, p1: p }, feed.speed_um_s));
+            }
+            at = p;
+        }
+        return Ok(Trajectory::from_moves(
+            &moves,
+            feed.accel_um_s2,
+            feed.start_s,
+        ));
+    }
+    if rows.len() < 2 {
         return Err(err(0, "needs at least two points".to_string()));
     }
-    Ok(Trajectory::from_samples(samples))
+    Ok(Trajectory::from_samples(
+        rows.iter()
+            .map(|(_, v)| (v[0], [v[1] * 1000.0, v[2] * 1000.0]))
+            .collect(),
+    ))
 }
 
-/// Read and parse a CSV path file.
-pub fn load_csv(path: &Path) -> Result<Trajectory, CsvError> {
+/// Read and parse a CSV path file; bare points are travelled at `speed_um_s` under
+/// `accel_um_s2` from `start_s`.
+pub fn load_csv(
+    path: &Path,
+    speed_um_s: f64,
+    accel_um_s2: f64,
+    start_s: f64,
+) -> Result<Trajectory, CsvError> {
     let file = path.display().to_string();
     let text = std::fs::read_to_string(path).map_err(|source| CsvError::Read {
         file: file.clone(),
         source,
     })?;
-    parse_csv(&text, &file)
+    parse_csv(
+        &text,
+        &file,
+        Feed {
+            speed_um_s,
+            accel_um_s2,
+            start_s,
+        },
+    )
 }
 
 #[cfg(test)]
@@ -493,25 +568,47 @@ mod tests {
         assert!((a - 1000.0).abs() < 1e-6, "{a}");
     }
 
+    const FEED: Feed = Feed {
+        speed_um_s: 1000.0,
+        accel_um_s2: 20_000.0,
+        start_s: 0.0,
+    };
+
+    #[test]
+    fn csv_of_points_is_travelled_at_the_feed() {
+        let t = parse_csv("x_mm,y_mm\n1,0\n1,1\n", "p.csv", FEED).unwrap();
+        // Two 1 mm lines at 1 mm/s with 20 mm/s^2: 1.05 s each.
+        assert!((t.duration_s() - 2.1).abs() < 1e-9, "{}", t.duration_s());
+        assert_eq!(t.sample(10.0).pos, [1000.0, 1000.0]);
+        let mid = t.sample(0.525);
+        assert!((mid.pos[0] - 500.0).abs() < 1e-6 && (mid.vel[0] - 1000.0).abs() < 1e-6);
+        let e = parse_csv("x_mm,y_mm\n1,0\n2,inf\n", "p.csv", FEED)
+            .unwrap_err()
+            .to_string();
+        assert!(e.starts_with("p.csv:3: field y_mm (column 2)"), "{e}");
+    }
+
     #[test]
     fn csv_interpolates_and_names_bad_lines() {
-        let t = parse_csv("t_s,x_mm,y_mm\n0,0,0\n1,1,2\n", "p.csv").unwrap();
+        let t = parse_csv("t_s,x_mm,y_mm\n0,0,0\n1,1,2\n", "p.csv", FEED).unwrap();
         let s = t.sample(0.5);
         assert_eq!(s.pos, [500.0, 1000.0]);
         assert_eq!(s.vel, [1000.0, 2000.0]);
-        let e = parse_csv("0,0,0\n1,abc,2\n", "p.csv")
+        let e = parse_csv("0,0,0\n1,abc,2\n", "p.csv", FEED)
             .unwrap_err()
             .to_string();
         assert_eq!(e, "p.csv:2: field x_mm (column 2) = \"abc\": not a number");
-        let e = parse_csv("0,0,0\n1,1,1\n1,2,2\n", "p.csv")
+        let e = parse_csv("0,0,0\n1,1,1\n1,2,2\n", "p.csv", FEED)
             .unwrap_err()
             .to_string();
         assert!(e.starts_with("p.csv:3: field t_s = 1"), "{e}");
-        let e = parse_csv("0,0,0\n1,NaN,1\n", "p.csv")
+        let e = parse_csv("0,0,0\n1,NaN,1\n", "p.csv", FEED)
             .unwrap_err()
             .to_string();
         assert!(e.starts_with("p.csv:2: field x_mm"), "{e}");
-        let e = parse_csv("0,0\n", "p.csv").unwrap_err().to_string();
-        assert!(e.starts_with("p.csv:1: expected 3 fields"), "{e}");
+        let e = parse_csv("0,0,0\n1,1\n", "p.csv", FEED)
+            .unwrap_err()
+            .to_string();
+        assert!(e.starts_with("p.csv:2: expected 3 fields"), "{e}");
     }
 }
