@@ -9,19 +9,28 @@ fn root() -> std::path::PathBuf {
     std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
 }
 
+/// `pixelstage run --toolpath FILE --out OUT` plus `extra`; returns its output.
+fn run_toolpath(
+    file: &std::path::Path,
+    out: &std::path::Path,
+    extra: &[&str],
+) -> std::process::Output {
+    let mut args = vec![
+        "--toolpath",
+        file.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ];
+    args.extend_from_slice(extra);
+    run(&args)
+}
+
 #[test]
 fn a_gcode_part_runs_under_vision_feedback() {
     let dir = scratch("gcode-part");
     let out = dir.join("out");
     let part = root().join("deploy/parts/bracket.nc");
-    let o = run(&[
-        "--toolpath",
-        part.to_str().unwrap(),
-        "--duration",
-        "4",
-        "--out",
-        out.to_str().unwrap(),
-    ]);
+    let o = run_toolpath(&part, &out, &["--duration", "4"]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let s = summary(&out);
     assert_eq!(s["path"], "gcode");
@@ -42,12 +51,7 @@ fn rejected(name: &str, text: &str, markers: &[&str]) {
     let f = dir.join(name);
     std::fs::write(&f, text).unwrap();
     let out = dir.join("out");
-    let o = run(&[
-        "--toolpath",
-        f.to_str().unwrap(),
-        "--out",
-        out.to_str().unwrap(),
-    ]);
+    let o = run_toolpath(&f, &out, &[]);
     assert!(!o.status.success(), "{name} was accepted");
     let err = String::from_utf8_lossy(&o.stderr);
     for m in markers {
@@ -102,12 +106,7 @@ fn a_csv_of_points_runs_at_the_feed_rate() {
     let f = dir.join("pts.csv");
     std::fs::write(&f, "x_mm,y_mm\n0.5,0\n0.5,0.5\n").unwrap();
     let out = dir.join("out");
-    let o = run(&[
-        "--toolpath",
-        f.to_str().unwrap(),
-        "--out",
-        out.to_str().unwrap(),
-    ]);
+    let o = run_toolpath(&f, &out, &[]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let s = summary(&out);
     assert_eq!(s["path"], "csv");
