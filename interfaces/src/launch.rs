@@ -139,6 +139,23 @@ pub struct PathSection {
     /// CSV or G-code file (`kind = "csv"` / `"gcode"`), relative to the launch file's
     /// folder.
     pub file: Option<PathBuf>,
+    /// Path planning: plain display of the path, or the paper's predictive planner
+    /// with smooth or instantaneous correction.
+    pub planner: PlannerKind,
+    /// The planner's display command step (pixelation), um.
+    pub planner_step_um: f64,
+}
+
+/// Path planners.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum PlannerKind {
+    /// The path as it is (the baseline).
+    Plain,
+    /// The predictive planner, smooth correction.
+    Smooth,
+    /// The predictive planner, instantaneous correction.
+    Instantaneous,
 }
 
 impl Default for PathSection {
@@ -152,6 +169,8 @@ impl Default for PathSection {
             y_mm: 0.5,
             start_s: 0.2,
             file: None,
+            planner: PlannerKind::Plain,
+            planner_step_um: 0.1,
         }
     }
 }
@@ -843,6 +862,7 @@ impl Launch {
         c.positive("motion", "drive_limit_v", m.drive_limit_v)?;
         c.non_negative("motion", "ki_per_s", m.ki_per_s)?;
         c.positive("motion", "plant_gain", m.plant_gain)?;
+        c.non_negative("path", "planner_step_um", self.path.planner_step_um)?;
         if m.pwm_periods_per_tick == 0 || m.pwm_periods_per_tick > 1000 {
             return Err(c.fail(
                 "motion",

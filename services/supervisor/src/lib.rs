@@ -4,6 +4,7 @@
 pub mod gcode;
 pub mod identify;
 pub mod path;
+pub mod planner;
 pub mod service;
 pub mod sysid;
 

@@ -8,13 +8,26 @@
 
 use anyhow::Result;
 use pixelstage_interfaces::ipc::{self, Pub};
-use pixelstage_interfaces::launch::ControllerKind;
-use pixelstage_interfaces::msg::{pattern, Display, PlantModel, Setpoint, Telemetry};
+use pixelstage_interfaces::launch::{ControllerKind, PlannerKind};
+use pixelstage_interfaces::msg::{
+    pattern, status, Display, Measurement, PlantModel, Setpoint, Telemetry,
+};
 use pixelstage_interfaces::names::Channel;
 use pixelstage_node::{Ctx, Inbox, Now, Outcome, Worker};
 
 use crate::identify::Identifier;
 use crate::path::Trajectory;
+use crate::planner::{Correction, PredictivePlanner};
+
+/// The predictive planner with its measurements.
+struct Planning {
+    planner: PredictivePlanner,
+    measurements: Inbox<Measurement>,
+    /// Planner period, ticks.
+    every: u64,
+    /// Next planner update, tick.
+    next: u64,
+}
 
 /// Online identification of both axes.
 struct Identification {
@@ -68,20 +81,45 @@ struct Supervisor<'a> {
     display: Pub<Display>,
     setpoint: Pub<Setpoint>,
     identification: Option<Identification>,
+    planning: Option<Planning>,
 }
 
 impl Supervisor<'_> {
     fn publish(&mut self, now: &Now) -> Result<()> {
-        let s = self.path.sample(now.t_ns as f64 * 1e-9);
+        let desired = self.path.sample(now.t_ns as f64 * 1e-9);
         let end_ns = now.t_ns + self.period * self.tick_ns;
-        let e = self.path.sample(end_ns as f64 * 1e-9);
+        let (t, t_end) = (now.t_ns as f64 * 1e-9, end_ns as f64 * 1e-9);
+        // The setpoint: the path itself, or the planner's virtual intermittent
+        // setpoints (the display always shows the desired path).
+        let (s, e) = match &mut self.planning {
+            None => (desired, self.path.sample(t_end)),
+            Some(pl) => {
+                let planner = &mut pl.planner;
+                pl.measurements.drain(now, |m| {
+                    if m.status == status::OK && m.pos_x_um.is_finite() && m.pos_y_um.is_finite() {
+                        planner.measured(m.stamp.t_ns as f64 * 1e-9, [m.pos_x_um, m.pos_y_um]);
+                    }
+                })?;
+                if now.tick >= pl.next {
+                    let path = &self.path;
+                    pl.planner.update(t, |x| path.sample(x).pos);
+                    pl.next = (now.tick / pl.every + 1) * pl.every;
+                }
+                let at = |x: f64| match pl.planner.vis(x) {
+                    Some((pos, vel, acc)) => crate::path::State { pos, vel, acc },
+                    None => self.path.sample(x),
+                };
+                (at(t), at(t_end))
+            }
+        };
+        let s_display = desired;
         let stamp = self.ctx.stamp(now, now.t_ns, self.seq);
         ipc::send(
             &self.display,
             Display {
                 stamp,
-                target_x_um: -s.pos[0],
-                target_y_um: -s.pos[1],
+                target_x_um: -s_display.pos[0],
+                target_y_um: -s_display.pos[1],
                 pattern: pattern::CROSSHAIR,
                 reserved: 0,
             },
@@ -141,6 +179,29 @@ pub fn run(ctx: &Ctx) -> Result<()> {
             })
         } else {
             None
+        },
+        planning: match ctx.spec.path.planner {
+            PlannerKind::Plain => None,
+            kind => {
+                let l = &ctx.spec;
+                let every = l.tau_ticks().max(1);
+                Some(Planning {
+                    planner: PredictivePlanner::new(
+                        every as f64 * l.tick_ns() as f64 * 1e-9,
+                        if kind == PlannerKind::Smooth {
+                            Correction::Smooth
+                        } else {
+                            Correction::Instantaneous
+                        },
+                        l.path.planner_step_um,
+                    ),
+                    measurements: Inbox::new(ctx, Channel::Measurement, |m: &Measurement| {
+                        &m.stamp
+                    })?,
+                    every,
+                    next: 0,
+                })
+            }
         },
     };
     // What the LCD shows at t = 0, before the first tick.

@@ -1,0 +1,104 @@
+//! Path planning figures: tracking error (true position against the desired path)
+//! on the default square and a 2 mm circle at tau = 100 ms and 300 ms, for plain
+//! display of the path and the paper's predictive planner (smooth and instantaneous
+//! correction), through the full system. The error is taken against the desired
+//! path (not the planner's setpoints).
+//!
+//! Run: `cargo bench -p pixelstage --bench planning` (results in
+//! target/bench-planning/results.json).
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+/// RMS and max of |desired - true| from a run's trace, with the desired path taken
+/// from the plain run's commands (the same path, sampled the same way).
+fn errors(trace: &Path, desired: &[(f64, f64)]) -> (f64, f64) {
+    let text = std::fs::read_to_string(trace).expect("trace.csv");
+    let (mut s2, mut max, mut n) = (0.0, 0.0f64, 0usize);
+    for (k, line) in text.lines().skip(1).enumerate() {
+        let f: Vec<f64> = line
+            .split(',')
+            .map(|v| v.parse().unwrap_or(f64::NAN))
+            .collect();
+        let Some(&(dx, dy)) = desired.get(k) else {
+            break;
+        };
+        let e = (dx - f[3]).hypot(dy - f[4]);
+        if e.is_finite() {
+            s2 += e * e;
+            max = max.max(e);
+            n += 1;
+        }
+    }
+    ((s2 / n.max(1) as f64).sqrt(), max)
+}
+
+fn commands(trace: &Path) -> Vec<(f64, f64)> {
+    std::fs::read_to_string(trace)
+        .expect("trace.csv")
+        .lines()
+        .skip(1)
+        .map(|l| {
+            let f: Vec<f64> = l
+                .split(',')
+                .map(|v| v.parse().unwrap_or(f64::NAN))
+                .collect();
+            (f[1], f[2])
+        })
+        .collect()
+}
+
+fn main() {
+    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../target/bench-planning");
+    std::fs::create_dir_all(&dir).expect("bench folder");
+    let base = pixelstage_interfaces::launch::Launch::DEFAULT_TEXT;
+    let mut results = serde_json::Map::new();
+    println!("tracking error |desired - true|, RMS / max um (full system, lockstep, 10 s):");
+    println!("   path    tau     plain              smooth             instantaneous");
+    for kind in ["square", "circle"] {
+        for tau in [100, 300] {
+            let mut row = serde_json::Map::new();
+            let mut line = format!("   {kind:<7} {tau} ms ");
+            let mut desired = Vec::new();
+            for planner in ["plain", "smooth", "instantaneous"] {
+                let text = base
+                    .replacen("kind = \"square\" ", &format!("kind = \"{kind}\"  "), 1)
+                    .replacen(
+                        "planner = \"plain\" ",
+                        &format!("planner = \"{planner}\" "),
+                        1,
+                    )
+                    .replacen("tau_ms = 100.0", &format!("tau_ms = {tau}.0"), 1);
+                let name = format!("{kind}-{tau}-{planner}");
+                let launch = dir.join(format!("{name}.toml"));
+                std::fs::write(&launch, text).expect("write launch");
+                let out = dir.join(&name);
+                let o = Command::new(env!("CARGO_BIN_EXE_pixelstage"))
+                    .args(["run", "--quiet", "--launch"])
+                    .arg(&launch)
+                    .arg("--out")
+                    .arg(&out)
+                    .output()
+                    .expect("start pixelstage");
+                assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+                let trace = out.join("trace.csv");
+                if planner == "plain" {
+                    desired = commands(&trace);
+                }
+                let (rms, max) = errors(&trace, &desired);
+                line.push_str(&format!("{rms:9.3} / {max:9.3}  "));
+                row.insert(
+                    planner.into(),
+                    serde_json::json!({"rms_um": rms, "max_um": max}),
+                );
+            }
+            println!("{line}");
+            results.insert(format!("{kind}-{tau}ms"), row.into());
+        }
+    }
+    std::fs::write(
+        dir.join("results.json"),
+        serde_json::to_string_pretty(&results).expect("json"),
+    )
+    .expect("write results");
+}
