@@ -96,6 +96,41 @@ fn main() {
             results.insert(format!("{kind}-{tau}ms"), row.into());
         }
     }
+    // The paper's Fig. 15-22 path (deploy/paper-fig15-tau*.toml).
+    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..");
+    for tau in [100, 300] {
+        let text = std::fs::read_to_string(root.join(format!("deploy/paper-fig15-tau{tau}.toml")))
+            .expect("launch file");
+        let mut row = serde_json::Map::new();
+        let mut line = format!("   {:<7} {tau} ms ", "fig15");
+        let mut desired = Vec::new();
+        for planner in ["plain", "smooth", "instantaneous"] {
+            let t = text.replacen("planner = \"plain\" ", &format!("planner = \"{planner}\" "), 1);
+            let name = format!("fig15-{tau}-{planner}");
+            // Next to the original, so that its relative CSV path resolves.
+            let launch = root.join(format!("deploy/.bench-{name}.toml"));
+            std::fs::write(&launch, t).expect("write launch");
+            let out = dir.join(&name);
+            let o = Command::new(env!("CARGO_BIN_EXE_pixelstage"))
+                .args(["run", "--quiet", "--launch"])
+                .arg(&launch)
+                .arg("--out")
+                .arg(&out)
+                .output()
+                .expect("start pixelstage");
+            let _ = std::fs::remove_file(&launch);
+            assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+            let trace = out.join("trace.csv");
+            if planner == "plain" {
+                desired = commands(&trace);
+            }
+            let (rms, max) = errors(&trace, &desired);
+            line.push_str(&format!("{rms:9.3} / {max:9.3}  "));
+            row.insert(planner.into(), serde_json::json!({"rms_um": rms, "max_um": max}));
+        }
+        println!("{line}");
+        results.insert(format!("fig15-{tau}ms"), row.into());
+    }
     std::fs::write(
         dir.join("results.json"),
         serde_json::to_string_pretty(&results).expect("json"),
