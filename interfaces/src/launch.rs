@@ -560,6 +560,13 @@ pub struct ProcessEntry {
     /// Extra environment variables.
     #[serde(default)]
     pub env: std::collections::BTreeMap<String, String>,
+    /// CPUs the process may run on (CPU affinity); empty: any.
+    #[serde(default)]
+    pub cpus: Vec<usize>,
+    /// Realtime priority (SCHED_FIFO, 1 to 99); none: normal scheduling. Applied when
+    /// permitted; otherwise the run goes on at normal priority with a warning.
+    #[serde(default)]
+    pub rt_priority: Option<u8>,
 }
 
 fn builtin() -> String {
@@ -896,6 +903,31 @@ impl Launch {
     }
 
     fn validate_processes(&self, c: &Checker) -> Result<(), LaunchError> {
+        let ncpu = std::thread::available_parallelism().map_or(1, |n| n.get());
+        for p in &self.processes {
+            if let Some(&bad) = p.cpus.iter().find(|&&k| k >= ncpu) {
+                return Err(c.fail(
+                    "process",
+                    "cpus",
+                    bad,
+                    &format!(
+                        "process {:?}: this machine has CPUs 0 to {}",
+                        p.name,
+                        ncpu - 1
+                    ),
+                ));
+            }
+            if let Some(pr) = p.rt_priority {
+                if !(1..=99).contains(&pr) {
+                    return Err(c.fail(
+                        "process",
+                        "rt_priority",
+                        pr,
+                        &format!("process {:?}: must be 1 to 99 (SCHED_FIFO)", p.name),
+                    ));
+                }
+            }
+        }
         if self.processes.is_empty() {
             return Err(c.fail("process", "", "(none)", "the launch file starts no process"));
         }

@@ -371,33 +371,80 @@ fn main() {
     .expect("json");
     results.insert("compare_feedback".into(), cmp);
 
-    // 5. Realtime tick jitter.
-    println!("5. Servo tick wake-up lateness in realtime mode (default simulation, 5 s, normal priority):");
-    let out = dir.join("realtime");
-    pixelstage(&[
-        "run",
-        "--quiet",
-        "--clock",
-        "realtime",
-        "--duration",
-        "5",
-        "--out",
-        out.to_str().expect("path"),
-    ]);
-    let summary: serde_json::Value = serde_json::from_str(
-        &std::fs::read_to_string(out.join("summary.json")).expect("summary.json"),
-    )
-    .expect("json");
-    let j = &summary["tick_jitter"];
-    println!(
-        "   p50 {:.1} us, p99 {:.1} us, max {:.1} us over {} ticks; {} ticks missed",
-        j["p50_us"].as_f64().unwrap_or(f64::NAN),
-        j["p99_us"].as_f64().unwrap_or(f64::NAN),
-        j["max_us"].as_f64().unwrap_or(f64::NAN),
-        j["n"],
-        summary["missed_ticks"]
+    // 5. Realtime tick jitter: normal priority and the motion process at SCHED_FIFO
+    // 80 on CPU 1, idle and with a busy loop on every core.
+    println!("5. Servo tick wake-up lateness in realtime mode (default simulation, 5 s):");
+    let rt_text = pixelstage_interfaces::launch::Launch::DEFAULT_TEXT.replacen(
+        "name = \"motion\"\nrole = \"motion\"",
+        "name = \"motion\"\nrole = \"motion\"\nrt_priority = 80\ncpus = [1]",
+        1,
     );
-    results.insert("realtime_tick_jitter".into(), j.clone());
+    let rt_launch = dir.join("realtime-fifo.toml");
+    std::fs::write(&rt_launch, rt_text).expect("write launch");
+    let mut jitter = serde_json::Map::new();
+    for load in [false, true] {
+        let mut burners: Vec<std::process::Child> = if load {
+            let n = std::thread::available_parallelism().map_or(2, |n| n.get());
+            (0..n)
+                .filter_map(|_| {
+                    Command::new("sh")
+                        .args(["-c", "while :; do :; done"])
+                        .spawn()
+                        .ok()
+                })
+                .collect()
+        } else {
+            Vec::new()
+        };
+        for (name, launch) in [
+            ("normal priority", None),
+            ("SCHED_FIFO 80, CPU 1", Some(&rt_launch)),
+        ] {
+            let out = dir.join(format!(
+                "realtime-{}-{}",
+                load as u8,
+                launch.is_some() as u8
+            ));
+            let mut args = vec!["run", "--quiet", "--clock", "realtime", "--duration", "5"];
+            let lp;
+            if let Some(l) = launch {
+                lp = l.to_str().expect("path").to_string();
+                args.extend(["--launch", lp.as_str()]);
+            }
+            args.extend(["--out", out.to_str().expect("path")]);
+            pixelstage(&args);
+            let summary: serde_json::Value = serde_json::from_str(
+                &std::fs::read_to_string(out.join("summary.json")).expect("summary.json"),
+            )
+            .expect("json");
+            let j = &summary["tick_jitter"];
+            let label = format!(
+                "{}, {name}",
+                if load {
+                    "busy loop on every core"
+                } else {
+                    "idle"
+                }
+            );
+            println!(
+                "   {label:<48} p50 {:8.1} us, p99 {:8.1} us, max {:9.1} us over {} ticks; {} missed",
+                j["p50_us"].as_f64().unwrap_or(f64::NAN),
+                j["p99_us"].as_f64().unwrap_or(f64::NAN),
+                j["max_us"].as_f64().unwrap_or(f64::NAN),
+                j["n"],
+                summary["missed_ticks"]
+            );
+            jitter.insert(
+                label,
+                serde_json::json!({"jitter": j, "missed_ticks": summary["missed_ticks"]}),
+            );
+        }
+        for b in &mut burners {
+            let _ = b.kill();
+            let _ = b.wait();
+        }
+    }
+    results.insert("realtime_tick_jitter".into(), jitter.into());
     std::fs::write(
         dir.join("results.json"),
         serde_json::to_string_pretty(&results).expect("json"),

@@ -65,7 +65,9 @@ fn receiver(transport: &str, size: usize, run: &str, sock: &str) -> anyhow::Resu
             let sub = svc.subscriber_builder().create()?;
             let ev = ipc::event(&node, "lat/frames-ev")?;
             let listener = ev.listener_builder().create()?;
-            let ack = ipc::event(&node, "lat/ack-ev")?.notifier_builder().create()?;
+            let ack = ipc::event(&node, "lat/ack-ev")?
+                .notifier_builder()
+                .create()?;
             let spin = transport == "ipc-spin";
             // Tell the sender we are attached.
             ack.notify()?;
@@ -153,8 +155,13 @@ fn measure(transport: &str, size: usize, tag: &str) -> anyhow::Result<Vec<u64>> 
                 .user_header::<u64>()
                 .subscriber_max_buffer_size(2)
                 .open_or_create()?;
-            let publisher = svc.publisher_builder().initial_max_slice_len(size).create()?;
-            let wake = ipc::event(&node, "lat/frames-ev")?.notifier_builder().create()?;
+            let publisher = svc
+                .publisher_builder()
+                .initial_max_slice_len(size)
+                .create()?;
+            let wake = ipc::event(&node, "lat/frames-ev")?
+                .notifier_builder()
+                .create()?;
             let ack_ev = ipc::event(&node, "lat/ack-ev")?;
             let acks = ack_ev.listener_builder().create()?;
             let child = spawn()?;
@@ -203,7 +210,12 @@ fn main() -> anyhow::Result<()> {
     if let Some(i) = args.iter().position(|a| a == "--role") {
         match args.get(i + 1).map(String::as_str) {
             Some("receiver") => {
-                return receiver(&args[i + 2], args[i + 3].parse()?, &args[i + 4], &args[i + 5])
+                return receiver(
+                    &args[i + 2],
+                    args[i + 3].parse()?,
+                    &args[i + 4],
+                    &args[i + 5],
+                )
             }
             Some("burn") => {
                 // A busy loop until killed (at most a minute).
@@ -221,14 +233,19 @@ fn main() -> anyhow::Result<()> {
     let mut results = serde_json::Map::new();
     println!("one-way transport latency, us (p50 / p90 / p99 / p99.9 / max):");
     for load in ["idle", "busy loop on every core"] {
-        let mut burn = if load == "idle" { Vec::new() } else { burners() };
+        let mut burn = if load == "idle" {
+            Vec::new()
+        } else {
+            burners()
+        };
         for (w, h) in SIZES {
             let size = w * h;
             let mut p50 = std::collections::BTreeMap::new();
             for transport in ["ipc-event", "ipc-spin", "uds"] {
                 let tag = format!("{}{}{}", &transport[..3], w, load.len());
                 let lat = measure(transport, size, &tag)?;
-                let mut hist = hdrhistogram::Histogram::<u64>::new_with_bounds(1, 60_000_000_000, 3)?;
+                let mut hist =
+                    hdrhistogram::Histogram::<u64>::new_with_bounds(1, 60_000_000_000, 3)?;
                 for v in &lat {
                     hist.saturating_record(*v);
                 }
@@ -262,7 +279,10 @@ fn main() -> anyhow::Result<()> {
             let _ = b.wait();
         }
     }
-    std::fs::write(dir.join("results.json"), serde_json::to_string_pretty(&results)?)?;
+    std::fs::write(
+        dir.join("results.json"),
+        serde_json::to_string_pretty(&results)?,
+    )?;
     println!("results in {}", dir.display());
     Ok(())
 }

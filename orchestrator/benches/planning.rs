@@ -105,7 +105,11 @@ fn main() {
         let mut line = format!("   {:<7} {tau} ms ", "fig15");
         let mut desired = Vec::new();
         for planner in ["plain", "smooth", "instantaneous"] {
-            let t = text.replacen("planner = \"plain\" ", &format!("planner = \"{planner}\" "), 1);
+            let t = text.replacen(
+                "planner = \"plain\" ",
+                &format!("planner = \"{planner}\" "),
+                1,
+            );
             let name = format!("fig15-{tau}-{planner}");
             // Next to the original, so that its relative CSV path resolves.
             let launch = root.join(format!("deploy/.bench-{name}.toml"));
@@ -126,7 +130,10 @@ fn main() {
             }
             let (rms, max) = errors(&trace, &desired);
             line.push_str(&format!("{rms:9.3} / {max:9.3}  "));
-            row.insert(planner.into(), serde_json::json!({"rms_um": rms, "max_um": max}));
+            row.insert(
+                planner.into(),
+                serde_json::json!({"rms_um": rms, "max_um": max}),
+            );
         }
         println!("{line}");
         results.insert(format!("fig15-{tau}ms"), row.into());

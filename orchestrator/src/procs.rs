@@ -166,6 +166,9 @@ pub fn spawn_all(
                 );
             }
         };
+        for w in apply_scheduling(child.id() as libc::pid_t, &plan.entry) {
+            eprintln!("warning: {w}");
+        }
         out.push(Running {
             plan: plan.clone(),
             child,
@@ -174,6 +177,48 @@ pub fn spawn_all(
         });
     }
     Ok(out)
+}
+
+/// Apply a process entry's CPU affinity and realtime priority to `pid`; returns a
+/// warning for each that could not be applied (the process runs on without it).
+pub fn apply_scheduling(
+    pid: libc::pid_t,
+    e: &pixelstage_interfaces::launch::ProcessEntry,
+) -> Vec<String> {
+    let mut warnings = Vec::new();
+    if !e.cpus.is_empty() {
+        // SAFETY: a zeroed cpu_set_t is a valid empty set; CPU_SET writes within it.
+        let mut set: libc::cpu_set_t = unsafe { std::mem::zeroed() };
+        for &c in &e.cpus {
+            unsafe { libc::CPU_SET(c, &mut set) };
+        }
+        // SAFETY: set is a valid cpu_set_t of the size given.
+        let r =
+            unsafe { libc::sched_setaffinity(pid, std::mem::size_of::<libc::cpu_set_t>(), &set) };
+        if r != 0 {
+            warnings.push(format!(
+                "process {:?}: cannot set CPU affinity {:?}: {}; it runs on any CPU",
+                e.name,
+                e.cpus,
+                std::io::Error::last_os_error()
+            ));
+        }
+    }
+    if let Some(pr) = e.rt_priority {
+        let param = libc::sched_param {
+            sched_priority: pr as i32,
+        };
+        // SAFETY: param is a valid sched_param.
+        let r = unsafe { libc::sched_setscheduler(pid, libc::SCHED_FIFO, &param) };
+        if r != 0 {
+            warnings.push(format!(
+                "process {:?}: cannot set realtime priority {pr} (SCHED_FIFO): {} (needs root or CAP_SYS_NICE, and an RLIMIT_RTPRIO of at least {pr}); it runs at normal priority",
+                e.name,
+                std::io::Error::last_os_error()
+            ));
+        }
+    }
+    warnings
 }
 
 /// The first child that has exited since the last check, if any.

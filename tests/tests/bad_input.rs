@@ -149,3 +149,43 @@ fn bad_duration_is_rejected() {
     let e = fails(&["--duration=-1"], &run_id("dur"));
     assert!(e.contains("--duration -1"), "{e}");
 }
+
+#[test]
+fn scheduling_fields_out_of_range_are_named() {
+    let edit = (
+        "name = \"motion\"\nrole = \"motion\"",
+        "name = \"motion\"\nrole = \"motion\"\nrt_priority = 120",
+    );
+    let (e, _) = fails_with_edit("rtprio", edit, "rt_priority");
+    assert!(
+        e.contains("rt_priority = 120") && e.contains("1 to 99"),
+        "{e}"
+    );
+    let edit = (
+        "name = \"motion\"\nrole = \"motion\"",
+        "name = \"motion\"\nrole = \"motion\"\ncpus = [4096]",
+    );
+    let (e, _) = fails_with_edit("cpus", edit, "cpus");
+    assert!(
+        e.contains("cpus = 4096") && e.contains("this machine has CPUs"),
+        "{e}"
+    );
+}
+
+#[test]
+fn gains_that_cannot_be_simulated_are_named() {
+    for (edit, marker) in [
+        (("kp = 4.2", "kp = nan"), "motion.kp = NaN"),
+        (
+            ("plant_gain = 1.0", "plant_gain = 0.0"),
+            "motion.plant_gain = 0",
+        ),
+        (
+            ("watchdog_max_err_um = 2000.0", "watchdog_max_err_um = -1.0"),
+            "motion.watchdog_max_err_um = -1",
+        ),
+    ] {
+        let (e, _) = fails_with_edit("gains", edit, edit.1);
+        assert!(e.contains(marker), "{marker}: {e}");
+    }
+}
