@@ -567,6 +567,44 @@ pub struct ProcessEntry {
     /// permitted; otherwise the run goes on at normal priority with a warning.
     #[serde(default)]
     pub rt_priority: Option<u8>,
+    /// What to do when it exits during a run (realtime clock): never restart it (the
+    /// run stops), restart it on a failure, or always.
+    #[serde(default)]
+    pub restart: RestartPolicy,
+    /// Wait before a restart, ms (doubled for each restart within the window).
+    #[serde(default = "default_backoff_ms")]
+    pub restart_backoff_ms: u64,
+    /// Restarts allowed within `restart_window_s`; one more stops the run.
+    #[serde(default = "default_restart_limit")]
+    pub restart_limit: u32,
+    /// The window of `restart_limit`, s.
+    #[serde(default = "default_restart_window_s")]
+    pub restart_window_s: f64,
+}
+
+/// Restart policies.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum RestartPolicy {
+    /// An exit stops the run.
+    #[default]
+    Never,
+    /// Restart after an exit that is not a success (a crash, a signal).
+    OnFailure,
+    /// Restart after any exit.
+    Always,
+}
+
+fn default_backoff_ms() -> u64 {
+    100
+}
+
+fn default_restart_limit() -> u32 {
+    3
+}
+
+fn default_restart_window_s() -> f64 {
+    60.0
 }
 
 fn builtin() -> String {
@@ -915,6 +953,22 @@ impl Launch {
                         p.name,
                         ncpu - 1
                     ),
+                ));
+            }
+            if !(p.restart_window_s.is_finite() && p.restart_window_s > 0.0) {
+                return Err(c.fail(
+                    "process",
+                    "restart_window_s",
+                    p.restart_window_s,
+                    &format!("process {:?}: must be a number of seconds > 0", p.name),
+                ));
+            }
+            if p.restart_backoff_ms > 60_000 {
+                return Err(c.fail(
+                    "process",
+                    "restart_backoff_ms",
+                    p.restart_backoff_ms,
+                    &format!("process {:?}: must be at most 60000 ms", p.name),
                 ));
             }
             if let Some(pr) = p.rt_priority {

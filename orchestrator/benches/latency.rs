@@ -18,16 +18,6 @@ use std::time::Duration;
 use iceoryx2::prelude::*;
 use pixelstage_interfaces::ipc;
 
-fn now_ns() -> u64 {
-    let mut ts = libc::timespec {
-        tv_sec: 0,
-        tv_nsec: 0,
-    };
-    // SAFETY: clock_gettime writes the timespec it is given.
-    unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
-    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
-}
-
 const SIZES: [(usize, usize); 3] = [(640, 480), (1024, 768), (2048, 2048)];
 
 fn rounds(size: usize) -> usize {
@@ -48,7 +38,7 @@ fn receiver(transport: &str, size: usize, run: &str, sock: &str) -> anyhow::Resu
             let mut buf = vec![0u8; size + 8];
             for _ in 0..n {
                 s.read_exact(&mut buf)?;
-                let t = now_ns();
+                let t = pixelstage_interfaces::time::monotonic_ns();
                 let sent = u64::from_le_bytes(buf[..8].try_into()?);
                 lat.push(t - sent);
                 s.write_all(&[1])?;
@@ -78,9 +68,9 @@ fn receiver(transport: &str, size: usize, run: &str, sock: &str) -> anyhow::Resu
                     }
                     if spin {
                         // Spin up to 200 us, then block on the event.
-                        let t0 = now_ns();
+                        let t0 = pixelstage_interfaces::time::monotonic_ns();
                         let mut found = None;
-                        while now_ns() - t0 < 200_000 {
+                        while pixelstage_interfaces::time::monotonic_ns() - t0 < 200_000 {
                             if let Some(s) = sub.receive()? {
                                 found = Some(s);
                                 break;
@@ -93,7 +83,7 @@ fn receiver(transport: &str, size: usize, run: &str, sock: &str) -> anyhow::Resu
                     }
                     ipc::wait_event(&listener, Duration::from_millis(100))?;
                 };
-                let t = now_ns();
+                let t = pixelstage_interfaces::time::monotonic_ns();
                 // The payload is readable in place: touch its two ends.
                 let p = got.payload();
                 std::hint::black_box((p[0], p[p.len() - 1]));
@@ -141,7 +131,8 @@ fn measure(transport: &str, size: usize, tag: &str) -> anyhow::Result<Vec<u64>> 
             for k in 0..n {
                 // The payload is written, then stamped and sent.
                 buf[8..].fill((k % 251) as u8);
-                buf[..8].copy_from_slice(&now_ns().to_le_bytes());
+                buf[..8]
+                    .copy_from_slice(&pixelstage_interfaces::time::monotonic_ns().to_le_bytes());
                 s.write_all(&buf)?;
                 s.read_exact(&mut ack)?;
             }
@@ -174,7 +165,7 @@ fn measure(transport: &str, size: usize, tag: &str) -> anyhow::Result<Vec<u64>> 
                 let loan = publisher.loan_slice_uninit(size)?;
                 let fill = (k % 251) as u8;
                 let mut sample = loan.write_from_fn(|_| fill);
-                *sample.user_header_mut() = now_ns();
+                *sample.user_header_mut() = pixelstage_interfaces::time::monotonic_ns();
                 sample.send()?;
                 wake.notify()?;
                 let mut got = 0;
@@ -219,8 +210,8 @@ fn main() -> anyhow::Result<()> {
             }
             Some("burn") => {
                 // A busy loop until killed (at most a minute).
-                let t0 = now_ns();
-                while now_ns() - t0 < 60_000_000_000 {
+                let t0 = pixelstage_interfaces::time::monotonic_ns();
+                while pixelstage_interfaces::time::monotonic_ns() - t0 < 60_000_000_000 {
                     std::hint::spin_loop();
                 }
                 return Ok(());

@@ -36,6 +36,7 @@ pub struct Master {
     wake_on: Vec<u64>,
     spin: Duration,
     ack_timeout: Duration,
+    run_id: String,
 }
 
 /// Why a run ended early.
@@ -118,6 +119,7 @@ impl Master {
             wake_on: vec![0; n],
             spin: Duration::from_micros(launch.run.spin_us),
             ack_timeout: Duration::from_millis(launch.run.ack_timeout_ms),
+            run_id: run_id.to_string(),
         })
     }
 
@@ -272,12 +274,15 @@ impl Master {
     }
 
     /// Start the workers on CLOCK_MONOTONIC and record until the duration has passed.
+    /// A process that exits is restarted by its policy (`restart`, backoff, limit per
+    /// window) through `respawn`; the others keep running.
     pub fn run_realtime(
         &mut self,
         launch: &Launch,
         procs: &mut [Running],
         rec: &mut Recorder,
         mut progress: impl FnMut(u64),
+        mut respawn: impl FnMut(&Running) -> Result<Running>,
     ) -> Result<Stop> {
         let epoch = monotonic_ns() + 50_000_000;
         ipc::send(
@@ -296,7 +301,50 @@ impl Master {
             }
             self.drain_telemetry(rec)?;
             if let Some(i) = procs::check_exited(procs) {
-                bail!("{}", procs::describe_exit(&procs[i]));
+                let detected = monotonic_ns();
+                if !may_restart(&procs[i], detected) {
+                    bail!("{}", procs::describe_exit(&procs[i]));
+                }
+                let old = &procs[i];
+                let e = &old.plan.entry;
+                // Back off, doubling for each restart within the window.
+                let recent = old.restarts.len() as u32;
+                let backoff = e.restart_backoff_ms.saturating_mul(1u64 << recent.min(10));
+                std::thread::sleep(Duration::from_millis(backoff));
+                // The dead process's iceoryx2 resources go before its replacement starts.
+                let _ = ipc::cleanup_dead_nodes(&self.run_id);
+                let mut new = respawn(old)?;
+                let restarted = monotonic_ns();
+                new.restarts = old.restarts.clone();
+                new.restarts.push(restarted);
+                let exit = old.exited.map_or("running".to_string(), |s| s.to_string());
+                eprintln!(
+                    "pixelstage: process {:?} exited ({exit}); restarted as generation {} after {} ms",
+                    e.name,
+                    new.generation,
+                    (restarted - detected) / 1_000_000
+                );
+                rec.restarts.push(crate::record::RestartEvent {
+                    process: e.name.clone(),
+                    exit,
+                    generation: new.generation,
+                    detected_mono_ns: detected,
+                    restarted_mono_ns: restarted,
+                    first_measurement_mono_ns: 0,
+                    measurements_at_exit: rec.measurements,
+                });
+                procs[i] = new;
+            }
+            if !rec.restarts.is_empty() {
+                // A restarted worker needs the start epoch: deliver the control
+                // service's history to subscribers that attached since.
+                use iceoryx2::port::update_connections::UpdateConnections;
+                let _ = self.control.update_connections();
+            }
+            for r in rec.restarts.iter_mut() {
+                if r.first_measurement_mono_ns == 0 && rec.measurements > r.measurements_at_exit {
+                    r.first_measurement_mono_ns = monotonic_ns();
+                }
             }
             if pixelstage_node::termination_requested() {
                 return Ok(Stop::Interrupted);
@@ -310,6 +358,25 @@ impl Master {
         progress(launch.total_ticks());
         Ok(Stop::Done)
     }
+}
+
+/// Whether the policy of the exited process `p` allows a restart at `now_ns`.
+fn may_restart(p: &Running, now_ns: u64) -> bool {
+    use pixelstage_interfaces::launch::RestartPolicy;
+    let e = &p.plan.entry;
+    let failed = p.exited.is_some_and(|s| !s.success());
+    let allowed = match e.restart {
+        RestartPolicy::Never => false,
+        RestartPolicy::OnFailure => failed,
+        RestartPolicy::Always => true,
+    };
+    let window = (e.restart_window_s * 1e9) as u64;
+    let recent = p
+        .restarts
+        .iter()
+        .filter(|&&t| now_ns.saturating_sub(t) < window)
+        .count() as u32;
+    allowed && recent < e.restart_limit
 }
 
 /// Marker error: the orchestrator was asked to stop.

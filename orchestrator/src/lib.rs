@@ -291,6 +291,8 @@ struct Summary {
     tick_jitter: record::Percentiles,
     /// Identified plant models the servo loop adopted (controller = "msp").
     models_adopted: u64,
+    /// Processes that exited and were restarted by their policy.
+    restarts: Vec<record::RestartEvent>,
     tracking_error_um: Tracking,
     final_error_um: [f64; 2],
     outputs: Vec<String>,
@@ -483,7 +485,19 @@ fn run_started(
         .wait_ready(&mut procs)
         .and_then(|_| match launch.run.clock {
             ClockMode::Lockstep => master.run_lockstep(launch, &mut procs, &mut rec, &mut progress),
-            ClockMode::Realtime => master.run_realtime(launch, &mut procs, &mut rec, &mut progress),
+            ClockMode::Realtime => {
+                let logs = out.join("logs");
+                master.run_realtime(launch, &mut procs, &mut rec, &mut progress, |old| {
+                    procs::spawn_one(
+                        &old.plan,
+                        old.index,
+                        old.generation + 1,
+                        run_id,
+                        &spec_json,
+                        &logs,
+                    )
+                })
+            }
         });
     let wall_s = wall0.elapsed().as_secs_f64();
     if let Some(b) = &bar {
@@ -534,6 +548,7 @@ fn run_started(
         missed_ticks: rec.missed_ticks,
         tick_jitter: record::Percentiles::of(&rec.tick_late),
         models_adopted: rec.models_adopted,
+        restarts: rec.restarts.clone(),
         tracking_error_um: rec.tracking,
         final_error_um: last.map_or([f64::NAN; 2], |r| {
             [r.cmd[0] - r.truth[0], r.cmd[1] - r.truth[1]]
@@ -677,6 +692,24 @@ fn print_summary(s: &Summary, out: &Path) {
         "  measurements: {} received, {} rejected; servo ticks missed: {}",
         s.measurements_received, s.measurements_rejected, s.missed_ticks
     );
+    for r in &s.restarts {
+        let ms = |a: u64, b: u64| a.saturating_sub(b) as f64 * 1e-6;
+        println!(
+            "  restarted {} (generation {}, exit {}): {:.1} ms from detection to restart{}",
+            r.process,
+            r.generation,
+            r.exit,
+            ms(r.restarted_mono_ns, r.detected_mono_ns),
+            if r.first_measurement_mono_ns > 0 {
+                format!(
+                    ", first measurement {:.1} ms after detection",
+                    ms(r.first_measurement_mono_ns, r.detected_mono_ns)
+                )
+            } else {
+                String::new()
+            }
+        );
+    }
     if s.models_adopted > 0 {
         println!(
             "  plant models identified online and adopted: {}",

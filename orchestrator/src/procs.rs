@@ -112,6 +112,76 @@ pub struct Running {
     pub log: PathBuf,
     /// Its exit status once it exited.
     pub exited: Option<std::process::ExitStatus>,
+    /// Generation: 0 for the first start, +1 for each restart.
+    pub generation: u64,
+    /// Its position in the launch file.
+    pub index: usize,
+    /// When it was restarted (CLOCK_MONOTONIC ns), for the policy's window.
+    pub restarts: Vec<u64>,
+}
+
+/// Start one planned process (`index` in the launch file) as `generation`.
+pub fn spawn_one(
+    plan: &Plan,
+    index: usize,
+    generation: u64,
+    run_id: &str,
+    spec_json: &str,
+    log_dir: &Path,
+) -> Result<Running> {
+    // SAFETY: getpid has no preconditions.
+    let parent = unsafe { libc::getpid() };
+    let name = if generation == 0 {
+        format!("{}.log", plan.entry.name)
+    } else {
+        format!("{}.{generation}.log", plan.entry.name)
+    };
+    let log = log_dir.join(name);
+    let f = File::create(&log).with_context(|| format!("cannot create {}", log.display()))?;
+    let f2 = f.try_clone()?;
+    let mut cmd = Command::new(&plan.program);
+    cmd.args(&plan.args)
+        .env(names::ENV_RUN_ID, run_id)
+        .env(names::ENV_WORKER, &plan.entry.name)
+        .env(names::ENV_WORKER_INDEX, index.to_string())
+        .env(names::ENV_GENERATION, generation.to_string())
+        .env(names::ENV_SPEC, spec_json)
+        .envs(&plan.entry.env)
+        .stdin(Stdio::null())
+        .stdout(f)
+        .stderr(f2);
+    // SAFETY: the closure runs in the child between fork and exec and only makes
+    // async-signal-safe system calls.
+    unsafe {
+        cmd.pre_exec(move || {
+            libc::setpgid(0, 0);
+            libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM);
+            // The parent may have died before prctl took effect.
+            if libc::getppid() != parent {
+                libc::_exit(1);
+            }
+            Ok(())
+        });
+    }
+    let child = cmd.spawn().with_context(|| {
+        format!(
+            "cannot start process {:?} ({})",
+            plan.entry.name,
+            plan.program.display()
+        )
+    })?;
+    for w in apply_scheduling(child.id() as libc::pid_t, &plan.entry) {
+        eprintln!("warning: {w}");
+    }
+    Ok(Running {
+        plan: plan.clone(),
+        child,
+        log,
+        exited: None,
+        generation,
+        index,
+        restarts: Vec::new(),
+    })
 }
 
 /// Start every planned process, in order.
@@ -123,58 +193,15 @@ pub fn spawn_all(
 ) -> Result<Vec<Running>> {
     std::fs::create_dir_all(log_dir)
         .with_context(|| format!("cannot create {}", log_dir.display()))?;
-    let mut out = Vec::new();
-    // SAFETY: getpid has no preconditions.
-    let parent = unsafe { libc::getpid() };
+    let mut out: Vec<Running> = Vec::new();
     for (i, plan) in plans.iter().enumerate() {
-        let log = log_dir.join(format!("{}.log", plan.entry.name));
-        let f = File::create(&log).with_context(|| format!("cannot create {}", log.display()))?;
-        let f2 = f.try_clone()?;
-        let mut cmd = Command::new(&plan.program);
-        cmd.args(&plan.args)
-            .env(names::ENV_RUN_ID, run_id)
-            .env(names::ENV_WORKER, &plan.entry.name)
-            .env(names::ENV_WORKER_INDEX, i.to_string())
-            .env(names::ENV_GENERATION, "0")
-            .env(names::ENV_SPEC, spec_json)
-            .envs(&plan.entry.env)
-            .stdin(Stdio::null())
-            .stdout(f)
-            .stderr(f2);
-        // SAFETY: the closure runs in the child between fork and exec and only makes
-        // async-signal-safe system calls.
-        unsafe {
-            cmd.pre_exec(move || {
-                libc::setpgid(0, 0);
-                libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM);
-                // The parent may have died before prctl took effect.
-                if libc::getppid() != parent {
-                    libc::_exit(1);
-                }
-                Ok(())
-            });
-        }
-        let child = match cmd.spawn() {
-            Ok(c) => c,
+        match spawn_one(plan, i, 0, run_id, spec_json, log_dir) {
+            Ok(r) => out.push(r),
             Err(e) => {
-                let mut started = out;
-                stop_all(&mut started, Duration::from_secs(2));
-                bail!(
-                    "cannot start process {:?} ({}): {e}",
-                    plan.entry.name,
-                    plan.program.display()
-                );
+                stop_all(&mut out, Duration::from_secs(2));
+                return Err(e);
             }
-        };
-        for w in apply_scheduling(child.id() as libc::pid_t, &plan.entry) {
-            eprintln!("warning: {w}");
         }
-        out.push(Running {
-            plan: plan.clone(),
-            child,
-            log,
-            exited: None,
-        });
     }
     Ok(out)
 }

@@ -76,9 +76,31 @@ pub struct Recorder {
     pub missed_ticks: u64,
     /// Identified plant models the servo loop adopted (modified Smith predictor).
     pub models_adopted: u64,
+    /// Processes restarted during the run.
+    pub restarts: Vec<RestartEvent>,
     /// How late the servo loop woke for each tick, ns (realtime mode).
     pub tick_late: hdrhistogram::Histogram<u64>,
     last_second_from_s: f64,
+}
+
+/// A process that exited during a run and was restarted.
+#[derive(Debug, Clone, Default, serde::Serialize)]
+pub struct RestartEvent {
+    /// Its name.
+    pub process: String,
+    /// How it exited.
+    pub exit: String,
+    /// The generation it restarted as.
+    pub generation: u64,
+    /// When the orchestrator saw the exit (CLOCK_MONOTONIC ns).
+    pub detected_mono_ns: u64,
+    /// When the replacement was started (CLOCK_MONOTONIC ns).
+    pub restarted_mono_ns: u64,
+    /// When the servo loop had its first measurement after the restart, if it was a
+    /// vision process (CLOCK_MONOTONIC ns; 0: none yet).
+    pub first_measurement_mono_ns: u64,
+    /// Measurements the servo loop had received when the exit was seen.
+    pub measurements_at_exit: u64,
 }
 
 /// Percentiles of a latency histogram, us.
@@ -134,6 +156,7 @@ impl Recorder {
             rejected: 0,
             missed_ticks: 0,
             models_adopted: 0,
+            restarts: Vec::new(),
             // 1 ns to 100 s at three significant digits.
             tick_late: hdrhistogram::Histogram::new_with_bounds(1, 100_000_000_000, 3)
                 .context("latency histogram")?,

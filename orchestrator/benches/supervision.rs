@@ -1,0 +1,109 @@
+//! A killed process, measured: the locator of a realtime run is SIGKILLed 1.5 s in,
+//! five times; reported are the times from the kill to its detection, from the
+//! detection to the replacement's start (the policy's 100 ms backoff included), and
+//! from the detection to the servo loop's first measurement from the replacement,
+//! and the largest position excursion of the stage meanwhile.
+//!
+//! Run: `cargo bench -p pixelstage --bench supervision` (results in
+//! target/bench-supervision/results.json).
+
+use std::path::PathBuf;
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+/// Pid of the process whose environment holds both `run` and `worker`.
+fn find(run: &str, worker: &str) -> Option<i32> {
+    let (a, b) = (
+        format!("PIXELSTAGE_RUN_ID={run}"),
+        format!("PIXELSTAGE_WORKER={worker}"),
+    );
+    std::fs::read_dir("/proc").ok()?.flatten().find_map(|e| {
+        let pid: i32 = e.file_name().to_string_lossy().parse().ok()?;
+        let env = std::fs::read(e.path().join("environ")).ok()?;
+        let has = |s: &str| env.split(|&c| c == 0).any(|kv| kv == s.as_bytes());
+        (has(&a) && has(&b)).then_some(pid)
+    })
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+fn main() {
+    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../target/bench-supervision");
+    std::fs::create_dir_all(&dir).expect("bench folder");
+    let text = pixelstage_interfaces::launch::Launch::DEFAULT_TEXT.replacen(
+        "name = \"locator\"\nrole = \"locator\"",
+        "name = \"locator\"\nrole = \"locator\"\nrestart = \"on-failure\"",
+        1,
+    );
+    let launch = dir.join("restart.toml");
+    std::fs::write(&launch, text).expect("write launch");
+    let (mut detect, mut restart, mut first, mut excursion) = (vec![], vec![], vec![], vec![]);
+    for k in 0..5 {
+        let run = format!("sup{}x{k}", std::process::id());
+        let out = dir.join(format!("run{k}"));
+        let mut child = Command::new(env!("CARGO_BIN_EXE_pixelstage"))
+            .args(format!("run --quiet --clock realtime --duration 4 --run-id {run}").split(' '))
+            .arg("--launch")
+            .arg(&launch)
+            .arg("--out")
+            .arg(&out)
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .expect("start pixelstage");
+        let t0 = Instant::now();
+        while find(&run, "locator").is_none() && t0.elapsed() < Duration::from_secs(10) {
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        std::thread::sleep(Duration::from_millis(1500));
+        let pid = find(&run, "locator").expect("locator running");
+        let killed = pixelstage_interfaces::time::monotonic_ns();
+        // SAFETY: kill signals the benchmark's own run's process.
+        unsafe { libc::kill(pid, libc::SIGKILL) };
+        assert!(child.wait().expect("wait").success(), "run {k} failed");
+        let s: serde_json::Value = serde_json::from_str(
+            &std::fs::read_to_string(out.join("summary.json")).expect("summary"),
+        )
+        .expect("json");
+        let r = &s["restarts"][0];
+        let ms = |a: &str, b: u64| (r[a].as_u64().unwrap_or(0).saturating_sub(b)) as f64 * 1e-6;
+        let det = r["detected_mono_ns"].as_u64().unwrap_or(0);
+        detect.push(ms("detected_mono_ns", killed));
+        restart.push(ms("restarted_mono_ns", det));
+        first.push(ms("first_measurement_mono_ns", det));
+        excursion.push(
+            s["tracking_error_um"]["radial"]["max_um"]
+                .as_f64()
+                .unwrap_or(f64::NAN),
+        );
+    }
+    println!("a killed locator (realtime run, restart on failure, 100 ms backoff), 5 kills:");
+    println!(
+        "  kill -> detected:                 median {:7.1} ms (runs {detect:.1?})",
+        median(detect.clone())
+    );
+    println!(
+        "  detected -> replacement started:  median {:7.1} ms (runs {restart:.1?})",
+        median(restart.clone())
+    );
+    println!(
+        "  detected -> first new measurement: median {:7.1} ms (runs {first:.1?})",
+        median(first.clone())
+    );
+    println!(
+        "  largest tracking error in the run: median {:7.2} um (runs {excursion:.2?})",
+        median(excursion.clone())
+    );
+    let results = serde_json::json!({
+        "kill_to_detect_ms": detect, "detect_to_restart_ms": restart,
+        "detect_to_first_measurement_ms": first, "max_tracking_error_um": excursion,
+    });
+    std::fs::write(
+        dir.join("results.json"),
+        serde_json::to_string_pretty(&results).expect("json"),
+    )
+    .expect("write results");
+}

@@ -1,0 +1,106 @@
+//! End to end: a process killed during a realtime run is detected, its iceoryx2
+//! resources cleaned up, and it is restarted by its policy while the others keep
+//! running; with no policy the run stops and says which process died.
+
+mod common;
+
+use std::time::Duration;
+
+use common::*;
+
+/// The pid of run `run_id`'s process `worker`.
+fn worker_pid(run_id: &str, worker: &str) -> Option<u32> {
+    let needle = format!("PIXELSTAGE_WORKER={worker}");
+    processes_of_run(run_id).into_iter().find(|pid| {
+        std::fs::read(format!("/proc/{pid}/environ"))
+            .map(|env| env.split(|&b| b == 0).any(|kv| kv == needle.as_bytes()))
+            .unwrap_or(false)
+    })
+}
+
+/// Start a 4 s realtime run with the locator's `restart` policy, SIGKILL the
+/// locator 1.5 s in; returns (exit success, stdout + stderr, summary if any, the
+/// kill's CLOCK_MONOTONIC time).
+fn kill_locator(tag: &str, policy: &str) -> (bool, String, Option<serde_json::Value>, u64) {
+    let dir = scratch(tag);
+    let text = launch_text(&[(
+        "name = \"locator\"\nrole = \"locator\"",
+        &format!("name = \"locator\"\nrole = \"locator\"\nrestart = \"{policy}\""),
+    )]);
+    let launch = write_launch(&dir, "restart.toml", &text);
+    let out = dir.join("out");
+    let id = run_id(tag);
+    let child = pixelstage()
+        .args([
+            "run",
+            "--quiet",
+            "--clock",
+            "realtime",
+            "--duration",
+            "4",
+            "--run-id",
+            &id,
+        ])
+        .arg("--launch")
+        .arg(&launch)
+        .arg("--out")
+        .arg(&out)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    assert!(
+        wait_until(Duration::from_secs(10), || worker_pid(&id, "locator")
+            .is_some()),
+        "the locator never started"
+    );
+    std::thread::sleep(Duration::from_millis(1500));
+    let pid = worker_pid(&id, "locator").expect("locator running");
+    let killed = pixelstage_interfaces::time::monotonic_ns();
+    // SAFETY: kill sends a signal to a process of this test's run.
+    unsafe { libc::kill(pid as i32, libc::SIGKILL) };
+    let o = child.wait_with_output().unwrap();
+    let text = format!(
+        "{}{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let summary = out.join("summary.json").exists().then(|| summary(&out));
+    assert!(processes_of_run(&id).is_empty(), "processes left");
+    assert!(shm_files_of_run(&id).is_empty(), "shared memory left");
+    (o.status.success(), text, summary, killed)
+}
+
+#[test]
+fn a_killed_locator_is_restarted_and_measurements_resume() {
+    let (ok, text, s, killed) = kill_locator("restart", "on-failure");
+    assert!(ok, "{text}");
+    let s = s.expect("summary");
+    let r = &s["restarts"][0];
+    assert_eq!(r["process"], "locator", "{s}");
+    assert_eq!(r["generation"], 1);
+    assert!(r["exit"].as_str().unwrap().contains("SIGKILL"), "{r}");
+    let detected = r["detected_mono_ns"].as_u64().unwrap();
+    let restarted = r["restarted_mono_ns"].as_u64().unwrap();
+    let first = r["first_measurement_mono_ns"].as_u64().unwrap();
+    // Seen within a few poll periods, restarted after the 100 ms backoff, measuring
+    // again after the vision delay.
+    assert!(
+        detected >= killed && detected - killed < 200_000_000,
+        "detected {} ms after the kill",
+        (detected - killed) / 1_000_000
+    );
+    assert!(restarted >= detected + 100_000_000, "{r}");
+    assert!(first > restarted, "no measurement after the restart: {r}");
+    // The others kept running: the motion process is still the first generation and
+    // the run completed.
+    assert_eq!(s["status"], "completed");
+    assert!(text.contains("restarted locator"), "{text}");
+}
+
+#[test]
+fn without_a_restart_policy_the_run_stops_and_names_the_process() {
+    let (ok, text, _, _) = kill_locator("norestart", "never");
+    assert!(!ok, "{text}");
+    assert!(text.contains("locator"), "{text}");
+}
