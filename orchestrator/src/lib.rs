@@ -10,6 +10,7 @@ pub mod control_cli;
 pub mod procs;
 pub mod record;
 pub mod report;
+pub mod status;
 pub mod vision_cli;
 
 use std::io::IsTerminal;
@@ -95,6 +96,16 @@ enum Command {
         /// Print no progress.
         #[arg(long, short)]
         quiet: bool,
+    },
+    /// The runs going on this machine: their processes and the servo loop's latest
+    /// telemetry, read from their iceoryx2 services (works from any terminal).
+    Status {
+        /// Only this run.
+        #[arg(long)]
+        run_id: Option<String>,
+        /// One JSON object per run.
+        #[arg(long)]
+        json: bool,
     },
     /// Run one service in this process (used by `run` for builtin processes).
     #[command(hide = true)]
@@ -224,6 +235,13 @@ pub fn main_entry() -> ExitCode {
             Err(e) => {
                 eprintln!("error: {e:#}");
                 ExitCode::from(2)
+            }
+        },
+        Command::Status { run_id, json } => match status::status(run_id.as_deref(), json) {
+            Ok(()) => ExitCode::SUCCESS,
+            Err(e) => {
+                eprintln!("error: {e:#}");
+                ExitCode::FAILURE
             }
         },
         Command::CompareFeedback { launch, out, quiet } => {

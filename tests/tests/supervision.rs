@@ -18,6 +18,35 @@ fn worker_pid(run_id: &str, worker: &str) -> Option<u32> {
     })
 }
 
+/// Start a realtime run of `secs` as `id` (with `launch` if given) into `out`.
+fn start_realtime(
+    id: &str,
+    secs: &str,
+    launch: Option<&std::path::Path>,
+    out: &std::path::Path,
+) -> std::process::Child {
+    let mut c = pixelstage();
+    c.args([
+        "run",
+        "--quiet",
+        "--clock",
+        "realtime",
+        "--duration",
+        secs,
+        "--run-id",
+        id,
+    ]);
+    if let Some(l) = launch {
+        c.arg("--launch").arg(l);
+    }
+    c.arg("--out")
+        .arg(out)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap()
+}
+
 /// Start a 4 s realtime run with the locator's `restart` policy, SIGKILL the
 /// locator 1.5 s in; returns (exit success, stdout + stderr, summary if any, the
 /// kill's CLOCK_MONOTONIC time).
@@ -30,25 +59,7 @@ fn kill_locator(tag: &str, policy: &str) -> (bool, String, Option<serde_json::Va
     let launch = write_launch(&dir, "restart.toml", &text);
     let out = dir.join("out");
     let id = run_id(tag);
-    let child = pixelstage()
-        .args([
-            "run",
-            "--quiet",
-            "--clock",
-            "realtime",
-            "--duration",
-            "4",
-            "--run-id",
-            &id,
-        ])
-        .arg("--launch")
-        .arg(&launch)
-        .arg("--out")
-        .arg(&out)
-        .stdout(std::process::Stdio::piped())
-        .stderr(std::process::Stdio::piped())
-        .spawn()
-        .unwrap();
+    let child = start_realtime(&id, "4", Some(&launch), &out);
     assert!(
         wait_until(Duration::from_secs(10), || worker_pid(&id, "locator")
             .is_some()),
@@ -103,4 +114,52 @@ fn without_a_restart_policy_the_run_stops_and_names_the_process() {
     let (ok, text, _, _) = kill_locator("norestart", "never");
     assert!(!ok, "{text}");
     assert!(text.contains("locator"), "{text}");
+}
+
+#[test]
+fn status_reads_a_running_run_from_outside_and_says_when_none_is_going() {
+    let dir = scratch("status");
+    let id = run_id("status");
+    let child = start_realtime(&id, "3", None, &dir.join("out"));
+    assert!(wait_until(Duration::from_secs(10), || worker_pid(
+        &id, "motion"
+    )
+    .is_some()));
+    std::thread::sleep(Duration::from_millis(800));
+    let o = pixelstage()
+        .args(["status", "--json", "--run-id", &id])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let s: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let names: Vec<&str> = s["processes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|p| p["state"] == "alive")
+        .map(|p| p["name"].as_str().unwrap())
+        .collect();
+    for want in [
+        "orchestrator",
+        "motion-0",
+        "camera-0",
+        "locator-0",
+        "supervisor-0",
+    ] {
+        assert!(names.contains(&want), "{want} not in {names:?}");
+    }
+    // The servo loop runs at 1 kHz in realtime; telemetry flows while we watch.
+    assert!(s["telemetry_hz"].as_f64().unwrap() > 100.0, "{s}");
+    assert!(s["latest"]["tick"].as_u64().unwrap() > 100, "{s}");
+    assert!(child.wait_with_output().unwrap().status.success());
+    let o = pixelstage()
+        .args(["status", "--run-id", &id])
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    assert!(
+        String::from_utf8_lossy(&o.stderr).contains("no pixelstage run"),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
 }

@@ -85,22 +85,13 @@ pub fn processes_of_run(run_id: &str) -> Vec<u32> {
 /// Files of run `run_id`'s iceoryx2 domain in /dev/shm and /tmp/iceoryx2.
 pub fn shm_files_of_run(run_id: &str) -> Vec<PathBuf> {
     let prefix = pixelstage::domain_prefix(run_id);
-    let mut found = Vec::new();
-    let mut stack = vec![PathBuf::from("/dev/shm"), PathBuf::from("/tmp/iceoryx2")];
-    while let Some(dir) = stack.pop() {
-        let Ok(entries) = std::fs::read_dir(&dir) else {
-            continue;
-        };
-        for e in entries.flatten() {
-            let p = e.path();
-            if p.is_dir() {
-                stack.push(p);
-            } else if e.file_name().to_string_lossy().starts_with(&prefix) {
-                found.push(p);
-            }
-        }
-    }
-    found
+    pixelstage::status::domain_files()
+        .into_iter()
+        .filter(|p| {
+            p.file_name()
+                .is_some_and(|n| n.to_string_lossy().starts_with(&prefix))
+        })
+        .collect()
 }
 
 /// Poll `f` until it is true or `timeout` passes.

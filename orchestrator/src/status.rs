@@ -1,0 +1,198 @@
+//! `pixelstage status`: the runs going on this machine, read from their iceoryx2
+//! domains from any terminal: each run's processes (its nodes, alive or dead, with
+//! their pids) and the servo loop's latest telemetry (rate, counters, watchdog,
+//! tick lateness).
+
+use std::time::{Duration, Instant};
+
+use anyhow::{bail, Result};
+use iceoryx2::node::NodeView;
+use iceoryx2::prelude::*;
+use pixelstage_interfaces::ipc;
+use pixelstage_interfaces::msg::Telemetry;
+use pixelstage_interfaces::names::{self, Channel};
+
+/// Every file under /dev/shm and /tmp/iceoryx2 (where iceoryx2 keeps its domains).
+pub fn domain_files() -> Vec<std::path::PathBuf> {
+    let mut found = Vec::new();
+    let mut stack = vec![
+        std::path::PathBuf::from("/dev/shm"),
+        std::path::PathBuf::from("/tmp/iceoryx2"),
+    ];
+    while let Some(dir) = stack.pop() {
+        let Ok(entries) = std::fs::read_dir(&dir) else {
+            continue;
+        };
+        for e in entries.flatten() {
+            let p = e.path();
+            if p.is_dir() {
+                stack.push(p);
+            } else {
+                found.push(p);
+            }
+        }
+    }
+    found
+}
+
+/// Run ids with files in /dev/shm or /tmp/iceoryx2 (their domain prefix `pxs_<id>_`).
+pub fn runs() -> Vec<String> {
+    let mut ids = std::collections::BTreeSet::new();
+    for p in domain_files() {
+        let name = p
+            .file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_default();
+        if let Some(id) = name.strip_prefix("pxs_").and_then(|r| r.split('_').next()) {
+            if !id.is_empty() && id.chars().all(|c| c.is_ascii_alphanumeric()) {
+                ids.insert(id.to_string());
+            }
+        }
+    }
+    ids.into_iter().collect()
+}
+
+/// One process of a run.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct ProcessStatus {
+    /// Its node name (the launch file's process name, or "orchestrator").
+    pub name: String,
+    /// alive | dead | inaccessible
+    pub state: &'static str,
+    /// Its pid.
+    pub pid: i64,
+}
+
+/// What `status` found of one run.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct RunStatus {
+    /// The run id.
+    pub run_id: String,
+    /// Its processes.
+    pub processes: Vec<ProcessStatus>,
+    /// Telemetry samples received per second while watching (servo ticks).
+    pub telemetry_hz: f64,
+    /// The newest telemetry: tick, measurements, rejected, missed ticks, watchdog
+    /// state, models adopted, tick lateness (ns).
+    pub latest: Option<serde_json::Value>,
+}
+
+/// Read run `run_id` for `watch`.
+pub fn read(run_id: &str, watch: Duration) -> Result<RunStatus> {
+    let cfg = ipc::run_config(run_id)?;
+    let mut processes = Vec::new();
+    Node::<ipc::Svc>::list(&cfg, |state| {
+        let (s, details) = match &state {
+            NodeState::Alive(v) => ("alive", v.details().clone()),
+            NodeState::Dead(v) => ("dead", v.details().clone()),
+            NodeState::Inaccessible(_) | NodeState::Undefined(_) => ("inaccessible", None),
+        };
+        if let Some(d) = details {
+            processes.push(ProcessStatus {
+                name: d.name().to_string(),
+                state: s,
+                pid: d.process_id().value() as i64,
+            });
+        }
+        CallbackProgression::Continue
+    })
+    .map_err(|e| anyhow::anyhow!("list the nodes of run {run_id}: {e:?}"))?;
+    processes.retain(|p| p.name != "status");
+    if processes.iter().all(|p| p.state != "alive") {
+        return Ok(RunStatus {
+            run_id: run_id.to_string(),
+            processes,
+            telemetry_hz: 0.0,
+            latest: None,
+        });
+    }
+    let node = ipc::node(run_id, "status")?;
+    let name = names::service_name(run_id, Channel::Telemetry);
+    let q = ipc::qos(Channel::Telemetry);
+    let svc = node
+        .service_builder(&ServiceName::new(&name)?)
+        .publish_subscribe::<Telemetry>()
+        .history_size(q.history)
+        .subscriber_max_buffer_size(q.buffer)
+        .max_publishers(q.max_publishers)
+        .max_subscribers(q.max_subscribers)
+        .enable_safe_overflow(true)
+        .open()
+        .map_err(|e| anyhow::anyhow!("open {name}: {e:?}"))?;
+    let sub = svc
+        .subscriber_builder()
+        .create()
+        .map_err(|e| anyhow::anyhow!("subscribe to {name}: {e:?}"))?;
+    let t0 = Instant::now();
+    let (mut n, mut last) = (0u64, None);
+    while t0.elapsed() < watch {
+        while let Some(s) = sub
+            .receive()
+            .map_err(|e| anyhow::anyhow!("receive: {e:?}"))?
+        {
+            n += 1;
+            last = Some(*s);
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    let latest = last.map(|t: Telemetry| {
+        serde_json::json!({
+            "tick": t.stamp.seq, "t_s": t.stamp.t_ns as f64 * 1e-9,
+            "measurements": t.measurements, "rejected": t.rejected,
+            "missed_ticks": t.missed_ticks, "watchdog": t.watchdog,
+            "models_adopted": t.models_adopted, "tick_late_ns": t.tick_late_ns,
+            "generation": t.stamp.generation,
+        })
+    });
+    Ok(RunStatus {
+        run_id: run_id.to_string(),
+        processes,
+        telemetry_hz: n as f64 / t0.elapsed().as_secs_f64(),
+        latest,
+    })
+}
+
+/// `pixelstage status [--run-id ID] [--json]`: false if no run is going.
+pub fn status(run_id: Option<&str>, json: bool) -> Result<()> {
+    let ids = match run_id {
+        Some(id) => {
+            if !runs().iter().any(|r| r == id) {
+                bail!("no pixelstage run {id:?} is going on this machine");
+            }
+            vec![id.to_string()]
+        }
+        None => runs(),
+    };
+    if ids.is_empty() {
+        bail!("no pixelstage run is going on this machine");
+    }
+    ipc::quiet_logs();
+    for id in ids {
+        let s = read(&id, Duration::from_millis(300))?;
+        if json {
+            println!("{}", serde_json::to_string(&s)?);
+            continue;
+        }
+        println!("run {}", s.run_id);
+        for p in &s.processes {
+            println!("  {:<14} {:<12} pid {}", p.name, p.state, p.pid);
+        }
+        match &s.latest {
+            Some(t) => println!(
+                "  servo loop: {:.0} ticks/s, tick {}, measurements {} (rejected {}), missed ticks {}, watchdog {}, models adopted {}, last tick {:.1} us late",
+                s.telemetry_hz,
+                t["tick"],
+                t["measurements"],
+                t["rejected"],
+                t["missed_ticks"],
+                ["ok", "predicting", "holding"]
+                    .get(t["watchdog"].as_u64().unwrap_or(0) as usize)
+                    .unwrap_or(&"?"),
+                t["models_adopted"],
+                t["tick_late_ns"].as_f64().unwrap_or(0.0) * 1e-3
+            ),
+            None => println!("  no telemetry (the run is ending, or not started yet)"),
+        }
+    }
+    Ok(())
+}
