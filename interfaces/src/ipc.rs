@@ -110,18 +110,39 @@ pub fn open_typed<T: Debug + ZeroCopySend>(
     name: &str,
     q: Qos,
 ) -> Result<PortFactory<ipc::Service, T, ()>, IpcError> {
+    open_with(node, name, q, true)
+}
+
+/// Open a fixed-size publish-subscribe service that must exist already (a tool
+/// attaching to a running run creates nothing).
+pub fn open_existing<T: Debug + ZeroCopySend>(
+    node: &Node<ipc::Service>,
+    name: &str,
+    q: Qos,
+) -> Result<PortFactory<ipc::Service, T, ()>, IpcError> {
+    open_with(node, name, q, false)
+}
+
+fn open_with<T: Debug + ZeroCopySend>(
+    node: &Node<ipc::Service>,
+    name: &str,
+    q: Qos,
+    create: bool,
+) -> Result<PortFactory<ipc::Service, T, ()>, IpcError> {
     let sn = ctx(ServiceName::new(name), || format!("service name {name:?}"))?;
-    ctx(
-        node.service_builder(&sn)
-            .publish_subscribe::<T>()
-            .history_size(q.history)
-            .subscriber_max_buffer_size(q.buffer)
-            .max_publishers(q.max_publishers)
-            .max_subscribers(q.max_subscribers)
-            .enable_safe_overflow(true)
-            .open_or_create(),
-        || format!("open service {name:?}"),
-    )
+    let b = node
+        .service_builder(&sn)
+        .publish_subscribe::<T>()
+        .history_size(q.history)
+        .subscriber_max_buffer_size(q.buffer)
+        .max_publishers(q.max_publishers)
+        .max_subscribers(q.max_subscribers)
+        .enable_safe_overflow(true);
+    if create {
+        ctx(b.open_or_create(), || format!("open service {name:?}"))
+    } else {
+        ctx(b.open(), || format!("open service {name:?}"))
+    }
 }
 
 /// Open (or create) the frame service: `[u8]` pixels with a [`FrameHeader`].

@@ -642,6 +642,10 @@ pub struct Launch {
     /// `[[process]]`, in start order.
     #[serde(default, rename = "process")]
     pub processes: Vec<ProcessEntry>,
+    /// `[[standby]]`: processes not started with the run, ready to replace the
+    /// running one of their role (`pixelstage swap ROLE --with NAME`).
+    #[serde(default, rename = "standby")]
+    pub standby: Vec<ProcessEntry>,
 }
 
 /// Checks of one field, with the line it stands on.
@@ -942,7 +946,7 @@ impl Launch {
 
     fn validate_processes(&self, c: &Checker) -> Result<(), LaunchError> {
         let ncpu = std::thread::available_parallelism().map_or(1, |n| n.get());
-        for p in &self.processes {
+        for p in self.processes.iter().chain(&self.standby) {
             if let Some(&bad) = p.cpus.iter().find(|&&k| k >= ncpu) {
                 return Err(c.fail(
                     "process",
@@ -986,7 +990,7 @@ impl Launch {
             return Err(c.fail("process", "", "(none)", "the launch file starts no process"));
         }
         let mut seen = std::collections::BTreeSet::new();
-        for p in &self.processes {
+        for p in self.processes.iter().chain(&self.standby) {
             let ok_name = !p.name.is_empty()
                 && p.name.len() <= 32
                 && p.name

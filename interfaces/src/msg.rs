@@ -277,6 +277,62 @@ pub struct Telemetry {
     pub tick_late_ns: u64,
     /// Plant models the predictor has adopted so far (modified Smith predictor).
     pub models_adopted: u64,
+    /// Generation of the vision process whose measurements the loop acts on.
+    pub meas_generation: u64,
+    /// Measurements dropped because a newer generation had already spoken.
+    pub stale_generation: u64,
+}
+
+/// `pixelstage swap` -> orchestrator: replace the running process of `role` by the
+/// standby entry `entry`.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("pixelstage::SwapRequest")]
+#[repr(C)]
+pub struct SwapRequest {
+    /// Request id (the CLI's pid and a counter), echoed in the reply.
+    pub id: u64,
+    /// Role, NUL-padded ASCII.
+    pub role: [u8; 16],
+    /// Standby entry name, NUL-padded ASCII.
+    pub entry: [u8; 32],
+}
+
+/// Orchestrator -> `pixelstage swap`: the outcome of a request.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("pixelstage::SwapReply")]
+#[repr(C)]
+pub struct SwapReply {
+    /// The request's id.
+    pub id: u64,
+    /// 1: swapped; 0: refused or failed (the old process keeps running).
+    pub ok: u64,
+    /// What happened, NUL-padded UTF-8.
+    pub message: [u8; 240],
+}
+
+impl Default for SwapReply {
+    fn default() -> Self {
+        Self {
+            id: 0,
+            ok: 0,
+            message: [0; 240],
+        }
+    }
+}
+
+/// Copy `s` into a NUL-padded fixed field (truncated to fit).
+pub fn to_field<const N: usize>(s: &str) -> [u8; N] {
+    let mut out = [0u8; N];
+    let b = s.as_bytes();
+    let n = b.len().min(N);
+    out[..n].copy_from_slice(&b[..n]);
+    out
+}
+
+/// The text of a NUL-padded fixed field.
+pub fn from_field(f: &[u8]) -> String {
+    let end = f.iter().position(|&c| c == 0).unwrap_or(f.len());
+    String::from_utf8_lossy(&f[..end]).into_owned()
 }
 
 /// Supervisor -> motion: a plant model identified online for one axis, in the form

@@ -96,6 +96,16 @@ pub fn domain_prefix(run_id: &str) -> String {
     format!("pxs_{run_id}_")
 }
 
+/// The orchestrator's swap request service of a run.
+pub fn swap_request_service(run_id: &str) -> String {
+    format!("pixelstage/{run_id}/orchestrator/swap-request")
+}
+
+/// The orchestrator's swap reply service of a run.
+pub fn swap_reply_service(run_id: &str) -> String {
+    format!("pixelstage/{run_id}/orchestrator/swap-reply")
+}
+
 /// Environment variable carrying the run id to a service process.
 pub const ENV_RUN_ID: &str = "PIXELSTAGE_RUN_ID";
 /// Environment variable carrying the worker's name (its `[[process]] name`).

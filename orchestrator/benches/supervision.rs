@@ -25,6 +25,32 @@ fn find(run: &str, worker: &str) -> Option<i32> {
     })
 }
 
+/// Start a 4 s realtime run `run` of `launch` into `out`; returns once its locator
+/// is up and 1.5 s have passed.
+fn start(run: &str, launch: &std::path::Path, out: &std::path::Path) -> std::process::Child {
+    let child = Command::new(env!("CARGO_BIN_EXE_pixelstage"))
+        .args(format!("run --quiet --clock realtime --duration 4 --run-id {run}").split(' '))
+        .arg("--launch")
+        .arg(launch)
+        .arg("--out")
+        .arg(out)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("start pixelstage");
+    let t0 = Instant::now();
+    while find(run, "locator").is_none() && t0.elapsed() < Duration::from_secs(10) {
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    std::thread::sleep(Duration::from_millis(1500));
+    child
+}
+
+fn summary(out: &std::path::Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).expect("summary"))
+        .expect("json")
+}
+
 fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(f64::total_cmp);
     v[v.len() / 2]
@@ -44,30 +70,13 @@ fn main() {
     for k in 0..5 {
         let run = format!("sup{}x{k}", std::process::id());
         let out = dir.join(format!("run{k}"));
-        let mut child = Command::new(env!("CARGO_BIN_EXE_pixelstage"))
-            .args(format!("run --quiet --clock realtime --duration 4 --run-id {run}").split(' '))
-            .arg("--launch")
-            .arg(&launch)
-            .arg("--out")
-            .arg(&out)
-            .stdout(Stdio::null())
-            .stderr(Stdio::null())
-            .spawn()
-            .expect("start pixelstage");
-        let t0 = Instant::now();
-        while find(&run, "locator").is_none() && t0.elapsed() < Duration::from_secs(10) {
-            std::thread::sleep(Duration::from_millis(20));
-        }
-        std::thread::sleep(Duration::from_millis(1500));
+        let mut child = start(&run, &launch, &out);
         let pid = find(&run, "locator").expect("locator running");
         let killed = pixelstage_interfaces::time::monotonic_ns();
         // SAFETY: kill signals the benchmark's own run's process.
         unsafe { libc::kill(pid, libc::SIGKILL) };
         assert!(child.wait().expect("wait").success(), "run {k} failed");
-        let s: serde_json::Value = serde_json::from_str(
-            &std::fs::read_to_string(out.join("summary.json")).expect("summary"),
-        )
-        .expect("json");
+        let s = summary(&out);
         let r = &s["restarts"][0];
         let ms = |a: &str, b: u64| (r[a].as_u64().unwrap_or(0).saturating_sub(b)) as f64 * 1e-6;
         let det = r["detected_mono_ns"].as_u64().unwrap_or(0);
@@ -97,7 +106,49 @@ fn main() {
         "  largest tracking error in the run: median {:7.2} um (runs {excursion:.2?})",
         median(excursion.clone())
     );
+    // Live swaps: the locator replaced by a standby locator 1.5 s into the run.
+    let text = format!(
+        "{}\n[[standby]]\nname = \"locator-b\"\nrole = \"locator\"\n",
+        pixelstage_interfaces::launch::Launch::DEFAULT_TEXT
+    );
+    let swap_launch = dir.join("swap.toml");
+    std::fs::write(&swap_launch, text).expect("write launch");
+    let (mut dur, mut gap, mut err) = (vec![], vec![], vec![]);
+    for k in 0..5 {
+        let run = format!("swp{}x{k}", std::process::id());
+        let out = dir.join(format!("swap{k}"));
+        let mut child = start(&run, &swap_launch, &out);
+        let o = Command::new(env!("CARGO_BIN_EXE_pixelstage"))
+            .args(["swap", "locator", "--with", "locator-b", "--run-id", &run])
+            .output()
+            .expect("swap");
+        assert!(
+            o.status.success(),
+            "swap {k}: {}",
+            String::from_utf8_lossy(&o.stderr)
+        );
+        assert!(child.wait().expect("wait").success(), "run {k} failed");
+        let s = summary(&out);
+        let w = &s["swaps"][0];
+        dur.push(w["duration_ms"].as_f64().unwrap_or(f64::NAN));
+        gap.push(w["longest_measurement_gap_ms"].as_f64().unwrap_or(f64::NAN));
+        err.push(w["max_error_um"].as_f64().unwrap_or(f64::NAN));
+    }
+    println!("a live swap of the locator (realtime run, 20 ms frames), 5 swaps:");
+    println!(
+        "  request -> old one stopped:        median {:7.1} ms (runs {dur:.1?})",
+        median(dur.clone())
+    );
+    println!(
+        "  longest gap between measurements:  median {:7.1} ms (runs {gap:.1?})",
+        median(gap.clone())
+    );
+    println!(
+        "  largest tracking error meanwhile:  median {:7.2} um (runs {err:.2?})",
+        median(err.clone())
+    );
     let results = serde_json::json!({
+        "swap_duration_ms": dur, "swap_longest_measurement_gap_ms": gap, "swap_max_error_um": err,
         "kill_to_detect_ms": detect, "detect_to_restart_ms": restart,
         "detect_to_first_measurement_ms": first, "max_tracking_error_um": excursion,
     });

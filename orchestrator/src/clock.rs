@@ -14,7 +14,9 @@ use iceoryx2::port::notifier::Notifier;
 use iceoryx2::prelude::*;
 use pixelstage_interfaces::ipc::{self, Pub, Sub, Svc};
 use pixelstage_interfaces::launch::Launch;
-use pixelstage_interfaces::msg::{Ack, Control, Stamp, Telemetry, Tick};
+use pixelstage_interfaces::msg::{
+    from_field, to_field, Ack, Control, Stamp, SwapReply, SwapRequest, Telemetry, Tick,
+};
 use pixelstage_interfaces::names::{self, Channel};
 use pixelstage_interfaces::time::monotonic_ns;
 
@@ -37,6 +39,27 @@ pub struct Master {
     spin: Duration,
     ack_timeout: Duration,
     run_id: String,
+    swap_requests: Sub<SwapRequest>,
+    swap_replies: Pub<SwapReply>,
+    /// Ids of the swap requests already taken (the CLI resends until answered).
+    swap_ids: std::cell::RefCell<std::collections::VecDeque<u64>>,
+}
+
+/// The quality of service of the swap request and reply services.
+pub const SWAP_QOS: ipc::Qos = ipc::Qos {
+    history: 0,
+    buffer: 4,
+    max_publishers: 4,
+    max_subscribers: 4,
+};
+
+/// A swap under way: the replacement started, waiting for it to attach.
+struct Swapping {
+    id: u64,
+    i: usize,
+    new: Running,
+    requested: u64,
+    from: String,
 }
 
 /// Why a run ended early.
@@ -101,6 +124,16 @@ impl Master {
             .publisher_builder()
             .create()
             .map_err(err("create control publisher"))?;
+        let swap_requests =
+            ipc::open_typed::<SwapRequest>(&node, &names::swap_request_service(run_id), SWAP_QOS)?
+                .subscriber_builder()
+                .create()
+                .map_err(err("create swap request subscriber"))?;
+        let swap_replies =
+            ipc::open_typed::<SwapReply>(&node, &names::swap_reply_service(run_id), SWAP_QOS)?
+                .publisher_builder()
+                .create()
+                .map_err(err("create swap reply publisher"))?;
         let telemetry = ipc::pubsub::<Telemetry>(&node, run_id, Channel::Telemetry)?
             .subscriber_builder()
             .buffer_size(ipc::qos(Channel::Telemetry).buffer)
@@ -120,6 +153,9 @@ impl Master {
             spin: Duration::from_micros(launch.run.spin_us),
             ack_timeout: Duration::from_millis(launch.run.ack_timeout_ms),
             run_id: run_id.to_string(),
+            swap_requests,
+            swap_replies,
+            swap_ids: Default::default(),
         })
     }
 
@@ -225,6 +261,11 @@ impl Master {
         let tick_ns = launch.tick_ns();
         let mut published = 0u64;
         for k in 0..total {
+            if k % 100 == 0 {
+                self.refuse_swaps(
+                    "live swap works in realtime runs (--clock realtime); this run is lockstep",
+                )?;
+            }
             let mut set = 0u64;
             for w in 0..self.due.len() {
                 if self.due[w] <= k || self.wake_on[w] & published != 0 {
@@ -274,6 +315,48 @@ impl Master {
     }
 
     /// Start the workers on CLOCK_MONOTONIC and record until the duration has passed.
+    fn reply(&self, id: u64, ok: bool, message: &str) {
+        if !ok {
+            eprintln!("pixelstage: swap refused: {message}");
+        }
+        let _ = ipc::send(
+            &self.swap_replies,
+            SwapReply {
+                id,
+                ok: ok as u64,
+                message: to_field(message),
+            },
+        );
+    }
+
+    /// The next swap request not taken before.
+    fn next_swap_request(&self) -> Result<Option<SwapRequest>> {
+        while let Some(r) = self
+            .swap_requests
+            .receive()
+            .map_err(err("receive swap request"))?
+        {
+            let mut ids = self.swap_ids.borrow_mut();
+            if ids.contains(&r.id) {
+                continue;
+            }
+            if ids.len() == 32 {
+                ids.pop_front();
+            }
+            ids.push_back(r.id);
+            return Ok(Some(*r));
+        }
+        Ok(None)
+    }
+
+    /// Refuse swap requests (lockstep runs).
+    pub fn refuse_swaps(&self, why: &str) -> Result<()> {
+        while let Some(r) = self.next_swap_request()? {
+            self.reply(r.id, false, why);
+        }
+        Ok(())
+    }
+
     /// A process that exits is restarted by its policy (`restart`, backoff, limit per
     /// window) through `respawn`; the others keep running.
     pub fn run_realtime(
@@ -282,8 +365,10 @@ impl Master {
         procs: &mut [Running],
         rec: &mut Recorder,
         mut progress: impl FnMut(u64),
-        mut respawn: impl FnMut(&Running) -> Result<Running>,
+        standby: &[procs::Plan],
+        mut spawn: impl FnMut(&procs::Plan, usize, u64) -> Result<Running>,
     ) -> Result<Stop> {
+        let mut swapping: Option<Swapping> = None;
         let epoch = monotonic_ns() + 50_000_000;
         ipc::send(
             &self.control,
@@ -294,6 +379,7 @@ impl Master {
         )?;
         let end = epoch + (launch.run.duration_s * 1e9) as u64;
         let tick_ns = launch.tick_ns();
+        rec.epoch_mono_ns = epoch;
         loop {
             let now = monotonic_ns();
             if now >= end {
@@ -313,7 +399,7 @@ impl Master {
                 std::thread::sleep(Duration::from_millis(backoff));
                 // The dead process's iceoryx2 resources go before its replacement starts.
                 let _ = ipc::cleanup_dead_nodes(&self.run_id);
-                let mut new = respawn(old)?;
+                let mut new = spawn(&old.plan, old.index, old.generation + 1)?;
                 let restarted = monotonic_ns();
                 new.restarts = old.restarts.clone();
                 new.restarts.push(restarted);
@@ -335,9 +421,9 @@ impl Master {
                 });
                 procs[i] = new;
             }
-            if !rec.restarts.is_empty() {
-                // A restarted worker needs the start epoch: deliver the control
-                // service's history to subscribers that attached since.
+            if !rec.restarts.is_empty() || swapping.is_some() {
+                // A restarted or swapped-in worker needs the start epoch: deliver the
+                // control service's history to subscribers that attached since.
                 use iceoryx2::port::update_connections::UpdateConnections;
                 let _ = self.control.update_connections();
             }
@@ -346,7 +432,11 @@ impl Master {
                     r.first_measurement_mono_ns = monotonic_ns();
                 }
             }
+            swapping = self.serve_swaps(swapping, procs, rec, standby, &mut spawn)?;
             if pixelstage_node::termination_requested() {
+                if let Some(mut sw) = swapping.take() {
+                    procs::terminate(&mut sw.new);
+                }
                 return Ok(Stop::Interrupted);
             }
             progress(now.saturating_sub(epoch) / tick_ns);
@@ -358,6 +448,164 @@ impl Master {
         progress(launch.total_ticks());
         Ok(Stop::Done)
     }
+}
+
+impl Master {
+    /// Take swap requests, start replacements, hand over once they attached.
+    fn serve_swaps(
+        &self,
+        swapping: Option<Swapping>,
+        procs: &mut [Running],
+        rec: &mut Recorder,
+        standby: &[procs::Plan],
+        spawn: &mut impl FnMut(&procs::Plan, usize, u64) -> Result<Running>,
+    ) -> Result<Option<Swapping>> {
+        let Some(mut sw) = swapping else {
+            let Some(r) = self.next_swap_request()? else {
+                return Ok(None);
+            };
+            let (role, entry) = (from_field(&r.role), from_field(&r.entry));
+            let Some(i) = procs
+                .iter()
+                .position(|p| p.plan.entry.role.as_str() == role)
+            else {
+                let roles: Vec<&str> = procs.iter().map(|p| p.plan.entry.role.as_str()).collect();
+                self.reply(
+                    r.id,
+                    false,
+                    &format!("unknown role {role:?} (this run has {roles:?})"),
+                );
+                return Ok(None);
+            };
+            let Some(plan) = standby.iter().find(|p| p.entry.name == entry) else {
+                let names: Vec<&str> = standby.iter().map(|p| p.entry.name.as_str()).collect();
+                self.reply(
+                    r.id,
+                    false,
+                    &format!("unknown standby entry {entry:?} (the launch file's [[standby]]: {names:?})"),
+                );
+                return Ok(None);
+            };
+            if plan.entry.role.as_str() != role {
+                self.reply(
+                    r.id,
+                    false,
+                    &format!(
+                        "standby entry {entry:?} is a {} process, not a {role}",
+                        plan.entry.role.as_str()
+                    ),
+                );
+                return Ok(None);
+            }
+            let requested = monotonic_ns();
+            let new = match spawn(plan, procs[i].index, procs[i].generation + 1) {
+                Ok(n) => n,
+                Err(e) => {
+                    self.reply(
+                        r.id,
+                        false,
+                        &format!(
+                            "the replacement did not start: {e:#}; {} keeps running",
+                            procs[i].plan.entry.name
+                        ),
+                    );
+                    return Ok(None);
+                }
+            };
+            eprintln!(
+                "pixelstage: swap {role}: starting {entry:?} (generation {}) to replace {:?}",
+                new.generation, procs[i].plan.entry.name
+            );
+            return Ok(Some(Swapping {
+                id: r.id,
+                i,
+                requested,
+                from: procs[i].plan.entry.name.clone(),
+                new,
+            }));
+        };
+        let now = monotonic_ns();
+        if let Ok(Some(st)) = sw.new.child.try_wait() {
+            self.reply(
+                sw.id,
+                false,
+                &format!(
+                    "the replacement {:?} exited before it attached ({st}); {} keeps running",
+                    sw.new.plan.entry.name, sw.from
+                ),
+            );
+            return Ok(None);
+        }
+        // Attached: a locator once the servo loop acts on its measurements; any
+        // other role once its iceoryx2 node is alive and 100 ms have passed.
+        let attached = if sw.new.plan.entry.role == pixelstage_interfaces::launch::Role::Locator {
+            rec.meas_generation >= sw.new.generation
+        } else {
+            now - sw.requested > 100_000_000 && node_alive(&self.run_id, &sw.new)
+        };
+        if !attached {
+            if now - sw.requested > 10_000_000_000 {
+                procs::terminate(&mut sw.new);
+                self.reply(
+                    sw.id,
+                    false,
+                    &format!(
+                        "the replacement {:?} never attached within 10 s; {} keeps running",
+                        sw.new.plan.entry.name, sw.from
+                    ),
+                );
+                return Ok(None);
+            }
+            return Ok(Some(sw));
+        }
+        let attached_at = now;
+        let mut old = std::mem::replace(&mut procs[sw.i], sw.new);
+        procs::terminate(&mut old);
+        let _ = ipc::cleanup_dead_nodes(&self.run_id);
+        let done = monotonic_ns();
+        let to = procs[sw.i].plan.entry.name.clone();
+        let msg = format!(
+            "swapped {} -> {to} (generation {}): attached {:.1} ms after the request, old one stopped {:.1} ms later",
+            sw.from,
+            procs[sw.i].generation,
+            (attached_at - sw.requested) as f64 * 1e-6,
+            (done - attached_at) as f64 * 1e-6
+        );
+        eprintln!("pixelstage: {msg}");
+        rec.swaps.push(crate::record::SwapEvent {
+            role: procs[sw.i].plan.entry.role.as_str().to_string(),
+            from: sw.from.clone(),
+            to,
+            generation: procs[sw.i].generation,
+            requested_mono_ns: sw.requested,
+            attached_mono_ns: attached_at,
+            done_mono_ns: done,
+        });
+        self.reply(sw.id, true, &msg);
+        Ok(None)
+    }
+}
+
+/// Whether `p`'s iceoryx2 node is alive in run `run_id`.
+fn node_alive(run_id: &str, p: &Running) -> bool {
+    use iceoryx2::node::NodeView;
+    let Ok(cfg) = ipc::run_config(run_id) else {
+        return false;
+    };
+    let want = format!("{}-{}", p.plan.entry.name, p.generation);
+    let mut found = false;
+    let _ = Node::<Svc>::list(&cfg, |state| {
+        if let NodeState::Alive(v) = &state {
+            if v.details()
+                .as_ref()
+                .is_some_and(|d| d.name().to_string() == want)
+            {
+                found = true;
+            }
+        }
+        CallbackProgression::Continue
+    });
+    found
 }
 
 /// Whether the policy of the exited process `p` allows a restart at `now_ns`.

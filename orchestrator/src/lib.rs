@@ -107,6 +107,19 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Replace the running process of ROLE by a `[[standby]]` entry of the launch
+    /// file, without stopping the rest (realtime runs): start it, let it attach,
+    /// hand over, stop the old one.
+    Swap {
+        /// motion | camera | locator | supervisor
+        role: String,
+        /// The standby entry's name.
+        #[arg(long = "with")]
+        with: String,
+        /// The run; default: the only one going.
+        #[arg(long)]
+        run_id: Option<String>,
+    },
     /// Run one service in this process (used by `run` for builtin processes).
     #[command(hide = true)]
     Service {
@@ -237,6 +250,16 @@ pub fn main_entry() -> ExitCode {
                 ExitCode::from(2)
             }
         },
+        Command::Swap { role, with, run_id } => {
+            match status::swap(&role, &with, run_id.as_deref()) {
+                Ok(true) => ExitCode::SUCCESS,
+                Ok(false) => ExitCode::FAILURE,
+                Err(e) => {
+                    eprintln!("error: {e:#}");
+                    ExitCode::FAILURE
+                }
+            }
+        }
         Command::Status { run_id, json } => match status::status(run_id.as_deref(), json) {
             Ok(()) => ExitCode::SUCCESS,
             Err(e) => {
@@ -311,6 +334,9 @@ struct Summary {
     models_adopted: u64,
     /// Processes that exited and were restarted by their policy.
     restarts: Vec<record::RestartEvent>,
+    /// Processes replaced by `pixelstage swap`, with the longest gap between the
+    /// servo loop's measurements around each (from the request to 1 s after).
+    swaps: Vec<record::SwapSummary>,
     tracking_error_um: Tracking,
     final_error_um: [f64; 2],
     outputs: Vec<String>,
@@ -420,6 +446,7 @@ fn run_launch(
     pixelstage_supervisor::check_travel(&launch, &path)
         .with_context(|| format!("{launch_name}: [path]"))?;
     let plans = procs::plan(&launch, text, &launch_name)?;
+    let standby = procs::plan_standby(&launch, text, &launch_name)?;
 
     let run_id = match &args.run_id {
         Some(id) => {
@@ -443,7 +470,15 @@ fn run_launch(
     std::fs::write(out.join("launch.toml"), text)?;
 
     ipc::quiet_logs();
-    let r = run_started(&launch, &plans, &run_id, &out, launch_name, args.quiet);
+    let r = run_started(
+        &launch,
+        &plans,
+        &standby,
+        &run_id,
+        &out,
+        launch_name,
+        args.quiet,
+    );
     // Whatever happened, the run's iceoryx2 domain goes with it.
     if !matches!(ipc::remove_domain_if_empty(&run_id), Ok(true)) {
         eprintln!("warning: iceoryx2 domain of run {run_id} is not empty after the run");
@@ -452,9 +487,11 @@ fn run_launch(
 }
 
 /// The part of a run from the first iceoryx2 resource on.
+#[allow(clippy::too_many_arguments)]
 fn run_started(
     launch: &Launch,
     plans: &[procs::Plan],
+    standby: &[procs::Plan],
     run_id: &str,
     out: &Path,
     launch_name: String,
@@ -505,16 +542,16 @@ fn run_started(
             ClockMode::Lockstep => master.run_lockstep(launch, &mut procs, &mut rec, &mut progress),
             ClockMode::Realtime => {
                 let logs = out.join("logs");
-                master.run_realtime(launch, &mut procs, &mut rec, &mut progress, |old| {
-                    procs::spawn_one(
-                        &old.plan,
-                        old.index,
-                        old.generation + 1,
-                        run_id,
-                        &spec_json,
-                        &logs,
-                    )
-                })
+                master.run_realtime(
+                    launch,
+                    &mut procs,
+                    &mut rec,
+                    &mut progress,
+                    standby,
+                    |plan, index, generation| {
+                        procs::spawn_one(plan, index, generation, run_id, &spec_json, &logs)
+                    },
+                )
             }
         });
     let wall_s = wall0.elapsed().as_secs_f64();
@@ -567,6 +604,11 @@ fn run_started(
         tick_jitter: record::Percentiles::of(&rec.tick_late),
         models_adopted: rec.models_adopted,
         restarts: rec.restarts.clone(),
+        swaps: rec
+            .swaps
+            .iter()
+            .map(|sw| record::SwapSummary::of(sw, &rec, launch.tick_ns()))
+            .collect(),
         tracking_error_um: rec.tracking,
         final_error_um: last.map_or([f64::NAN; 2], |r| {
             [r.cmd[0] - r.truth[0], r.cmd[1] - r.truth[1]]
@@ -710,6 +752,12 @@ fn print_summary(s: &Summary, out: &Path) {
         "  measurements: {} received, {} rejected; servo ticks missed: {}",
         s.measurements_received, s.measurements_rejected, s.missed_ticks
     );
+    for w in &s.swaps {
+        println!(
+            "  swapped {} -> {} ({}): {:.1} ms; longest gap between measurements {:.1} ms, largest error {:.3} um",
+            w.event.from, w.event.to, w.event.role, w.duration_ms, w.longest_measurement_gap_ms, w.max_error_um
+        );
+    }
     for r in &s.restarts {
         let ms = |a: u64, b: u64| a.saturating_sub(b) as f64 * 1e-6;
         println!(

@@ -29,9 +29,23 @@ pub struct Plan {
 /// Resolve every process's program before anything starts; a missing binary is an
 /// error naming the launch file's line.
 pub fn plan(launch: &Launch, launch_text: &str, launch_name: &str) -> Result<Vec<Plan>> {
+    plan_table(&launch.processes, "process", launch_text, launch_name)
+}
+
+/// Resolve the `[[standby]]` entries' programs (before anything starts).
+pub fn plan_standby(launch: &Launch, launch_text: &str, launch_name: &str) -> Result<Vec<Plan>> {
+    plan_table(&launch.standby, "standby", launch_text, launch_name)
+}
+
+fn plan_table(
+    entries: &[ProcessEntry],
+    table: &str,
+    launch_text: &str,
+    launch_name: &str,
+) -> Result<Vec<Plan>> {
     let me = std::env::current_exe().context("cannot find the pixelstage executable")?;
     let mut plans = Vec::new();
-    for (i, p) in launch.processes.iter().enumerate() {
+    for (i, p) in entries.iter().enumerate() {
         let (program, mut args) = if p.binary == BUILTIN {
             (
                 me.clone(),
@@ -41,9 +55,9 @@ pub fn plan(launch: &Launch, launch_text: &str, launch_name: &str) -> Result<Vec
             match resolve_binary(&p.binary) {
                 Some(path) => (path, Vec::new()),
                 None => {
-                    let line = nth_process_line(launch_text, i, "binary");
+                    let line = nth_table_line(launch_text, table, i, "binary");
                     bail!(
-                        "{launch_name}:{line}: process.binary = {:?} (process {:?}): no such executable file",
+                        "{launch_name}:{line}: {table}.binary = {:?} (process {:?}): no such executable file",
                         p.binary,
                         p.name
                     );
@@ -61,11 +75,12 @@ pub fn plan(launch: &Launch, launch_text: &str, launch_name: &str) -> Result<Vec
 }
 
 /// Line of `key` in the `i`-th `[[process]]` table (0 if not found).
-fn nth_process_line(text: &str, i: usize, key: &str) -> usize {
+fn nth_table_line(text: &str, table: &str, i: usize, key: &str) -> usize {
     let mut seen = 0;
     let mut start = 0;
+    let header = format!("[[{table}]]");
     for (n, l) in text.lines().enumerate() {
-        if l.trim() == "[[process]]" {
+        if l.trim() == header {
             if seen == i {
                 start = n;
                 break;
@@ -74,7 +89,7 @@ fn nth_process_line(text: &str, i: usize, key: &str) -> usize {
         }
     }
     let tail: String = text.lines().skip(start).collect::<Vec<_>>().join("\n");
-    let rel = find_line(&tail, "process", key);
+    let rel = find_line(&tail, table, key);
     if rel == 0 {
         0
     } else {
@@ -278,6 +293,15 @@ pub fn describe_exit(p: &Running) -> String {
         p.log.display(),
         tail
     )
+}
+
+/// Stop one process now: SIGTERM, then SIGKILL after 2 s.
+pub fn terminate(p: &mut Running) {
+    if p.exited.is_none() {
+        // SAFETY: kill with a pid we started and have not reaped.
+        unsafe { libc::kill(p.child.id() as libc::pid_t, libc::SIGTERM) };
+    }
+    stop_all(std::slice::from_mut(p), Duration::from_secs(2));
 }
 
 /// Wait up to `grace` for every child to exit, then SIGTERM, then SIGKILL. No child

@@ -78,6 +78,14 @@ pub struct Recorder {
     pub models_adopted: u64,
     /// Processes restarted during the run.
     pub restarts: Vec<RestartEvent>,
+    /// Processes swapped during the run.
+    pub swaps: Vec<SwapEvent>,
+    /// Generation of the vision process the servo loop acts on (latest tick).
+    pub meas_generation: u64,
+    /// Ticks at which the servo loop's measurement count rose.
+    pub measurement_ticks: Vec<u64>,
+    /// Realtime runs: CLOCK_MONOTONIC of t = 0, ns.
+    pub epoch_mono_ns: u64,
     /// How late the servo loop woke for each tick, ns (realtime mode).
     pub tick_late: hdrhistogram::Histogram<u64>,
     last_second_from_s: f64,
@@ -101,6 +109,73 @@ pub struct RestartEvent {
     pub first_measurement_mono_ns: u64,
     /// Measurements the servo loop had received when the exit was seen.
     pub measurements_at_exit: u64,
+}
+
+/// A process replaced by a standby entry during a run.
+#[derive(Debug, Clone, Default, serde::Serialize)]
+pub struct SwapEvent {
+    /// The role.
+    pub role: String,
+    /// The process replaced.
+    pub from: String,
+    /// The standby entry that replaced it.
+    pub to: String,
+    /// The replacement's generation.
+    pub generation: u64,
+    /// Request seen (CLOCK_MONOTONIC ns).
+    pub requested_mono_ns: u64,
+    /// Replacement attached (ns).
+    pub attached_mono_ns: u64,
+    /// Old process stopped (ns).
+    pub done_mono_ns: u64,
+}
+
+/// A swap as the summary reports it.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct SwapSummary {
+    /// The event.
+    #[serde(flatten)]
+    pub event: SwapEvent,
+    /// From the request to the old process stopped, ms.
+    pub duration_ms: f64,
+    /// Longest gap between the servo loop's measurements from the request to 1 s
+    /// after the old process stopped, ms.
+    pub longest_measurement_gap_ms: f64,
+    /// Largest tracking error (commanded - true) in that window, um.
+    pub max_error_um: f64,
+}
+
+impl SwapSummary {
+    /// Summarise `e` from what `rec` recorded (`tick_ns` the servo tick).
+    pub fn of(e: &SwapEvent, rec: &Recorder, tick_ns: u64) -> Self {
+        let tick = |mono: u64| mono.saturating_sub(rec.epoch_mono_ns) / tick_ns;
+        let (t0, t1) = (
+            tick(e.requested_mono_ns),
+            tick(e.done_mono_ns) + 1_000_000_000 / tick_ns,
+        );
+        let mut gap = 0u64;
+        for w in rec.measurement_ticks.windows(2) {
+            if w[1] >= t0 && w[0] <= t1 {
+                gap = gap.max(w[1] - w[0]);
+            }
+        }
+        let (s0, s1) = (
+            t0 as f64 * tick_ns as f64 * 1e-9,
+            t1 as f64 * tick_ns as f64 * 1e-9,
+        );
+        let max_error_um = rec
+            .rows
+            .iter()
+            .filter(|r| r.t_s >= s0 && r.t_s <= s1)
+            .map(|r| (r.cmd[0] - r.truth[0]).hypot(r.cmd[1] - r.truth[1]))
+            .fold(0.0, f64::max);
+        Self {
+            event: e.clone(),
+            duration_ms: e.done_mono_ns.saturating_sub(e.requested_mono_ns) as f64 * 1e-6,
+            longest_measurement_gap_ms: gap as f64 * tick_ns as f64 * 1e-6,
+            max_error_um,
+        }
+    }
 }
 
 /// Percentiles of a latency histogram, us.
@@ -157,6 +232,10 @@ impl Recorder {
             missed_ticks: 0,
             models_adopted: 0,
             restarts: Vec::new(),
+            swaps: Vec::new(),
+            meas_generation: 0,
+            measurement_ticks: Vec::new(),
+            epoch_mono_ns: 0,
             // 1 ns to 100 s at three significant digits.
             tick_late: hdrhistogram::Histogram::new_with_bounds(1, 100_000_000_000, 3)
                 .context("latency histogram")?,
@@ -202,8 +281,12 @@ impl Recorder {
             });
         }
         self.ticks += 1;
+        if t.measurements > self.measurements {
+            self.measurement_ticks.push(t.stamp.seq);
+        }
         self.measurements = t.measurements;
         self.rejected = t.rejected;
+        self.meas_generation = t.meas_generation;
         self.missed_ticks = t.missed_ticks;
         self.models_adopted = t.models_adopted;
         if t.tick_late_ns > 0 {

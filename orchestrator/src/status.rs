@@ -35,8 +35,39 @@ pub fn domain_files() -> Vec<std::path::PathBuf> {
     found
 }
 
-/// Run ids with files in /dev/shm or /tmp/iceoryx2 (their domain prefix `pxs_<id>_`).
+/// Run ids with a live process, found by their iceoryx2 domains' files in /dev/shm
+/// or /tmp/iceoryx2 (prefix `pxs_<id>_`). What is left of a domain with no live
+/// node (a run whose last process died) is removed on the way.
 pub fn runs() -> Vec<String> {
+    domains()
+        .into_iter()
+        .filter(|id| {
+            let alive = alive_nodes(id) > 0;
+            if !alive {
+                let _ = ipc::remove_domain_if_empty(id);
+            }
+            alive
+        })
+        .collect()
+}
+
+/// Live nodes in run `id`'s domain.
+fn alive_nodes(id: &str) -> usize {
+    let Ok(cfg) = ipc::run_config(id) else {
+        return 0;
+    };
+    let mut n = 0;
+    let _ = Node::<ipc::Svc>::list(&cfg, |state| {
+        if matches!(state, NodeState::Alive(_)) {
+            n += 1;
+        }
+        CallbackProgression::Continue
+    });
+    n
+}
+
+/// Run ids with files in /dev/shm or /tmp/iceoryx2.
+fn domains() -> Vec<String> {
     let mut ids = std::collections::BTreeSet::new();
     for p in domain_files() {
         let name = p
@@ -108,17 +139,7 @@ pub fn read(run_id: &str, watch: Duration) -> Result<RunStatus> {
     }
     let node = ipc::node(run_id, "status")?;
     let name = names::service_name(run_id, Channel::Telemetry);
-    let q = ipc::qos(Channel::Telemetry);
-    let svc = node
-        .service_builder(&ServiceName::new(&name)?)
-        .publish_subscribe::<Telemetry>()
-        .history_size(q.history)
-        .subscriber_max_buffer_size(q.buffer)
-        .max_publishers(q.max_publishers)
-        .max_subscribers(q.max_subscribers)
-        .enable_safe_overflow(true)
-        .open()
-        .map_err(|e| anyhow::anyhow!("open {name}: {e:?}"))?;
+    let svc = ipc::open_existing::<Telemetry>(&node, &name, ipc::qos(Channel::Telemetry))?;
     let sub = svc
         .subscriber_builder()
         .create()
@@ -195,4 +216,77 @@ pub fn status(run_id: Option<&str>, json: bool) -> Result<()> {
         }
     }
     Ok(())
+}
+
+/// The run to act on: `run_id`, or the only one going.
+fn the_run(run_id: Option<&str>) -> Result<String> {
+    let all = runs();
+    match run_id {
+        Some(id) if all.iter().any(|r| r == id) => Ok(id.to_string()),
+        Some(id) => bail!("no pixelstage run {id:?} is going on this machine"),
+        None => match all.as_slice() {
+            [one] => Ok(one.clone()),
+            [] => bail!("no pixelstage run is going on this machine"),
+            many => bail!(
+                "{} runs are going ({many:?}): name one with --run-id",
+                many.len()
+            ),
+        },
+    }
+}
+
+/// `pixelstage swap ROLE --with ENTRY [--run-id ID]`: ask the run's orchestrator to
+/// replace the running process of ROLE by the standby entry ENTRY; prints the
+/// outcome. Ok(true) if swapped.
+pub fn swap(role: &str, entry: &str, run_id: Option<&str>) -> Result<bool> {
+    use pixelstage_interfaces::msg::{from_field, to_field, SwapReply, SwapRequest};
+    let run = the_run(run_id)?;
+    ipc::quiet_logs();
+    let node = ipc::node(&run, "swap-cli")?;
+    let q = crate::clock::SWAP_QOS;
+    let req_name = names::swap_request_service(&run);
+    let requests = ipc::open_existing::<SwapRequest>(&node, &req_name, q)
+        .map_err(|e| anyhow::anyhow!("run {run} takes no swap requests: {e}"))?
+        .publisher_builder()
+        .create()
+        .map_err(|e| anyhow::anyhow!("publish to {req_name}: {e:?}"))?;
+    let rep_name = names::swap_reply_service(&run);
+    let replies = ipc::open_existing::<SwapReply>(&node, &rep_name, q)?
+        .subscriber_builder()
+        .create()
+        .map_err(|e| anyhow::anyhow!("subscribe to {rep_name}: {e:?}"))?;
+    let id =
+        (std::process::id() as u64) << 20 | (pixelstage_interfaces::time::monotonic_ns() & 0xFFFFF);
+    let request = SwapRequest {
+        id,
+        role: to_field(role),
+        entry: to_field(entry),
+    };
+    let t0 = Instant::now();
+    let mut sent = None::<Instant>;
+    while t0.elapsed() < Duration::from_secs(20) {
+        // (Re)send until answered: a request sent before the orchestrator's
+        // subscriber has connected to this new publisher would be lost. The
+        // orchestrator handles each id once.
+        if sent.is_none_or(|t| t.elapsed() > Duration::from_millis(300)) {
+            ipc::send(&requests, request)?;
+            sent = Some(Instant::now());
+        }
+        while let Some(r) = replies
+            .receive()
+            .map_err(|e| anyhow::anyhow!("receive: {e:?}"))?
+        {
+            if r.id == id {
+                let msg = from_field(&r.message);
+                if r.ok == 1 {
+                    println!("{msg}");
+                } else {
+                    eprintln!("error: {msg}");
+                }
+                return Ok(r.ok == 1);
+            }
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    bail!("run {run}'s orchestrator did not answer within 20 s")
 }

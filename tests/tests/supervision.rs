@@ -163,3 +163,115 @@ fn status_reads_a_running_run_from_outside_and_says_when_none_is_going() {
         String::from_utf8_lossy(&o.stderr)
     );
 }
+
+/// The default launch file with a standby locator, for swaps.
+fn swap_launch(dir: &std::path::Path) -> std::path::PathBuf {
+    let text = format!(
+        "{}\n[[standby]]\nname = \"locator-b\"\nrole = \"locator\"\n",
+        Launch::DEFAULT_TEXT
+    );
+    write_launch(dir, "swap.toml", &text)
+}
+
+#[test]
+fn a_locator_is_swapped_live_and_bad_swaps_are_refused() {
+    let dir = scratch("swap");
+    let id = run_id("swap");
+    let launch = swap_launch(&dir);
+    let out = dir.join("out");
+    let child = start_realtime(&id, "4", Some(&launch), &out);
+    assert!(wait_until(Duration::from_secs(10), || worker_pid(
+        &id, "locator"
+    )
+    .is_some()));
+    std::thread::sleep(Duration::from_millis(1000));
+    let swap = |args: &[&str]| {
+        pixelstage()
+            .arg("swap")
+            .args(args)
+            .args(["--run-id", &id])
+            .output()
+            .unwrap()
+    };
+    // Unknown role, unknown entry, wrong role: refused, the old process runs on.
+    for (args, marker) in [
+        (vec!["locater", "--with", "locator-b"], "unknown role"),
+        (vec!["locator", "--with", "nope"], "unknown standby entry"),
+        (
+            vec!["camera", "--with", "locator-b"],
+            "is a locator process",
+        ),
+    ] {
+        let o = swap(&args);
+        assert_eq!(o.status.code(), Some(1), "{args:?}");
+        let e = String::from_utf8_lossy(&o.stderr);
+        assert!(e.contains(marker), "{args:?}: {e}");
+    }
+    let before = worker_pid(&id, "locator").expect("old locator still running");
+    let o = swap(&["locator", "--with", "locator-b"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(String::from_utf8_lossy(&o.stdout).contains("swapped locator -> locator-b"));
+    assert!(
+        worker_pid(&id, "locator-b").is_some(),
+        "the replacement is not running"
+    );
+    assert!(
+        !std::path::Path::new(&format!("/proc/{before}")).exists()
+            || worker_pid(&id, "locator").is_none(),
+        "the old locator is still running"
+    );
+    let o = child.wait_with_output().unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let s = summary(&out);
+    let w = &s["swaps"][0];
+    assert_eq!(
+        (w["from"].as_str(), w["to"].as_str()),
+        (Some("locator"), Some("locator-b"))
+    );
+    // Measurements went on: no gap of more than a few frame periods.
+    let gap = w["longest_measurement_gap_ms"].as_f64().unwrap();
+    assert!(gap > 0.0 && gap < 500.0, "gap {gap} ms");
+    // After the run: no run to swap in.
+    let o = swap(&["locator", "--with", "locator-b"]);
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("no pixelstage run"));
+}
+
+#[test]
+fn a_lockstep_run_refuses_a_swap() {
+    let dir = scratch("swapls");
+    let id = run_id("swapls");
+    let launch = swap_launch(&dir);
+    let child = pixelstage()
+        .args([
+            "run",
+            "--quiet",
+            "--duration",
+            "10",
+            "--run-id",
+            &id,
+            "--launch",
+        ])
+        .arg(&launch)
+        .arg("--out")
+        .arg(dir.join("out"))
+        .stdout(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    assert!(wait_until(Duration::from_secs(10), || worker_pid(
+        &id, "locator"
+    )
+    .is_some()));
+    std::thread::sleep(Duration::from_millis(300));
+    let o = pixelstage()
+        .args(["swap", "locator", "--with", "locator-b", "--run-id", &id])
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(1));
+    assert!(
+        String::from_utf8_lossy(&o.stderr).contains("realtime"),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    assert!(child.wait_with_output().unwrap().status.success());
+}

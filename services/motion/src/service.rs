@@ -69,6 +69,8 @@ impl Worker for Motion<'_> {
                 watchdog_ticks: self.servo.watchdog_ticks,
                 tick_late_ns: now.late_ns,
                 models_adopted: self.servo.models_adopted,
+                meas_generation: self.servo.meas_generation,
+                stale_generation: self.servo.stale_generation,
             },
         )?;
         let t_next = now.t_ns + self.ctx.spec.tick_ns();

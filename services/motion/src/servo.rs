@@ -160,6 +160,10 @@ pub struct ServoLoop {
     pub models_adopted: u64,
     /// Identified plant models refused as implausible.
     pub rejected_models: u64,
+    /// Generation of the vision process the loop listens to.
+    pub meas_generation: u64,
+    /// Measurements dropped as from an older generation.
+    pub stale_generation: u64,
     last_u: [f64; 2],
     max_age_ticks: u64,
     max_err_um: f64,
@@ -242,6 +246,8 @@ impl ServoLoop {
             watchdog_ticks: 0,
             models_adopted: 0,
             rejected_models: 0,
+            meas_generation: 0,
+            stale_generation: 0,
             last_u: [0.0; 2],
             max_age_ticks,
             max_err_um: m.watchdog_max_err_um,
@@ -269,6 +275,13 @@ impl ServoLoop {
         let ok = m.status == pixelstage_interfaces::msg::status::OK
             && m.pos_x_um.is_finite()
             && m.pos_y_um.is_finite();
+        // A replaced vision process's late messages: once a newer generation has
+        // spoken, the older one is not listened to.
+        let g = m.stamp.generation as u64;
+        if g < self.meas_generation {
+            self.stale_generation += 1;
+            return;
+        }
         let exp_tick = m.stamp.t_ns / self.tick_ns;
         let age = tick.saturating_sub(exp_tick);
         let too_old = age > self.max_age_ticks || age as usize >= self.history.len();
@@ -286,6 +299,7 @@ impl ServoLoop {
         self.held_err = err;
         self.meas = Some((p, exp_tick));
         self.measurements += 1;
+        self.meas_generation = g;
         let enc = self.enc_history[(exp_tick as usize) % self.enc_history.len()];
         self.machine_err.rotate_right(1);
         self.machine_err[0] = (
