@@ -8,6 +8,14 @@ use std::time::Duration;
 
 use common::*;
 
+/// These tests time realtime runs: one at a time, so that they do not load the
+/// machine for each other.
+static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn serial() -> std::sync::MutexGuard<'static, ()> {
+    SERIAL.lock().unwrap_or_else(|e| e.into_inner())
+}
+
 /// The pid of run `run_id`'s process `worker`.
 fn worker_pid(run_id: &str, worker: &str) -> Option<u32> {
     let needle = format!("PIXELSTAGE_WORKER={worker}");
@@ -84,6 +92,7 @@ fn kill_locator(tag: &str, policy: &str) -> (bool, String, Option<serde_json::Va
 
 #[test]
 fn a_killed_locator_is_restarted_and_measurements_resume() {
+    let _serial = serial();
     let (ok, text, s, killed) = kill_locator("restart", "on-failure");
     assert!(ok, "{text}");
     let s = s.expect("summary");
@@ -111,6 +120,7 @@ fn a_killed_locator_is_restarted_and_measurements_resume() {
 
 #[test]
 fn without_a_restart_policy_the_run_stops_and_names_the_process() {
+    let _serial = serial();
     let (ok, text, _, _) = kill_locator("norestart", "never");
     assert!(!ok, "{text}");
     assert!(text.contains("locator"), "{text}");
@@ -118,6 +128,7 @@ fn without_a_restart_policy_the_run_stops_and_names_the_process() {
 
 #[test]
 fn status_reads_a_running_run_from_outside_and_says_when_none_is_going() {
+    let _serial = serial();
     let dir = scratch("status");
     let id = run_id("status");
     let child = start_realtime(&id, "3", None, &dir.join("out"));
@@ -175,6 +186,7 @@ fn swap_launch(dir: &std::path::Path) -> std::path::PathBuf {
 
 #[test]
 fn a_locator_is_swapped_live_and_bad_swaps_are_refused() {
+    let _serial = serial();
     let dir = scratch("swap");
     let id = run_id("swap");
     let launch = swap_launch(&dir);
@@ -239,6 +251,7 @@ fn a_locator_is_swapped_live_and_bad_swaps_are_refused() {
 
 #[test]
 fn a_lockstep_run_refuses_a_swap() {
+    let _serial = serial();
     let dir = scratch("swapls");
     let id = run_id("swapls");
     let launch = swap_launch(&dir);
