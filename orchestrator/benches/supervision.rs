@@ -113,7 +113,7 @@ fn main() {
     );
     let swap_launch = dir.join("swap.toml");
     std::fs::write(&swap_launch, text).expect("write launch");
-    let (mut dur, mut gap, mut err) = (vec![], vec![], vec![]);
+    let (mut dur, mut gap, mut err, mut base) = (vec![], vec![], vec![], vec![]);
     for k in 0..5 {
         let run = format!("swp{}x{k}", std::process::id());
         let out = dir.join(format!("swap{k}"));
@@ -133,6 +133,7 @@ fn main() {
         dur.push(w["duration_ms"].as_f64().unwrap_or(f64::NAN));
         gap.push(w["longest_measurement_gap_ms"].as_f64().unwrap_or(f64::NAN));
         err.push(w["max_error_um"].as_f64().unwrap_or(f64::NAN));
+        base.push(w["longest_gap_outside_ms"].as_f64().unwrap_or(f64::NAN));
     }
     println!("a live swap of the locator (realtime run, 20 ms frames), 5 swaps:");
     println!(
@@ -147,8 +148,12 @@ fn main() {
         "  largest tracking error meanwhile:  median {:7.2} um (runs {err:.2?})",
         median(err.clone())
     );
+    println!(
+        "  baseline, the same runs outside the swap window: longest gap median {:7.1} ms (runs {base:.1?})",
+        median(base.clone())
+    );
     let results = serde_json::json!({
-        "swap_duration_ms": dur, "swap_longest_measurement_gap_ms": gap, "swap_max_error_um": err,
+        "swap_duration_ms": dur, "swap_longest_measurement_gap_ms": gap, "swap_max_error_um": err, "gap_outside_swap_ms": base,
         "kill_to_detect_ms": detect, "detect_to_restart_ms": restart,
         "detect_to_first_measurement_ms": first, "max_tracking_error_um": excursion,
     });

@@ -143,6 +143,11 @@ pub struct SwapSummary {
     pub longest_measurement_gap_ms: f64,
     /// Largest tracking error (commanded - true) in that window, um.
     pub max_error_um: f64,
+    /// The window, run time s (from the request to 1 s after the old one stopped).
+    pub window_s: [f64; 2],
+    /// Baseline: the longest gap between measurements outside that window, ms (the
+    /// machine's own stalls in the same run).
+    pub longest_gap_outside_ms: f64,
 }
 
 impl SwapSummary {
@@ -153,10 +158,13 @@ impl SwapSummary {
             tick(e.requested_mono_ns),
             tick(e.done_mono_ns) + 1_000_000_000 / tick_ns,
         );
-        let mut gap = 0u64;
+        let (mut gap, mut outside) = (0u64, 0u64);
         for w in rec.measurement_ticks.windows(2) {
             if w[1] >= t0 && w[0] <= t1 {
                 gap = gap.max(w[1] - w[0]);
+            } else if w[0] > 500 {
+                // Outside the window, after the first half second (start-up).
+                outside = outside.max(w[1] - w[0]);
             }
         }
         let (s0, s1) = (
@@ -174,6 +182,8 @@ impl SwapSummary {
             duration_ms: e.done_mono_ns.saturating_sub(e.requested_mono_ns) as f64 * 1e-6,
             longest_measurement_gap_ms: gap as f64 * tick_ns as f64 * 1e-6,
             max_error_um,
+            window_s: [s0, s1],
+            longest_gap_outside_ms: outside as f64 * tick_ns as f64 * 1e-6,
         }
     }
 }
