@@ -28,6 +28,20 @@ fn rounds(size: usize) -> usize {
     }
 }
 
+/// The benchmark's frame service: `[u8]` payloads with the send time as header.
+fn frames(
+    node: &Node<ipc::Svc>,
+) -> anyhow::Result<
+    iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Svc, [u8], u64>,
+> {
+    Ok(node
+        .service_builder(&ServiceName::new("lat/frames")?)
+        .publish_subscribe::<[u8]>()
+        .user_header::<u64>()
+        .subscriber_max_buffer_size(2)
+        .open_or_create()?)
+}
+
 /// The receiving side; prints the latencies (ns), one per line, to stdout.
 fn receiver(transport: &str, size: usize, run: &str, sock: &str) -> anyhow::Result<()> {
     let n = rounds(size);
@@ -46,12 +60,7 @@ fn receiver(transport: &str, size: usize, run: &str, sock: &str) -> anyhow::Resu
         }
         _ => {
             let node = ipc::node(run, "latency-rx")?;
-            let svc = node
-                .service_builder(&ServiceName::new("lat/frames")?)
-                .publish_subscribe::<[u8]>()
-                .user_header::<u64>()
-                .subscriber_max_buffer_size(2)
-                .open_or_create()?;
+            let svc = frames(&node)?;
             let sub = svc.subscriber_builder().create()?;
             let ev = ipc::event(&node, "lat/frames-ev")?;
             let listener = ev.listener_builder().create()?;
@@ -140,12 +149,7 @@ fn measure(transport: &str, size: usize, tag: &str) -> anyhow::Result<Vec<u64>> 
         }
         _ => {
             let node = ipc::node(&run, "latency-tx")?;
-            let svc = node
-                .service_builder(&ServiceName::new("lat/frames")?)
-                .publish_subscribe::<[u8]>()
-                .user_header::<u64>()
-                .subscriber_max_buffer_size(2)
-                .open_or_create()?;
+            let svc = frames(&node)?;
             let publisher = svc
                 .publisher_builder()
                 .initial_max_slice_len(size)

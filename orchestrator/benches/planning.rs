@@ -48,6 +48,50 @@ fn commands(trace: &Path) -> Vec<(f64, f64)> {
         .collect()
 }
 
+/// Run `text` (a launch file; written into `launch_dir` so that relative paths in it
+/// resolve) with each planner; returns the printed line's figures and the JSON row.
+fn compare(
+    tag: &str,
+    text: &str,
+    launch_dir: &Path,
+    out_dir: &Path,
+) -> (String, serde_json::Map<String, serde_json::Value>) {
+    let mut row = serde_json::Map::new();
+    let mut line = String::new();
+    let mut desired = Vec::new();
+    for planner in ["plain", "smooth", "instantaneous"] {
+        let t = text.replacen(
+            "planner = \"plain\" ",
+            &format!("planner = \"{planner}\" "),
+            1,
+        );
+        let name = format!("{tag}-{planner}");
+        let launch = launch_dir.join(format!(".bench-{name}.toml"));
+        std::fs::write(&launch, t).expect("write launch");
+        let out = out_dir.join(&name);
+        let o = Command::new(env!("CARGO_BIN_EXE_pixelstage"))
+            .args(["run", "--quiet", "--launch"])
+            .arg(&launch)
+            .arg("--out")
+            .arg(&out)
+            .output()
+            .expect("start pixelstage");
+        let _ = std::fs::remove_file(&launch);
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let trace = out.join("trace.csv");
+        if planner == "plain" {
+            desired = commands(&trace);
+        }
+        let (rms, max) = errors(&trace, &desired);
+        line.push_str(&format!("{rms:9.3} / {max:9.3}  "));
+        row.insert(
+            planner.into(),
+            serde_json::json!({"rms_um": rms, "max_um": max}),
+        );
+    }
+    (line, row)
+}
+
 fn main() {
     let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../target/bench-planning");
     std::fs::create_dir_all(&dir).expect("bench folder");
@@ -57,85 +101,22 @@ fn main() {
     println!("   path    tau     plain              smooth             instantaneous");
     for kind in ["square", "circle"] {
         for tau in [100, 300] {
-            let mut row = serde_json::Map::new();
-            let mut line = format!("   {kind:<7} {tau} ms ");
-            let mut desired = Vec::new();
-            for planner in ["plain", "smooth", "instantaneous"] {
-                let text = base
-                    .replacen("kind = \"square\" ", &format!("kind = \"{kind}\"  "), 1)
-                    .replacen(
-                        "planner = \"plain\" ",
-                        &format!("planner = \"{planner}\" "),
-                        1,
-                    )
-                    .replacen("tau_ms = 100.0", &format!("tau_ms = {tau}.0"), 1);
-                let name = format!("{kind}-{tau}-{planner}");
-                let launch = dir.join(format!("{name}.toml"));
-                std::fs::write(&launch, text).expect("write launch");
-                let out = dir.join(&name);
-                let o = Command::new(env!("CARGO_BIN_EXE_pixelstage"))
-                    .args(["run", "--quiet", "--launch"])
-                    .arg(&launch)
-                    .arg("--out")
-                    .arg(&out)
-                    .output()
-                    .expect("start pixelstage");
-                assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-                let trace = out.join("trace.csv");
-                if planner == "plain" {
-                    desired = commands(&trace);
-                }
-                let (rms, max) = errors(&trace, &desired);
-                line.push_str(&format!("{rms:9.3} / {max:9.3}  "));
-                row.insert(
-                    planner.into(),
-                    serde_json::json!({"rms_um": rms, "max_um": max}),
-                );
-            }
-            println!("{line}");
+            let text = base
+                .replacen("kind = \"square\" ", &format!("kind = \"{kind}\"  "), 1)
+                .replacen("tau_ms = 100.0", &format!("tau_ms = {tau}.0"), 1);
+            let (line, row) = compare(&format!("{kind}-{tau}"), &text, &dir, &dir);
+            println!("   {kind:<7} {tau} ms {line}");
             results.insert(format!("{kind}-{tau}ms"), row.into());
         }
     }
-    // The paper's Fig. 15-22 path (deploy/paper-fig15-tau*.toml).
-    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..");
+    // The paper's Fig. 15-22 path (deploy/paper-fig15-tau*.toml), run from deploy/
+    // so that its CSV path resolves.
+    let deploy = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../deploy");
     for tau in [100, 300] {
-        let text = std::fs::read_to_string(root.join(format!("deploy/paper-fig15-tau{tau}.toml")))
+        let text = std::fs::read_to_string(deploy.join(format!("paper-fig15-tau{tau}.toml")))
             .expect("launch file");
-        let mut row = serde_json::Map::new();
-        let mut line = format!("   {:<7} {tau} ms ", "fig15");
-        let mut desired = Vec::new();
-        for planner in ["plain", "smooth", "instantaneous"] {
-            let t = text.replacen(
-                "planner = \"plain\" ",
-                &format!("planner = \"{planner}\" "),
-                1,
-            );
-            let name = format!("fig15-{tau}-{planner}");
-            // Next to the original, so that its relative CSV path resolves.
-            let launch = root.join(format!("deploy/.bench-{name}.toml"));
-            std::fs::write(&launch, t).expect("write launch");
-            let out = dir.join(&name);
-            let o = Command::new(env!("CARGO_BIN_EXE_pixelstage"))
-                .args(["run", "--quiet", "--launch"])
-                .arg(&launch)
-                .arg("--out")
-                .arg(&out)
-                .output()
-                .expect("start pixelstage");
-            let _ = std::fs::remove_file(&launch);
-            assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-            let trace = out.join("trace.csv");
-            if planner == "plain" {
-                desired = commands(&trace);
-            }
-            let (rms, max) = errors(&trace, &desired);
-            line.push_str(&format!("{rms:9.3} / {max:9.3}  "));
-            row.insert(
-                planner.into(),
-                serde_json::json!({"rms_um": rms, "max_um": max}),
-            );
-        }
-        println!("{line}");
+        let (line, row) = compare(&format!("fig15-{tau}"), &text, &deploy, &dir);
+        println!("   {:<7} {tau} ms {line}", "fig15");
         results.insert(format!("fig15-{tau}ms"), row.into());
     }
     std::fs::write(

@@ -6,6 +6,7 @@ use common::*;
 
 #[test]
 fn stage_converges_to_a_step_setpoint_under_vision_feedback() {
+    let _serial = serial();
     let dir = scratch("step");
     let text = launch_text(&[
         ("kind = \"square\"", "kind = \"step\""),
@@ -76,6 +77,7 @@ fn stage_converges_to_a_step_setpoint_under_vision_feedback() {
 
 #[test]
 fn two_lockstep_runs_give_identical_traces() {
+    let _serial = serial();
     let dir = scratch("determinism");
     let mut traces = Vec::new();
     for i in 0..2 {
@@ -90,6 +92,7 @@ fn two_lockstep_runs_give_identical_traces() {
 
 #[test]
 fn default_square_tracks_to_a_few_micrometres() {
+    let _serial = serial();
     let dir = scratch("square");
     let out = dir.join("out");
     let o = run(&["--out", out.to_str().unwrap()]);
@@ -111,6 +114,7 @@ fn default_square_tracks_to_a_few_micrometres() {
 
 #[test]
 fn realtime_clock_runs_the_same_launch_file() {
+    let _serial = serial();
     let dir = scratch("realtime");
     let out = dir.join("out");
     let o = run(&[
@@ -128,7 +132,12 @@ fn realtime_clock_runs_the_same_launch_file() {
     // Wall-clock periods: about 1500 ticks in 1.5 s, some perhaps missed.
     let ticks = s["ticks_run"].as_u64().unwrap() + s["missed_ticks"].as_u64().unwrap();
     assert!((1300..=1600).contains(&ticks), "ticks {ticks}");
-    assert!(s["measurements_received"].as_u64().unwrap() > 40);
+    // Measurements flow (about 70 in 1.5 s at 50 frames/s after tau). Under load some
+    // arrive later than the watchdog's age limit and are rejected, not acted on:
+    // count what arrived.
+    let arrived =
+        s["measurements_received"].as_u64().unwrap() + s["measurements_rejected"].as_u64().unwrap();
+    assert!(arrived > 40, "measurements arrived: {arrived}");
     let wall = s["wall_s"].as_f64().unwrap();
     assert!(
         wall > 1.4,

@@ -8,14 +8,6 @@ use std::time::Duration;
 
 use common::*;
 
-/// These tests time realtime runs: one at a time, so that they do not load the
-/// machine for each other.
-static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
-
-fn serial() -> std::sync::MutexGuard<'static, ()> {
-    SERIAL.lock().unwrap_or_else(|e| e.into_inner())
-}
-
 /// The pid of run `run_id`'s process `worker`.
 fn worker_pid(run_id: &str, worker: &str) -> Option<u32> {
     let needle = format!("PIXELSTAGE_WORKER={worker}");

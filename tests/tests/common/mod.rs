@@ -114,3 +114,12 @@ pub fn run_id(tag: &str) -> String {
         .take(16)
         .collect()
 }
+
+/// Tests that time real processes (realtime runs) take this lock, so that the tests
+/// of one test binary do not load the two cores for each other.
+static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+/// Hold [`SERIAL`] for the rest of the test.
+pub fn serial() -> std::sync::MutexGuard<'static, ()> {
+    SERIAL.lock().unwrap_or_else(|e| e.into_inner())
+}
