@@ -56,19 +56,29 @@ pub struct DisplayModel {
 }
 
 impl Default for DisplayModel {
+    /// The launch file's default display (one place for the defaults).
     fn default() -> Self {
-        Self {
-            pixel_w_um: 294.0,
-            pixel_h_um: 292.0,
-            fill_x: 0.8,
-            fill_y: 0.9,
-            response: Response::Linear,
-            stripe_weight: [1.0, 1.0, 1.0],
-        }
+        Self::from_section(&pixelstage_interfaces::launch::DisplaySection::default())
     }
 }
 
 impl DisplayModel {
+    /// From a launch file's `[display]`.
+    pub fn from_section(d: &pixelstage_interfaces::launch::DisplaySection) -> Self {
+        Self {
+            pixel_w_um: d.pixel_w_um,
+            pixel_h_um: d.pixel_h_um,
+            fill_x: d.fill_x,
+            fill_y: d.fill_y,
+            response: if d.gamma == 1.0 {
+                Response::Linear
+            } else {
+                Response::Gamma { gamma: d.gamma }
+            },
+            stripe_weight: d.stripe_weight,
+        }
+    }
+
     /// Stripe pitch, um.
     pub fn stripe_pitch_um(&self) -> f64 {
         self.pixel_w_um / 3.0

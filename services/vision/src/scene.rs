@@ -3,7 +3,7 @@
 
 use pixelstage_interfaces::launch::{BasisKind, Launch, PatternKind};
 
-use crate::display::{DisplayModel, Emission, Framebuffer, Response};
+use crate::display::{DisplayModel, Emission, Framebuffer};
 use crate::targets::{self, Bases, CheckerSpec, CrosshairSpec};
 
 /// The displayed target.
@@ -28,18 +28,7 @@ impl Scene {
     /// From a launch file's `[display]`.
     pub fn from_launch(l: &Launch) -> Self {
         let d = &l.display;
-        let display = DisplayModel {
-            pixel_w_um: d.pixel_w_um,
-            pixel_h_um: d.pixel_h_um,
-            fill_x: d.fill_x,
-            fill_y: d.fill_y,
-            response: if d.gamma == 1.0 {
-                Response::Linear
-            } else {
-                Response::Gamma { gamma: d.gamma }
-            },
-            stripe_weight: d.stripe_weight,
-        };
+        let display = DisplayModel::from_section(d);
         let target = match d.pattern {
             PatternKind::Crosshair => {
                 let spec = CrosshairSpec {
