@@ -78,7 +78,8 @@ pub struct Qos {
 pub const fn qos(channel: Channel) -> Qos {
     let (history, buffer, max_subscribers) = match channel {
         Channel::Display => (1, 16, 8),
-        Channel::Frames => (0, 2, 4),
+        // The locator, its replacement during a swap, and extra subscribers.
+        Channel::Frames => (0, 2, 8),
         Channel::Measurement => (0, 64, 8),
         Channel::Setpoint => (1, 64, 8),
         // The recorder drains telemetry every few ms in realtime mode.
@@ -179,6 +180,25 @@ pub fn event(
             .event()
             .max_notifiers(16)
             .max_listeners(4)
+            .open_or_create(),
+        || format!("open event service {name:?}"),
+    )
+}
+
+/// Open (or create) the event service that publishers of `channel` notify (every
+/// opener uses these limits: a replacement and extra subscribers may attach).
+pub fn channel_event(
+    node: &Node<ipc::Service>,
+    run_id: &str,
+    channel: Channel,
+) -> Result<iceoryx2::service::port_factory::event::PortFactory<ipc::Service>, IpcError> {
+    let name = names::channel_event(run_id, channel);
+    let sn = ctx(ServiceName::new(&name), || format!("service name {name:?}"))?;
+    ctx(
+        node.service_builder(&sn)
+            .event()
+            .max_notifiers(8)
+            .max_listeners(16)
             .open_or_create(),
         || format!("open event service {name:?}"),
     )

@@ -87,6 +87,25 @@ pub struct RunSection {
     pub spin_us: u64,
     /// How long the orchestrator waits for a process to attach or acknowledge, ms.
     pub ack_timeout_ms: u64,
+    /// Realtime runs: how a process that is woken by data (the locator) waits for it.
+    pub wait: WaitKind,
+    /// Every process sends a heartbeat this often (wall-clock), ms.
+    pub heartbeat_ms: u64,
+    /// Realtime runs: a process whose heartbeats stop for this long is taken as hung,
+    /// killed, and restarted by its policy; 0: never.
+    pub heartbeat_timeout_ms: u64,
+}
+
+/// How a process woken by data waits for it in a realtime run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum WaitKind {
+    /// Look for new data at every servo tick (sleeping in between).
+    Poll,
+    /// Block until the publisher's event says there is data (iceoryx2 WaitSet).
+    Event,
+    /// Busy-poll for `spin_us` after each tick, then block on the event.
+    Spin,
 }
 
 impl Default for RunSection {
@@ -98,6 +117,9 @@ impl Default for RunSection {
             seed: 1,
             spin_us: 50,
             ack_timeout_ms: 10_000,
+            wait: WaitKind::Event,
+            heartbeat_ms: 100,
+            heartbeat_timeout_ms: 1000,
         }
     }
 }
@@ -524,6 +546,9 @@ pub enum Role {
     Locator,
     /// Path, display and planning.
     Supervisor,
+    /// An extra subscriber of the frame channel that only records its latency (any
+    /// number; for measuring the channel under more subscribers).
+    Sink,
 }
 
 impl Role {
@@ -537,6 +562,7 @@ impl Role {
             Role::Camera => "camera",
             Role::Locator => "locator",
             Role::Supervisor => "supervisor",
+            Role::Sink => "sink",
         }
     }
 }
@@ -694,7 +720,11 @@ impl Checker<'_> {
         tick_ns: u64,
         min: u64,
     ) -> Result<u64, LaunchError> {
-        self.positive(section, key, v_ms)?;
+        if min == 0 {
+            self.non_negative(section, key, v_ms)?;
+        } else {
+            self.positive(section, key, v_ms)?;
+        }
         let ns = v_ms * NS_PER_MS as f64;
         let n = (ns / tick_ns as f64).round();
         if (n * tick_ns as f64 - ns).abs() > 1.0 || (n as u64) < min {
@@ -820,10 +850,28 @@ impl Launch {
         if r.ack_timeout_ms < 100 {
             return Err(c.fail("run", "ack_timeout_ms", r.ack_timeout_ms, "must be >= 100"));
         }
+        if !(10..=10_000).contains(&r.heartbeat_ms) {
+            return Err(c.fail(
+                "run",
+                "heartbeat_ms",
+                r.heartbeat_ms,
+                "must be 10 to 10000 ms",
+            ));
+        }
+        if r.heartbeat_timeout_ms != 0 && r.heartbeat_timeout_ms < 3 * r.heartbeat_ms {
+            return Err(c.fail(
+                "run",
+                "heartbeat_timeout_ms",
+                r.heartbeat_timeout_ms,
+                "must be 0 (off) or at least three heartbeat periods (run.heartbeat_ms)",
+            ));
+        }
         let tick_ns = self.tick_ns();
-        // A measurement is computed on the tick after its exposure and released on a
-        // later one, so tau is at least two ticks.
-        c.ticks("vision", "tau_ms", self.vision.tau_ms, tick_ns, 2)?;
+        // Lockstep: a measurement is computed on the tick after its exposure and
+        // released on a later one, so tau is at least two ticks. Realtime: tau is an
+        // extra delay on top of what the work really takes, and may be 0.
+        let min_tau = if r.clock == ClockMode::Lockstep { 2 } else { 0 };
+        c.ticks("vision", "tau_ms", self.vision.tau_ms, tick_ns, min_tau)?;
         c.ticks(
             "camera",
             "frame_period_ms",

@@ -370,3 +370,70 @@ pub struct StageTruth {
     /// Stage rotation about Z, rad.
     pub theta_rad: f64,
 }
+
+/// The latency series a process records (realtime runs): one per data channel
+/// (publish to receive), then the two stages of the vision chain.
+pub mod series {
+    /// Number of series: the seven channels, then the two chain stages.
+    pub const COUNT: usize = 9;
+    /// Frame exposure (its mid-time) to the measurement made from it being published.
+    pub const EXPOSURE_TO_MEASUREMENT: usize = 7;
+    /// Frame exposure to the drive command computed from its measurement being applied.
+    pub const EXPOSURE_TO_DRIVE: usize = 8;
+
+    /// The series' names, as in reports.
+    pub const NAMES: [&str; COUNT] = [
+        "display",
+        "frames",
+        "measurement",
+        "setpoint",
+        "telemetry",
+        "stage-truth",
+        "plant-model",
+        "exposure-to-measurement",
+        "exposure-to-drive",
+    ];
+}
+
+/// One latency series over a heartbeat interval, ns.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[repr(C)]
+pub struct SeriesLatency {
+    /// Samples in the interval (0: nothing received).
+    pub count: u64,
+    /// Median.
+    pub p50_ns: u64,
+    /// 99th percentile.
+    pub p99_ns: u64,
+    /// Largest.
+    pub max_ns: u64,
+}
+
+/// Every process -> orchestrator, status tools: I am alive, and this is how I run.
+/// Sent every `run.heartbeat_ms` of wall-clock time from the process's main loop, so
+/// a process that hangs stops sending it.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("pixelstage::Heartbeat")]
+#[repr(C)]
+pub struct Heartbeat {
+    /// `stamp.pub_ns`: CLOCK_MONOTONIC when sent; `stamp.generation`: the sender's.
+    pub stamp: Stamp,
+    /// Index of the process in the launch file's process list.
+    pub worker: u32,
+    /// Its pid.
+    pub pid: u32,
+    /// Times it was restarted by its policy before this generation.
+    pub restarts: u32,
+    /// Reserved, zero.
+    pub reserved: u32,
+    /// Ticks handled since start.
+    pub ticks: u64,
+    /// Ticks handled per second of wall-clock time over the last interval.
+    pub rate_hz: f64,
+    /// How late its latest tick woke, ns (realtime).
+    pub late_ns: u64,
+    /// Per [`series`]: the latency over the last interval (realtime runs).
+    pub latency: [SeriesLatency; series::COUNT],
+    /// Its name in the launch file, NUL-padded.
+    pub name: [u8; 32],
+}

@@ -106,6 +106,22 @@ pub fn swap_reply_service(run_id: &str) -> String {
     format!("pixelstage/{run_id}/orchestrator/swap-reply")
 }
 
+/// Publish-subscribe service carrying every process's [`crate::msg::Heartbeat`].
+pub fn heartbeat_service(run_id: &str) -> String {
+    format!("pixelstage/{run_id}/heartbeat")
+}
+
+/// Event service a publisher of `channel` notifies after publishing (realtime runs
+/// with `run.wait = "event"` or `"spin"`), so that its subscribers need not poll.
+pub fn channel_event(run_id: &str, channel: Channel) -> String {
+    format!("pixelstage/{run_id}/{}/published", channel.path())
+}
+
+/// Environment variable carrying the run's log folder (where a process leaves its
+/// latency histograms when it stops).
+pub const ENV_LOG_DIR: &str = "PIXELSTAGE_LOG_DIR";
+/// Environment variable carrying how often the process was restarted before.
+pub const ENV_RESTARTS: &str = "PIXELSTAGE_RESTARTS";
 /// Environment variable carrying the run id to a service process.
 pub const ENV_RUN_ID: &str = "PIXELSTAGE_RUN_ID";
 /// Environment variable carrying the worker's name (its `[[process]] name`).

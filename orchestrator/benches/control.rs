@@ -13,20 +13,14 @@
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use pixelstage::report::{plot_series, Series};
+use pixelstage::report::{plot_series, Series, PALETTE};
 use pixelstage_motion::plant::Tf3;
 use pixelstage_motion::step::{simulate, ControllerKind, StepConfig, StepMetrics};
 use pixelstage_supervisor::identify::Identifier;
 use pixelstage_supervisor::sysid::ArxModel;
 use plotters::style::RGBColor;
 
-const COLORS: [RGBColor; 5] = [
-    RGBColor(31, 119, 180),
-    RGBColor(214, 39, 40),
-    RGBColor(44, 160, 44),
-    RGBColor(255, 127, 14),
-    RGBColor(148, 103, 189),
-];
+const COLORS: [RGBColor; 5] = [PALETTE[0], PALETTE[1], PALETTE[2], PALETTE[3], PALETTE[4]];
 
 fn pct(ours: f64, paper: f64) -> f64 {
     (ours - paper) / paper * 100.0

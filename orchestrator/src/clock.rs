@@ -366,7 +366,7 @@ impl Master {
         rec: &mut Recorder,
         mut progress: impl FnMut(u64),
         standby: &[procs::Plan],
-        mut spawn: impl FnMut(&procs::Plan, usize, u64) -> Result<Running>,
+        mut spawn: impl FnMut(&procs::Plan, usize, u64, usize) -> Result<Running>,
     ) -> Result<Stop> {
         let mut swapping: Option<Swapping> = None;
         let epoch = monotonic_ns() + 50_000_000;
@@ -399,7 +399,12 @@ impl Master {
                 std::thread::sleep(Duration::from_millis(backoff));
                 // The dead process's iceoryx2 resources go before its replacement starts.
                 let _ = ipc::cleanup_dead_nodes(&self.run_id);
-                let mut new = spawn(&old.plan, old.index, old.generation + 1)?;
+                let mut new = spawn(
+                    &old.plan,
+                    old.index,
+                    old.generation + 1,
+                    old.restarts.len() + 1,
+                )?;
                 let restarted = monotonic_ns();
                 new.restarts = old.restarts.clone();
                 new.restarts.push(restarted);
@@ -458,7 +463,7 @@ impl Master {
         procs: &mut [Running],
         rec: &mut Recorder,
         standby: &[procs::Plan],
-        spawn: &mut impl FnMut(&procs::Plan, usize, u64) -> Result<Running>,
+        spawn: &mut impl FnMut(&procs::Plan, usize, u64, usize) -> Result<Running>,
     ) -> Result<Option<Swapping>> {
         let Some(mut sw) = swapping else {
             let Some(r) = self.next_swap_request()? else {
@@ -498,7 +503,7 @@ impl Master {
                 return Ok(None);
             }
             let requested = monotonic_ns();
-            let new = match spawn(plan, procs[i].index, procs[i].generation + 1) {
+            let new = match spawn(plan, procs[i].index, procs[i].generation + 1, 0) {
                 Ok(n) => n,
                 Err(e) => {
                     self.reply(

@@ -5,8 +5,11 @@
 //! compiled in). The service processes it starts are this same executable with the
 //! hidden `service ROLE` subcommand, or any program a launch file names.
 
+pub mod bench_latency;
 pub mod clock;
 pub mod control_cli;
+pub mod floor;
+pub mod latency;
 pub mod procs;
 pub mod record;
 pub mod report;
@@ -120,12 +123,41 @@ enum Command {
         #[arg(long)]
         run_id: Option<String>,
     },
+    /// Benchmarks of the running system.
+    #[command(subcommand)]
+    Bench(BenchCommand),
+    /// The receiving side of the transport floor (started by `bench latency`).
+    #[command(hide = true)]
+    FloorReceiver {
+        transport: String,
+        size: usize,
+        n: usize,
+        run: String,
+        sock: String,
+    },
+    /// A busy loop for at most SECONDS (the CPU load of `bench latency`).
+    #[command(hide = true)]
+    Burn {
+        #[arg(default_value_t = 600.0)]
+        seconds: f64,
+    },
     /// Run one service in this process (used by `run` for builtin processes).
     #[command(hide = true)]
     Service {
         /// motion | camera | locator | supervisor
         role: String,
     },
+}
+
+/// `pixelstage bench ...`.
+#[derive(Debug, Subcommand)]
+enum BenchCommand {
+    /// Latency per channel and end to end of the system in realtime mode: idle, under
+    /// a CPU load on every core with and without realtime priority, with extra frame
+    /// subscribers, at frame sizes from 640 x 480 to 2048 x 2048, per waiting
+    /// strategy; against the iceoryx2 floor and a Unix socket measured in the same
+    /// run. Table (results.md), JSON and percentile plots.
+    Latency(bench_latency::BenchLatencyArgs),
 }
 
 /// Arguments of `pixelstage run`.
@@ -193,12 +225,45 @@ pub fn main_entry() -> ExitCode {
                 "camera" => pixelstage_vision::camera::run,
                 "locator" => pixelstage_vision::locator::run,
                 "supervisor" => pixelstage_supervisor::service::run,
+                "sink" => pixelstage_vision::sink::run,
                 other => {
-                    eprintln!("error: unknown service role {other:?} (motion, camera, locator, supervisor)");
+                    eprintln!("error: unknown service role {other:?} (motion, camera, locator, supervisor, sink)");
                     return ExitCode::from(2);
                 }
             };
             pixelstage_node::service_main(f)
+        }
+        Command::Bench(BenchCommand::Latency(a)) => {
+            let r = std::env::current_exe()
+                .context("cannot find the pixelstage executable")
+                .and_then(|exe| bench_latency::run(&exe, &a));
+            match r {
+                Ok(()) => ExitCode::SUCCESS,
+                Err(e) => {
+                    eprintln!("error: {e:#}");
+                    ExitCode::FAILURE
+                }
+            }
+        }
+        Command::FloorReceiver {
+            transport,
+            size,
+            n,
+            run,
+            sock,
+        } => {
+            ipc::quiet_logs();
+            match floor::receiver(&transport, size, n, &run, &sock) {
+                Ok(()) => ExitCode::SUCCESS,
+                Err(e) => {
+                    eprintln!("error: {e:#}");
+                    ExitCode::FAILURE
+                }
+            }
+        }
+        Command::Burn { seconds } => {
+            floor::burn(seconds);
+            ExitCode::SUCCESS
         }
         Command::Render {
             pattern,
@@ -339,6 +404,10 @@ struct Summary {
     swaps: Vec<record::SwapSummary>,
     tracking_error_um: Tracking,
     final_error_um: [f64; 2],
+    /// Realtime runs: latency per series and receiving process ("frames@locator":
+    /// publish to receive of the frame channel at the locator; "exposure-to-drive":
+    /// frame exposure to the drive command computed from it applied).
+    latency: std::collections::BTreeMap<String, latency::Quantiles>,
     outputs: Vec<String>,
 }
 
@@ -548,8 +617,10 @@ fn run_started(
                     &mut rec,
                     &mut progress,
                     standby,
-                    |plan, index, generation| {
-                        procs::spawn_one(plan, index, generation, run_id, &spec_json, &logs)
+                    |plan, index, generation, restarts| {
+                        procs::spawn_one(
+                            plan, index, generation, restarts, run_id, &spec_json, &logs,
+                        )
                     },
                 )
             }
@@ -573,6 +644,17 @@ fn run_started(
         report::plot_path(&rec.rows, &out.join("path.png"))?;
         report::plot_error(&rec.rows, &out.join("error.png"))?;
         outputs.extend(["path.png".to_string(), "error.png".to_string()]);
+    }
+    let hists = latency::collect(&out.join("logs"))?;
+    if !hists.is_empty() {
+        let curves: Vec<(&str, &hdrhistogram::Histogram<u64>)> =
+            hists.iter().map(|(k, h)| (k.as_str(), h)).collect();
+        latency::plot(
+            &out.join("latency.png"),
+            "latency per channel and chain",
+            &curves,
+        )?;
+        outputs.push("latency.png".to_string());
     }
     let last = rec.rows.last();
     let summary = Summary {
@@ -613,6 +695,10 @@ fn run_started(
         final_error_um: last.map_or([f64::NAN; 2], |r| {
             [r.cmd[0] - r.truth[0], r.cmd[1] - r.truth[1]]
         }),
+        latency: hists
+            .iter()
+            .map(|(k, h)| (k.clone(), latency::Quantiles::of(h)))
+            .collect(),
         outputs,
     };
     std::fs::write(
@@ -788,6 +874,18 @@ fn print_summary(s: &Summary, out: &Path) {
             "  servo tick wake-up lateness: p50 {:.1} us, p99 {:.1} us, max {:.1} us ({} ticks)",
             j.p50_us, j.p99_us, j.max_us, j.n
         );
+    }
+    for key in [
+        "frames@locator",
+        "measurement@motion",
+        "exposure-to-drive@motion",
+    ] {
+        if let Some(q) = s.latency.get(key) {
+            println!(
+                "  latency {key}: p50 {:.1} us, p99 {:.1} us, max {:.1} us ({} messages)",
+                q.p50_us, q.p99_us, q.max_us, q.n
+            );
+        }
     }
     println!(
         "  tracking error (commanded - true): RMS {:.3} um, max {:.3} um; last second RMS {:.3} um; final ({:.3}, {:.3}) um",

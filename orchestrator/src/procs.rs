@@ -136,10 +136,12 @@ pub struct Running {
 }
 
 /// Start one planned process (`index` in the launch file) as `generation`.
+#[allow(clippy::too_many_arguments)]
 pub fn spawn_one(
     plan: &Plan,
     index: usize,
     generation: u64,
+    restarts: usize,
     run_id: &str,
     spec_json: &str,
     log_dir: &Path,
@@ -161,6 +163,8 @@ pub fn spawn_one(
         .env(names::ENV_WORKER_INDEX, index.to_string())
         .env(names::ENV_GENERATION, generation.to_string())
         .env(names::ENV_SPEC, spec_json)
+        .env(names::ENV_LOG_DIR, log_dir)
+        .env(names::ENV_RESTARTS, restarts.to_string())
         .envs(&plan.entry.env)
         .stdin(Stdio::null())
         .stdout(f)
@@ -210,7 +214,7 @@ pub fn spawn_all(
         .with_context(|| format!("cannot create {}", log_dir.display()))?;
     let mut out: Vec<Running> = Vec::new();
     for (i, plan) in plans.iter().enumerate() {
-        match spawn_one(plan, i, 0, run_id, spec_json, log_dir) {
+        match spawn_one(plan, i, 0, 0, run_id, spec_json, log_dir) {
             Ok(r) => out.push(r),
             Err(e) => {
                 stop_all(&mut out, Duration::from_secs(2));

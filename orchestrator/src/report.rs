@@ -9,6 +9,18 @@ use crate::record::Row;
 
 const FONT: &[u8] = include_bytes!("../assets/DejaVuSans.ttf");
 
+/// The colours of the plots' series, in order (matplotlib's "tab10").
+pub const PALETTE: [RGBColor; 8] = [
+    RGBColor(31, 119, 180),
+    RGBColor(214, 39, 40),
+    RGBColor(44, 160, 44),
+    RGBColor(255, 127, 14),
+    RGBColor(148, 103, 189),
+    RGBColor(140, 86, 75),
+    RGBColor(227, 119, 194),
+    RGBColor(23, 190, 207),
+];
+
 /// Make the embedded font available to the plots (once).
 pub fn register_font() {
     static ONCE: std::sync::Once = std::sync::Once::new();

@@ -33,7 +33,14 @@ impl Worker for Motion<'_> {
         self.last_tick = Some(now.tick);
         let servo = &mut self.servo;
         let tick = now.tick;
-        self.measurements.drain(now, |m| servo.accept(&m, tick))?;
+        // Exposure time of the newest measurement the loop took this tick.
+        let before = servo.measurements;
+        let mut exposed = None;
+        self.measurements.drain(now, |m| {
+            servo.accept(&m, tick);
+            exposed = Some(m.stamp.t_ns);
+        })?;
+        let took = servo.measurements > before;
         self.models.drain(now, |m| {
             servo.adopt_model(m.axis as usize, m.b, m.a, m.stamp.seq);
         })?;
@@ -45,6 +52,13 @@ impl Worker for Motion<'_> {
             .map(|sp| Desired::from_setpoint(&sp, now.t_ns))
             .unwrap_or_default();
         let o = self.servo.tick(now.tick, &d);
+        if let (false, true, Some(t)) = (now.lockstep, took, exposed) {
+            // The drive command computed from it is applied now.
+            pixelstage_node::latency::record(
+                pixelstage_interfaces::msg::series::EXPOSURE_TO_DRIVE,
+                now.pub_ns().saturating_sub(t),
+            );
+        }
         let meas = self.servo.measured().unwrap_or([f64::NAN; 2]);
         ipc::send(
             &self.telemetry,

@@ -11,6 +11,7 @@
 //! publication stamp is not earlier than the tick being handled.
 
 pub mod alloc_count;
+pub mod latency;
 
 use std::collections::VecDeque;
 use std::fmt::Debug;
@@ -20,8 +21,8 @@ use std::time::{Duration, Instant};
 use anyhow::{bail, Context as _, Result};
 use iceoryx2::prelude::*;
 use pixelstage_interfaces::ipc::{self, Pub, Sub};
-use pixelstage_interfaces::launch::{ClockMode, Launch};
-use pixelstage_interfaces::msg::{Ack, Control, Stamp, Tick};
+use pixelstage_interfaces::launch::{ClockMode, Launch, WaitKind};
+use pixelstage_interfaces::msg::{Ack, Control, Heartbeat, Stamp, Tick};
 use pixelstage_interfaces::names::{self, Channel};
 use pixelstage_interfaces::time::monotonic_ns;
 
@@ -77,6 +78,10 @@ pub struct Ctx {
     pub spec: Launch,
     /// Its iceoryx2 node.
     pub node: Node<ipc::Svc>,
+    /// How often it was restarted by its policy before this generation.
+    pub restarts: u32,
+    /// The run's log folder, where it leaves its latency histograms.
+    pub log_dir: Option<std::path::PathBuf>,
 }
 
 fn env(name: &str) -> Result<String> {
@@ -100,6 +105,11 @@ impl Ctx {
             .context("PIXELSTAGE_SPEC is not a valid launch spec")?;
         ipc::quiet_logs();
         let node = ipc::node(&run_id, &format!("{worker}-{generation}"))?;
+        let restarts = std::env::var(names::ENV_RESTARTS)
+            .ok()
+            .and_then(|v| v.parse().ok())
+            .unwrap_or(0);
+        let log_dir = std::env::var_os(names::ENV_LOG_DIR).map(std::path::PathBuf::from);
         Ok(Ctx {
             run_id,
             worker,
@@ -107,6 +117,8 @@ impl Ctx {
             generation,
             spec,
             node,
+            restarts,
+            log_dir,
         })
     }
 
@@ -203,6 +215,7 @@ pub struct Inbox<T: Debug + ZeroCopySend + Copy + 'static> {
     sub: Sub<T>,
     held: VecDeque<T>,
     stamp_of: fn(&T) -> &Stamp,
+    channel: Channel,
 }
 
 impl<T: Debug + ZeroCopySend + Copy + 'static> Inbox<T> {
@@ -212,16 +225,22 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> Inbox<T> {
             sub: ctx.subscriber(channel)?,
             held: VecDeque::with_capacity(ipc::qos(channel).buffer),
             stamp_of,
+            channel,
         })
     }
 
-    /// Call `f` on every message that may be used at `now`, oldest first.
+    /// Call `f` on every message that may be used at `now`, oldest first. In a
+    /// realtime run each message's publish-to-receive latency is recorded.
     pub fn drain(&mut self, now: &Now, mut f: impl FnMut(T)) -> Result<()> {
         while let Some(s) = self
             .sub
             .receive()
             .map_err(|e| anyhow::anyhow!("receive: {e:?}"))?
         {
+            if !now.lockstep {
+                let pub_ns = (self.stamp_of)(&s).pub_ns;
+                latency::record_channel(self.channel, now.pub_ns().saturating_sub(pub_ns));
+            }
             self.held.push_back(*s);
         }
         while let Some(front) = self.held.front() {
@@ -322,7 +341,11 @@ impl ClockPorts {
     }
 
     /// Wait for the next tick message: spin `spin` first, then block on the event.
-    fn next_tick(&self, spin: Duration) -> Result<Option<Tick>> {
+    fn next_tick(
+        &self,
+        spin: Duration,
+        mut idle: impl FnMut() -> Result<()>,
+    ) -> Result<Option<Tick>> {
         let start = Instant::now();
         loop {
             if let Some(t) = self
@@ -339,6 +362,7 @@ impl ClockPorts {
                 std::hint::spin_loop();
                 continue;
             }
+            idle()?;
             ipc::wait_event(&self.wake, Duration::from_millis(50))?;
         }
     }
@@ -375,6 +399,7 @@ fn orphaned() -> bool {
 pub fn run<W: Worker>(ctx: &Ctx, worker: &mut W) -> Result<()> {
     let _ = orphaned(); // remember the parent
     let ports = ClockPorts::new(ctx)?;
+    let mut beat = Beat::new(ctx)?;
     let spin = Duration::from_micros(ctx.spec.run.spin_us);
     let ready = Outcome {
         next_due: worker.first_due(),
@@ -384,7 +409,8 @@ pub fn run<W: Worker>(ctx: &Ctx, worker: &mut W) -> Result<()> {
     match ctx.spec.run.clock {
         ClockMode::Lockstep => {
             let tick_ns = ctx.spec.tick_ns();
-            while let Some(t) = ports.next_tick(spin)? {
+            while let Some(t) = ports.next_tick(spin, || beat.maybe_send(ctx))? {
+                beat.ticks += 1;
                 if t.stop != 0 {
                     ports.send_ack(ctx, t.tick, Outcome::default(), 0)?;
                     break;
@@ -403,17 +429,135 @@ pub fn run<W: Worker>(ctx: &Ctx, worker: &mut W) -> Result<()> {
             }
             Ok(())
         }
-        ClockMode::Realtime => run_realtime(ctx, &ports, worker),
+        ClockMode::Realtime => run_realtime(ctx, &ports, &mut beat, worker),
     }
 }
 
-fn run_realtime<W: Worker>(ctx: &Ctx, ports: &ClockPorts, worker: &mut W) -> Result<()> {
+/// Heartbeats of this process: sent every `run.heartbeat_ms` of wall-clock time from
+/// its main loop, with its tick rate and the latencies of the last interval.
+struct Beat {
+    publisher: Pub<Heartbeat>,
+    period_ns: u64,
+    last_ns: u64,
+    ticks: u64,
+    ticks_at_last: u64,
+    late_ns: u64,
+    seq: u64,
+}
+
+/// The quality of service of the heartbeat service.
+pub const HEARTBEAT_QOS: ipc::Qos = ipc::Qos {
+    history: 1,
+    buffer: 64,
+    max_publishers: 32,
+    max_subscribers: 8,
+};
+
+impl Beat {
+    fn new(ctx: &Ctx) -> Result<Self> {
+        let publisher = ipc::open_typed::<Heartbeat>(
+            &ctx.node,
+            &names::heartbeat_service(&ctx.run_id),
+            HEARTBEAT_QOS,
+        )?
+        .publisher_builder()
+        .create()
+        .map_err(|e| anyhow::anyhow!("create heartbeat publisher: {e:?}"))?;
+        Ok(Self {
+            publisher,
+            period_ns: ctx.spec.run.heartbeat_ms * 1_000_000,
+            last_ns: 0,
+            ticks: 0,
+            ticks_at_last: 0,
+            late_ns: 0,
+            seq: 0,
+        })
+    }
+
+    /// Send a heartbeat if one is due.
+    fn maybe_send(&mut self, ctx: &Ctx) -> Result<()> {
+        let now = monotonic_ns();
+        if self.last_ns != 0 && now - self.last_ns < self.period_ns {
+            return Ok(());
+        }
+        let dt = now.saturating_sub(self.last_ns);
+        let rate_hz = if self.last_ns == 0 || dt == 0 {
+            0.0
+        } else {
+            (self.ticks - self.ticks_at_last) as f64 * 1e9 / dt as f64
+        };
+        self.last_ns = now;
+        self.ticks_at_last = self.ticks;
+        ipc::send(
+            &self.publisher,
+            Heartbeat {
+                stamp: Stamp {
+                    t_ns: now,
+                    pub_ns: now,
+                    seq: self.seq,
+                    generation: ctx.generation,
+                    reserved: 0,
+                },
+                worker: ctx.worker_index,
+                pid: std::process::id(),
+                restarts: ctx.restarts,
+                reserved: 0,
+                ticks: self.ticks,
+                rate_hz,
+                late_ns: self.late_ns,
+                latency: latency::interval(),
+                name: pixelstage_interfaces::msg::to_field(&ctx.worker),
+            },
+        )?;
+        self.seq += 1;
+        Ok(())
+    }
+}
+
+/// The event services a realtime worker notifies after publishing, created on first use.
+struct Notifiers {
+    on: bool,
+    ports: Vec<Option<iceoryx2::port::notifier::Notifier<ipc::Svc>>>,
+}
+
+impl Notifiers {
+    fn notify(&mut self, ctx: &Ctx, published: u64) -> Result<()> {
+        if !self.on {
+            return Ok(());
+        }
+        for (i, c) in Channel::ALL.iter().enumerate() {
+            if published & c.bit() == 0 {
+                continue;
+            }
+            if self.ports[i].is_none() {
+                let n = ipc::channel_event(&ctx.node, &ctx.run_id, *c)?
+                    .notifier_builder()
+                    .create()
+                    .map_err(|e| anyhow::anyhow!("create {c:?} notifier: {e:?}"))?;
+                self.ports[i] = Some(n);
+            }
+            if let Some(n) = &self.ports[i] {
+                n.notify()
+                    .map_err(|e| anyhow::anyhow!("notify {c:?}: {e:?}"))?;
+            }
+        }
+        Ok(())
+    }
+}
+
+fn run_realtime<W: Worker>(
+    ctx: &Ctx,
+    ports: &ClockPorts,
+    beat: &mut Beat,
+    worker: &mut W,
+) -> Result<()> {
     let tick_ns = ctx.spec.tick_ns();
     // Wait for the start message with the epoch.
     let epoch_ns = loop {
         if termination_requested() || orphaned() {
             return Ok(());
         }
+        beat.maybe_send(ctx)?;
         if let Some(c) = ports
             .control
             .receive()
@@ -426,8 +570,35 @@ fn run_realtime<W: Worker>(ctx: &Ctx, ports: &ClockPorts, worker: &mut W) -> Res
         }
         std::thread::sleep(Duration::from_millis(1));
     };
-    let polls = worker.wake_on() != 0;
+    let wake_on = worker.wake_on();
+    let wait = ctx.spec.run.wait;
+    // Poll: a worker woken by data looks for it every tick. Event and spin: it blocks
+    // on the events its channels' publishers notify.
+    let polls = wake_on != 0 && wait == WaitKind::Poll;
+    let mut listeners = Vec::new();
+    if wake_on != 0 && wait != WaitKind::Poll {
+        for c in Channel::ALL.iter().filter(|c| wake_on & c.bit() != 0) {
+            listeners.push(
+                ipc::channel_event(&ctx.node, &ctx.run_id, *c)?
+                    .listener_builder()
+                    .create()
+                    .map_err(|e| anyhow::anyhow!("create {c:?} listener: {e:?}"))?,
+            );
+        }
+    }
+    let mut waiter = DataWait::new(
+        &listeners,
+        Duration::from_micros(ctx.spec.run.spin_us),
+        wait,
+    )?;
+    let mut notifiers = Notifiers {
+        on: wait != WaitKind::Poll,
+        ports: (0..Channel::ALL.len()).map(|_| None).collect(),
+    };
     let mut due = worker.first_due();
+    if polls {
+        due = due.min(1);
+    }
     let mut last_tick: Option<u64> = None;
     loop {
         if termination_requested() || orphaned() {
@@ -442,9 +613,21 @@ fn run_realtime<W: Worker>(ctx: &Ctx, ports: &ClockPorts, worker: &mut W) -> Res
                 return Ok(());
             }
         }
-        let target = epoch_ns + due.saturating_mul(tick_ns);
-        sleep_until(target);
+        beat.maybe_send(ctx)?;
+        let target = epoch_ns.saturating_add(due.saturating_mul(tick_ns));
+        let woken_by_data = if listeners.is_empty() {
+            sleep_until(target);
+            false
+        } else {
+            // Until data arrives or the worker's own next tick; at most a heartbeat
+            // period, so that the loop keeps beating and sees a stop.
+            let limit = monotonic_ns() + beat.period_ns / 2;
+            waiter.wait(target.min(limit))?
+        };
         let woke = monotonic_ns();
+        if !woken_by_data && woke < target {
+            continue;
+        }
         let t = woke.saturating_sub(epoch_ns);
         let tick = (t / tick_ns).max(last_tick.map_or(0, |k| k + 1));
         let now = Now {
@@ -453,24 +636,148 @@ fn run_realtime<W: Worker>(ctx: &Ctx, ports: &ClockPorts, worker: &mut W) -> Res
             lockstep: false,
             epoch_ns,
             // Late against the scheduled wake-up (more than a tick: ticks were missed).
-            late_ns: woke.saturating_sub(target),
+            late_ns: if woken_by_data {
+                0
+            } else {
+                woke.saturating_sub(target)
+            },
         };
         let out = worker
             .tick(&now)
             .with_context(|| format!("{} at tick {tick}", ctx.worker))?;
+        notifiers.notify(ctx, out.published)?;
+        beat.ticks += 1;
+        beat.late_ns = now.late_ns;
         last_tick = Some(tick);
         due = if polls {
             out.next_due.min(tick + 1)
         } else {
             out.next_due
         };
-        if due == u64::MAX {
+        if due == u64::MAX && listeners.is_empty() {
             bail!(
                 "{}: worker asked never to run again in realtime mode",
                 ctx.worker
             );
         }
         due = due.max(tick + 1);
+    }
+}
+
+/// How a worker woken by data waits for it (event or spin-then-wait).
+struct DataWait<'a> {
+    listeners: &'a [iceoryx2::port::listener::Listener<ipc::Svc>],
+    waitset: WaitSet<ipc::Svc>,
+    spin: bool,
+    spin_ns: u64,
+    /// When data last arrived, and the estimated period between arrivals and its
+    /// mean deviation, ns.
+    last_arrival: u64,
+    period_ns: f64,
+    dev_ns: f64,
+}
+
+impl<'a> DataWait<'a> {
+    fn new(
+        listeners: &'a [iceoryx2::port::listener::Listener<ipc::Svc>],
+        spin: Duration,
+        kind: WaitKind,
+    ) -> Result<Self> {
+        let waitset = WaitSetBuilder::new()
+            .signal_handling_mode(SignalHandlingMode::Disabled)
+            .create::<ipc::Svc>()
+            .map_err(|e| anyhow::anyhow!("create waitset: {e:?}"))?;
+        Ok(Self {
+            listeners,
+            waitset,
+            spin: kind == WaitKind::Spin,
+            spin_ns: spin.as_nanos() as u64,
+            last_arrival: 0,
+            period_ns: 0.0,
+            dev_ns: 0.0,
+        })
+    }
+
+    /// Take every pending event; true if there was any.
+    fn take(&self) -> Result<bool> {
+        let mut got = false;
+        for l in self.listeners {
+            let n = l
+                .try_wait(|_| {})
+                .map_err(|e| anyhow::anyhow!("take events: {e:?}"))?;
+            got |= n > 0;
+        }
+        Ok(got)
+    }
+
+    /// Block on the WaitSet until an event or `until_ns`.
+    fn block(&self, until_ns: u64) -> Result<bool> {
+        let now = monotonic_ns();
+        if now >= until_ns {
+            return Ok(false);
+        }
+        let guards: Vec<_> = self
+            .listeners
+            .iter()
+            .map(|l| self.waitset.attach_notification(l))
+            .collect::<Result<_, _>>()
+            .map_err(|e| anyhow::anyhow!("attach listener: {e:?}"))?;
+        let r = self.waitset.wait_and_process_once_with_timeout(
+            |_| CallbackProgression::Stop,
+            Duration::from_nanos(until_ns - now),
+        );
+        drop(guards);
+        match r {
+            Ok(_) => self.take(),
+            Err(e) => Err(anyhow::anyhow!("wait for data: {e:?}")),
+        }
+    }
+
+    /// Wait for data until `until_ns`; true if data arrived. Spin-then-wait blocks
+    /// until shortly before the next arrival it expects (from the arrivals so far),
+    /// busy-polls from there, then blocks again. The busy window is `spin_us` plus
+    /// four mean deviations of the arrivals on each side of the expected one, at
+    /// most a quarter of the period in all.
+    fn wait(&mut self, until_ns: u64) -> Result<bool> {
+        let got = if self.take()? {
+            true
+        } else if self.spin && self.period_ns > 0.0 {
+            let expect = self.last_arrival + self.period_ns as u64;
+            let half = (self.spin_ns as f64 + 4.0 * self.dev_ns).min(self.period_ns / 8.0) as u64;
+            let spin_from = expect.saturating_sub(half).min(until_ns);
+            if self.block(spin_from)? {
+                true
+            } else {
+                let spin_to = (expect + half).min(until_ns);
+                let mut got = false;
+                while monotonic_ns() < spin_to {
+                    if self.take()? {
+                        got = true;
+                        break;
+                    }
+                    std::hint::spin_loop();
+                }
+                got || self.block(until_ns)?
+            }
+        } else {
+            self.block(until_ns)?
+        };
+        if got {
+            let now = monotonic_ns();
+            if self.last_arrival != 0 {
+                let dt = (now - self.last_arrival) as f64;
+                // A robust running estimate: outliers (a missed frame) move it little.
+                if self.period_ns == 0.0 {
+                    self.period_ns = dt;
+                } else {
+                    let d = dt.min(2.0 * self.period_ns) - self.period_ns;
+                    self.period_ns += 0.1 * d;
+                    self.dev_ns += 0.1 * (d.abs() - self.dev_ns);
+                }
+            }
+            self.last_arrival = now;
+        }
+        Ok(got)
     }
 }
 
@@ -497,6 +804,12 @@ pub fn service_main(f: impl FnOnce(&Ctx) -> Result<()>) -> std::process::ExitCod
     install_termination_handler();
     let result = Ctx::from_env().and_then(|ctx| {
         let r = f(&ctx);
+        if let Some(dir) = &ctx.log_dir {
+            let p = dir.join(format!("latency-{}-{}.json", ctx.worker, ctx.generation));
+            if let Err(e) = latency::write(&p, &ctx.worker, ctx.generation) {
+                eprintln!("warning: cannot write {}: {e}", p.display());
+            }
+        }
         let run = ctx.run_id.clone();
         drop(ctx);
         // If the orchestrator died, its node is dead: remove what it left behind (and

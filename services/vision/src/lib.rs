@@ -11,4 +11,5 @@ pub mod locator;
 pub mod noise;
 pub mod render;
 pub mod scene;
+pub mod sink;
 pub mod targets;

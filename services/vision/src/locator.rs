@@ -6,7 +6,7 @@ use std::collections::VecDeque;
 use anyhow::{anyhow, Result};
 use iceoryx2::port::subscriber::Subscriber;
 use pixelstage_interfaces::ipc::{self, Pub, Svc};
-use pixelstage_interfaces::msg::{status, FrameHeader, Measurement};
+use pixelstage_interfaces::msg::{series, status, FrameHeader, Measurement};
 use pixelstage_interfaces::names::Channel;
 use pixelstage_node::{Ctx, Now, Outcome, Worker};
 
@@ -125,6 +125,10 @@ impl Worker for LocatorWorker<'_> {
             .map_err(|e| anyhow!("receive frame: {e:?}"))?
         {
             let hdr = *sample.user_header();
+            if !now.lockstep {
+                let lat = now.pub_ns().saturating_sub(hdr.stamp.pub_ns);
+                pixelstage_node::latency::record_channel(Channel::Frames, lat);
+            }
             let m = self.measure(now, &hdr, sample.payload());
             if self.pending.len() == self.pending.capacity() {
                 self.pending.pop_front();
@@ -141,6 +145,12 @@ impl Worker for LocatorWorker<'_> {
             let mut m = self.pending.pop_front().expect("front exists");
             m.stamp.pub_ns = now.pub_ns();
             ipc::send(&self.out, m)?;
+            if !now.lockstep {
+                pixelstage_node::latency::record(
+                    series::EXPOSURE_TO_MEASUREMENT,
+                    m.stamp.pub_ns.saturating_sub(m.stamp.t_ns),
+                );
+            }
             published = Channel::Measurement.bit();
         }
         let next_due = self.pending.front().map_or(u64::MAX, |m| {

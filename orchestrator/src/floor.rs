@@ -1,0 +1,233 @@
+//! The raw floor of the frame channel: one-way latency between two processes for a
+//! frame-sized payload, over iceoryx2 zero-copy (the receiver blocked on an event,
+//! or spinning up to 200 us first) and over a copying Unix stream socket. The
+//! sender writes the payload, stamps CLOCK_MONOTONIC into the message's header and
+//! sends; the receiver takes the time when the payload is readable in its own
+//! address space and acknowledges with one byte, so messages never queue. The
+//! receiver is `pixelstage floor-receiver`, started by [`measure`]. The `-paced`
+//! variants send one message per 20 ms frame period, as the camera does, so the
+//! receiver sleeps between messages the way the locator does.
+
+use std::io::{Read, Write};
+use std::os::unix::net::{UnixListener, UnixStream};
+use std::path::Path;
+use std::process::{Child, Command, Stdio};
+use std::time::Duration;
+
+use iceoryx2::prelude::*;
+use pixelstage_interfaces::ipc;
+
+/// The benchmark's frame service: `[u8]` payloads with the send time as header.
+fn frames(
+    node: &Node<ipc::Svc>,
+) -> anyhow::Result<
+    iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Svc, [u8], u64>,
+> {
+    Ok(node
+        .service_builder(&ServiceName::new("lat/frames")?)
+        .publish_subscribe::<[u8]>()
+        .user_header::<u64>()
+        .subscriber_max_buffer_size(2)
+        .open_or_create()?)
+}
+
+/// The receiving side; prints the latencies (ns), one per line, to stdout.
+pub fn receiver(
+    transport: &str,
+    size: usize,
+    n: usize,
+    run: &str,
+    sock: &str,
+) -> anyhow::Result<()> {
+    let mut lat = Vec::with_capacity(n);
+    match transport {
+        "uds" | "uds-paced" => {
+            let mut s = UnixStream::connect(sock)?;
+            let mut buf = vec![0u8; size + 8];
+            for _ in 0..n {
+                s.read_exact(&mut buf)?;
+                let t = pixelstage_interfaces::time::monotonic_ns();
+                let sent = u64::from_le_bytes(buf[..8].try_into()?);
+                lat.push(t - sent);
+                s.write_all(&[1])?;
+            }
+        }
+        _ => {
+            let node = ipc::node(run, "latency-rx")?;
+            let svc = frames(&node)?;
+            let sub = svc.subscriber_builder().create()?;
+            let ev = ipc::event(&node, "lat/frames-ev")?;
+            let listener = ev.listener_builder().create()?;
+            let ack = ipc::event(&node, "lat/ack-ev")?
+                .notifier_builder()
+                .create()?;
+            let spin = transport.starts_with("ipc-spin");
+            // Tell the sender we are attached.
+            ack.notify()?;
+            while lat.len() < n {
+                let got = loop {
+                    if let Some(s) = sub.receive()? {
+                        break s;
+                    }
+                    if spin {
+                        // Spin up to 200 us, then block on the event.
+                        let t0 = pixelstage_interfaces::time::monotonic_ns();
+                        let mut found = None;
+                        while pixelstage_interfaces::time::monotonic_ns() - t0 < 200_000 {
+                            if let Some(s) = sub.receive()? {
+                                found = Some(s);
+                                break;
+                            }
+                            std::hint::spin_loop();
+                        }
+                        if let Some(s) = found {
+                            break s;
+                        }
+                    }
+                    ipc::wait_event(&listener, Duration::from_millis(100))?;
+                };
+                let t = pixelstage_interfaces::time::monotonic_ns();
+                // The payload is readable in place: touch its two ends.
+                let p = got.payload();
+                std::hint::black_box((p[0], p[p.len() - 1]));
+                lat.push(t - *got.user_header());
+                drop(got);
+                ack.notify()?;
+            }
+        }
+    }
+    let mut out = std::io::stdout().lock();
+    for v in lat {
+        writeln!(out, "{v}")?;
+    }
+    Ok(())
+}
+
+/// The sending side: starts the receiver, sends `rounds` payloads, returns the
+/// receiver's latencies (ns).
+pub fn measure(
+    exe: &Path,
+    transport: &str,
+    size: usize,
+    n: usize,
+    tag: &str,
+) -> anyhow::Result<Vec<u64>> {
+    let run = format!("lat{}{}", std::process::id(), tag);
+    let sock = std::env::temp_dir().join(format!("{run}.sock"));
+    let _ = std::fs::remove_file(&sock);
+    let spawn = || -> anyhow::Result<Child> {
+        Ok(Command::new(exe)
+            .args([
+                "floor-receiver",
+                transport,
+                &size.to_string(),
+                &n.to_string(),
+                &run,
+                sock.to_str().unwrap_or(""),
+            ])
+            .stdout(Stdio::piped())
+            .spawn()?)
+    };
+    // "-paced": one message per frame period (20 ms), as the camera sends them.
+    let period = transport
+        .ends_with("-paced")
+        .then_some(Duration::from_millis(20));
+    let child = match transport {
+        "uds" | "uds-paced" => {
+            let l = UnixListener::bind(&sock)?;
+            let child = spawn()?;
+            let (mut s, _) = l.accept()?;
+            let mut buf = vec![0u8; size + 8];
+            let mut ack = [0u8; 1];
+            for k in 0..n {
+                // The payload is written, then stamped and sent.
+                buf[8..].fill((k % 251) as u8);
+                buf[..8]
+                    .copy_from_slice(&pixelstage_interfaces::time::monotonic_ns().to_le_bytes());
+                s.write_all(&buf)?;
+                s.read_exact(&mut ack)?;
+                if let Some(p) = period {
+                    std::thread::sleep(p);
+                }
+            }
+            child
+        }
+        _ => {
+            let node = ipc::node(&run, "latency-tx")?;
+            let svc = frames(&node)?;
+            let publisher = svc
+                .publisher_builder()
+                .initial_max_slice_len(size)
+                .create()?;
+            let wake = ipc::event(&node, "lat/frames-ev")?
+                .notifier_builder()
+                .create()?;
+            let ack_ev = ipc::event(&node, "lat/ack-ev")?;
+            let acks = ack_ev.listener_builder().create()?;
+            let child = spawn()?;
+            // Wait until the receiver is attached.
+            let mut attached = 0;
+            while attached == 0 {
+                acks.timed_wait(|_| attached += 1, Duration::from_millis(100))?;
+            }
+            for k in 0..n {
+                let loan = publisher.loan_slice_uninit(size)?;
+                let fill = (k % 251) as u8;
+                let mut sample = loan.write_from_fn(|_| fill);
+                *sample.user_header_mut() = pixelstage_interfaces::time::monotonic_ns();
+                sample.send()?;
+                wake.notify()?;
+                let mut got = 0;
+                while got == 0 {
+                    acks.timed_wait(|_| got += 1, Duration::from_millis(500))?;
+                }
+                if let Some(p) = period {
+                    // Paced like the camera: the receiver sleeps between messages.
+                    std::thread::sleep(p);
+                }
+            }
+            drop(publisher);
+            child
+        }
+    };
+    let out = child.wait_with_output()?;
+    anyhow::ensure!(out.status.success(), "receiver failed: {:?}", out.status);
+    let _ = std::fs::remove_file(&sock);
+    let _ = ipc::remove_domain_if_empty(&run);
+    Ok(String::from_utf8_lossy(&out.stdout)
+        .lines()
+        .filter_map(|l| l.parse().ok())
+        .collect())
+}
+
+/// A busy loop on every core: one `pixelstage burn` process per CPU (killed on drop).
+pub struct Burners(Vec<Child>);
+
+impl Burners {
+    /// Start them.
+    pub fn start(exe: &Path) -> Self {
+        let cores = std::thread::available_parallelism().map_or(2, |n| n.get());
+        Burners(
+            (0..cores)
+                .filter_map(|_| Command::new(exe).arg("burn").spawn().ok())
+                .collect(),
+        )
+    }
+}
+
+impl Drop for Burners {
+    fn drop(&mut self) {
+        for b in &mut self.0 {
+            let _ = b.kill();
+            let _ = b.wait();
+        }
+    }
+}
+
+/// The busy loop of `pixelstage burn`: spins for at most `seconds`.
+pub fn burn(seconds: f64) {
+    let t0 = pixelstage_interfaces::time::monotonic_ns();
+    while pixelstage_interfaces::time::monotonic_ns() - t0 < (seconds * 1e9) as u64 {
+        std::hint::spin_loop();
+    }
+}
