@@ -135,6 +135,13 @@ fn scenarios(quick: bool) -> Vec<Scenario> {
     if !quick {
         v.push(
             Scenario {
+                wait: WaitKind::Spin,
+                ..Scenario::new((2048, 2048))
+            }
+            .named(),
+        );
+        v.push(
+            Scenario {
                 sinks: 3,
                 ..Scenario::new(small)
             }

@@ -15,7 +15,7 @@ use iceoryx2::prelude::*;
 use pixelstage_interfaces::ipc::{self, Pub, Sub, Svc};
 use pixelstage_interfaces::launch::Launch;
 use pixelstage_interfaces::msg::{
-    from_field, to_field, Ack, Control, Stamp, SwapReply, SwapRequest, Telemetry, Tick,
+    from_field, to_field, Ack, Control, Heartbeat, Stamp, SwapReply, SwapRequest, Telemetry, Tick,
 };
 use pixelstage_interfaces::names::{self, Channel};
 use pixelstage_interfaces::time::monotonic_ns;
@@ -43,6 +43,9 @@ pub struct Master {
     swap_replies: Pub<SwapReply>,
     /// Ids of the swap requests already taken (the CLI resends until answered).
     swap_ids: std::cell::RefCell<std::collections::VecDeque<u64>>,
+    heartbeats: Sub<Heartbeat>,
+    /// Newest heartbeat per (process index, generation): CLOCK_MONOTONIC ns.
+    last_beat: std::collections::HashMap<(u32, u32), u64>,
 }
 
 /// The quality of service of the swap request and reply services.
@@ -139,8 +142,18 @@ impl Master {
             .buffer_size(ipc::qos(Channel::Telemetry).buffer)
             .create()
             .map_err(err("create telemetry subscriber"))?;
+        let heartbeats = ipc::open_typed::<Heartbeat>(
+            &node,
+            &names::heartbeat_service(run_id),
+            pixelstage_node::HEARTBEAT_QOS,
+        )?
+        .subscriber_builder()
+        .create()
+        .map_err(err("create heartbeat subscriber"))?;
         let n = launch.processes.len();
         Ok(Self {
+            heartbeats,
+            last_beat: Default::default(),
             node,
             ticks,
             wakes,
@@ -386,6 +399,7 @@ impl Master {
                 break;
             }
             self.drain_telemetry(rec)?;
+            self.watch_heartbeats(launch, procs)?;
             if let Some(i) = procs::check_exited(procs) {
                 let detected = monotonic_ns();
                 if !may_restart(&procs[i], detected) {
@@ -408,7 +422,7 @@ impl Master {
                 let restarted = monotonic_ns();
                 new.restarts = old.restarts.clone();
                 new.restarts.push(restarted);
-                let exit = old.exited.map_or("running".to_string(), |s| s.to_string());
+                let exit = procs::exit_text(old);
                 eprintln!(
                     "pixelstage: process {:?} exited ({exit}); restarted as generation {} after {} ms",
                     e.name,
@@ -456,6 +470,47 @@ impl Master {
 }
 
 impl Master {
+    /// Take the heartbeats; a process that has sent some and then none for
+    /// `run.heartbeat_timeout_ms` is hung: kill it (SIGKILL), so that the exit is
+    /// seen and its restart policy applies.
+    fn watch_heartbeats(&mut self, launch: &Launch, procs: &mut [Running]) -> Result<()> {
+        while let Some(h) = self
+            .heartbeats
+            .receive()
+            .map_err(err("receive heartbeat"))?
+        {
+            self.last_beat
+                .insert((h.worker, h.stamp.generation), h.stamp.pub_ns);
+        }
+        let timeout = launch.run.heartbeat_timeout_ms * 1_000_000;
+        if timeout == 0 {
+            return Ok(());
+        }
+        let now = monotonic_ns();
+        for p in procs
+            .iter_mut()
+            .filter(|p| p.exited.is_none() && p.hung.is_none())
+        {
+            let key = (p.index as u32, p.generation as u32);
+            let Some(&last) = self.last_beat.get(&key) else {
+                continue;
+            };
+            let silent = now.saturating_sub(last);
+            if silent > timeout {
+                let why = format!(
+                    "no heartbeat for {} ms (run.heartbeat_timeout_ms = {}): killed as hung",
+                    silent / 1_000_000,
+                    launch.run.heartbeat_timeout_ms
+                );
+                eprintln!("pixelstage: process {:?}: {why}", p.plan.entry.name);
+                // SAFETY: kill with a pid we started and have not reaped.
+                unsafe { libc::kill(p.child.id() as libc::pid_t, libc::SIGKILL) };
+                p.hung = Some(why);
+            }
+        }
+        Ok(())
+    }
+
     /// Take swap requests, start replacements, hand over once they attached.
     fn serve_swaps(
         &self,

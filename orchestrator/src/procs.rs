@@ -133,6 +133,8 @@ pub struct Running {
     pub index: usize,
     /// When it was restarted (CLOCK_MONOTONIC ns), for the policy's window.
     pub restarts: Vec<u64>,
+    /// Set when the orchestrator killed it for not sending heartbeats: why.
+    pub hung: Option<String>,
 }
 
 /// Start one planned process (`index` in the launch file) as `generation`.
@@ -200,6 +202,7 @@ pub fn spawn_one(
         generation,
         index,
         restarts: Vec::new(),
+        hung: None,
     })
 }
 
@@ -289,14 +292,24 @@ pub fn describe_exit(p: &Running) -> String {
         })
         .unwrap_or_default();
     format!(
-        "process {:?} (pid {}) exited with {}; its log {}:\n    {}",
+        "process {:?} (pid {}) {}; its log {}:\n    {}",
         p.plan.entry.name,
         p.child.id(),
-        p.exited
-            .map_or("unknown status".to_string(), |s| s.to_string()),
+        exit_text(p),
         p.log.display(),
         tail
     )
+}
+
+/// How a child ended, in words: its exit status, and why it was killed if it was.
+pub fn exit_text(p: &Running) -> String {
+    let st = p.exited.map_or("is still running".to_string(), |s| {
+        format!("exited with {s}")
+    });
+    match &p.hung {
+        Some(why) => format!("{st} ({why})"),
+        None => st,
+    }
 }
 
 /// Stop one process now: SIGTERM, then SIGKILL after 2 s.

@@ -1,7 +1,8 @@
 //! `pixelstage status`: the runs going on this machine, read from their iceoryx2
 //! domains from any terminal: each run's processes (its nodes, alive or dead, with
-//! their pids) and the servo loop's latest telemetry (rate, counters, watchdog,
-//! tick lateness).
+//! their pids; from each process's heartbeats its generation, restarts, tick rate
+//! and the latency of what it received) and the servo loop's latest telemetry
+//! (rate, counters, watchdog, tick lateness).
 
 use std::time::{Duration, Instant};
 
@@ -9,7 +10,7 @@ use anyhow::{bail, Result};
 use iceoryx2::node::NodeView;
 use iceoryx2::prelude::*;
 use pixelstage_interfaces::ipc;
-use pixelstage_interfaces::msg::Telemetry;
+use pixelstage_interfaces::msg::{from_field, series, Heartbeat, Telemetry};
 use pixelstage_interfaces::names::{self, Channel};
 
 /// Every file under /dev/shm and /tmp/iceoryx2 (where iceoryx2 keeps its domains).
@@ -92,6 +93,27 @@ pub struct ProcessStatus {
     pub state: &'static str,
     /// Its pid.
     pub pid: i64,
+    /// From its newest heartbeat while watching (none for the orchestrator, or a
+    /// process that sent none).
+    pub heartbeat: Option<BeatStatus>,
+}
+
+/// What a process's newest heartbeat said.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct BeatStatus {
+    /// Its generation (raised by each restart and swap).
+    pub generation: u32,
+    /// Times its restart policy restarted it.
+    pub restarts: u32,
+    /// Ticks handled per second.
+    pub rate_hz: f64,
+    /// Ticks handled since start.
+    pub ticks: u64,
+    /// How long ago the heartbeat was sent, ms.
+    pub age_ms: f64,
+    /// Latency of what it received over the heartbeat's interval, per series:
+    /// samples, p50, p99 and max in us.
+    pub latency: std::collections::BTreeMap<String, [f64; 4]>,
 }
 
 /// What `status` found of one run.
@@ -123,6 +145,7 @@ pub fn read(run_id: &str, watch: Duration) -> Result<RunStatus> {
                 name: d.name().to_string(),
                 state: s,
                 pid: d.process_id().value() as i64,
+                heartbeat: None,
             });
         }
         CallbackProgression::Continue
@@ -144,6 +167,15 @@ pub fn read(run_id: &str, watch: Duration) -> Result<RunStatus> {
         .subscriber_builder()
         .create()
         .map_err(|e| anyhow::anyhow!("subscribe to {name}: {e:?}"))?;
+    let beats = ipc::open_existing::<Heartbeat>(
+        &node,
+        &names::heartbeat_service(run_id),
+        pixelstage_node::HEARTBEAT_QOS,
+    )?
+    .subscriber_builder()
+    .create()
+    .map_err(|e| anyhow::anyhow!("subscribe to the heartbeats: {e:?}"))?;
+    let mut newest: std::collections::BTreeMap<String, Heartbeat> = Default::default();
     let t0 = Instant::now();
     let (mut n, mut last) = (0u64, None);
     while t0.elapsed() < watch {
@@ -154,7 +186,43 @@ pub fn read(run_id: &str, watch: Duration) -> Result<RunStatus> {
             n += 1;
             last = Some(*s);
         }
+        while let Some(h) = beats
+            .receive()
+            .map_err(|e| anyhow::anyhow!("receive heartbeat: {e:?}"))?
+        {
+            let key = format!("{}-{}", from_field(&h.name), h.stamp.generation);
+            newest.insert(key, *h);
+        }
         std::thread::sleep(Duration::from_millis(5));
+    }
+    let mono = pixelstage_interfaces::time::monotonic_ns();
+    for p in processes.iter_mut() {
+        if let Some(h) = newest.get(&p.name) {
+            p.heartbeat = Some(BeatStatus {
+                generation: h.stamp.generation,
+                restarts: h.restarts,
+                rate_hz: h.rate_hz,
+                ticks: h.ticks,
+                age_ms: mono.saturating_sub(h.stamp.pub_ns) as f64 * 1e-6,
+                latency: h
+                    .latency
+                    .iter()
+                    .enumerate()
+                    .filter(|(_, l)| l.count > 0)
+                    .map(|(i, l)| {
+                        (
+                            series::NAMES[i].to_string(),
+                            [
+                                l.count as f64,
+                                l.p50_ns as f64 * 1e-3,
+                                l.p99_ns as f64 * 1e-3,
+                                l.max_ns as f64 * 1e-3,
+                            ],
+                        )
+                    })
+                    .collect(),
+            });
+        }
     }
     let latest = last.map(|t: Telemetry| {
         serde_json::json!({
@@ -196,7 +264,30 @@ pub fn status(run_id: Option<&str>, json: bool) -> Result<()> {
         }
         println!("run {}", s.run_id);
         for p in &s.processes {
-            println!("  {:<14} {:<12} pid {}", p.name, p.state, p.pid);
+            let Some(h) = &p.heartbeat else {
+                println!("  {:<14} {:<6} pid {}", p.name, p.state, p.pid);
+                continue;
+            };
+            let lat: Vec<String> = h
+                .latency
+                .iter()
+                .map(|(k, v)| format!("{k} {:.0}/{:.0} us", v[1], v[2]))
+                .collect();
+            println!(
+                "  {:<14} {:<6} pid {:<7} generation {} restarts {} {:>6.0} ticks/s, heartbeat {:.0} ms ago{}",
+                p.name,
+                p.state,
+                p.pid,
+                h.generation,
+                h.restarts,
+                h.rate_hz,
+                h.age_ms,
+                if lat.is_empty() {
+                    String::new()
+                } else {
+                    format!("; latency p50/p99: {}", lat.join(", "))
+                }
+            );
         }
         match &s.latest {
             Some(t) => println!(

@@ -111,6 +111,57 @@ fn a_killed_locator_is_restarted_and_measurements_resume() {
 }
 
 #[test]
+fn a_hung_locator_is_found_by_its_missing_heartbeats_and_restarted() {
+    let _serial = serial();
+    let dir = scratch("hung");
+    let text = launch_text(&[
+        (
+            "name = \"locator\"\nrole = \"locator\"",
+            "name = \"locator\"\nrole = \"locator\"\nrestart = \"on-failure\"",
+        ),
+        ("heartbeat_timeout_ms = 1000", "heartbeat_timeout_ms = 500"),
+    ]);
+    let launch = write_launch(&dir, "hung.toml", &text);
+    let out = dir.join("out");
+    let id = run_id("hung");
+    let child = start_realtime(&id, "4", Some(&launch), &out);
+    assert!(wait_until(Duration::from_secs(10), || worker_pid(
+        &id, "locator"
+    )
+    .is_some()));
+    std::thread::sleep(Duration::from_millis(1200));
+    let pid = worker_pid(&id, "locator").expect("locator running");
+    let stopped = pixelstage_interfaces::time::monotonic_ns();
+    // SAFETY: kill sends a signal to a process of this test's run. SIGSTOP: the
+    // process is still there, its iceoryx2 node alive, but it does nothing.
+    unsafe { libc::kill(pid as i32, libc::SIGSTOP) };
+    let o = child.wait_with_output().unwrap();
+    let text = format!(
+        "{}{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    );
+    assert!(o.status.success(), "{text}");
+    let s = summary(&out);
+    let r = &s["restarts"][0];
+    assert_eq!(r["process"], "locator", "{s}");
+    assert!(r["exit"].as_str().unwrap().contains("no heartbeat"), "{r}");
+    let detected = r["detected_mono_ns"].as_u64().unwrap();
+    // Found after the 500 ms timeout (plus up to a heartbeat period), not before.
+    let after_ms = (detected - stopped) / 1_000_000;
+    assert!(
+        (400..1500).contains(&after_ms),
+        "detected {after_ms} ms after SIGSTOP"
+    );
+    assert!(
+        r["first_measurement_mono_ns"].as_u64().unwrap() > detected,
+        "{r}"
+    );
+    assert!(processes_of_run(&id).is_empty(), "processes left");
+    assert!(shm_files_of_run(&id).is_empty(), "shared memory left");
+}
+
+#[test]
 fn without_a_restart_policy_the_run_stops_and_names_the_process() {
     let _serial = serial();
     let (ok, text, _, _) = kill_locator("norestart", "never");
@@ -151,6 +202,30 @@ fn status_reads_a_running_run_from_outside_and_says_when_none_is_going() {
     ] {
         assert!(names.contains(&want), "{want} not in {names:?}");
     }
+    // Every service process heartbeats: its generation, rate and the latency of what
+    // it received (the motion process: measurements and setpoints; the locator: frames).
+    let proc_of = |name: &str| {
+        s["processes"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|p| p["name"] == name)
+            .cloned()
+            .unwrap()
+    };
+    let m = proc_of("motion-0");
+    let hb = &m["heartbeat"];
+    assert_eq!(hb["generation"], 0, "{m}");
+    assert!(hb["rate_hz"].as_f64().unwrap() > 100.0, "{m}");
+    assert!(hb["age_ms"].as_f64().unwrap() < 1000.0, "{m}");
+    assert!(hb["latency"]["setpoint"][0].as_f64().unwrap() >= 1.0, "{m}");
+    let l = proc_of("locator-0");
+    let frames = &l["heartbeat"]["latency"]["frames"];
+    assert!(frames[0].as_f64().unwrap() >= 1.0, "{l}");
+    // p50 <= p99 <= max, all positive.
+    let v: Vec<f64> = (1..4).map(|i| frames[i].as_f64().unwrap()).collect();
+    assert!(v[0] > 0.0 && v[0] <= v[1] && v[1] <= v[2], "{l}");
+    assert!(proc_of("orchestrator")["heartbeat"].is_null());
     // The servo loop runs at 1 kHz in realtime; telemetry flows while we watch.
     assert!(s["telemetry_hz"].as_f64().unwrap() > 100.0, "{s}");
     assert!(s["latest"]["tick"].as_u64().unwrap() > 100, "{s}");
