@@ -318,6 +318,12 @@ pub struct CameraSection {
     /// Dark and flat frames averaged at start for the in-camera flat-field
     /// correction (0: off).
     pub flat_field_frames: u32,
+    /// Replay recorded frames instead of rendering: a folder of 8- or 16-bit
+    /// grayscale PNGs of the camera's size, sent in name order at the frame period,
+    /// over and over, each as a frame of the target at the LCD's centre (relative to
+    /// the launch file's folder).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub replay: Option<PathBuf>,
 }
 
 impl Default for CameraSection {
@@ -339,6 +345,7 @@ impl Default for CameraSection {
             quadrature: 4,
             fixed_pattern_seed: 1,
             flat_field_frames: 0,
+            replay: None,
         }
     }
 }
@@ -606,6 +613,57 @@ pub struct ProcessEntry {
     /// The window of `restart_limit`, s.
     #[serde(default = "default_restart_window_s")]
     pub restart_window_s: f64,
+    /// This process's own parameters: tables of the launch file's sections it reads
+    /// (`[vision]`, `[camera]`, `[motion]`, `[stage]`, `[display]`) whose fields
+    /// replace the run's for it alone, e.g. `set.vision = { locator = "fit" }`.
+    #[serde(default, skip_serializing_if = "toml::Table::is_empty")]
+    pub set: toml::Table,
+}
+
+/// The sections a process's `set` may change.
+pub const SETTABLE: [&str; 5] = ["vision", "camera", "motion", "stage", "display"];
+
+impl Launch {
+    /// The launch as process `entry` sees it: the run's, with its `set` tables merged
+    /// in, validated. Errors name the field.
+    pub fn for_process(&self, entry: &ProcessEntry) -> Result<Launch, String> {
+        if entry.set.is_empty() {
+            return Ok(self.clone());
+        }
+        let mut doc = toml::Table::try_from(self).map_err(|e| e.to_string())?;
+        for (section, v) in &entry.set {
+            if !SETTABLE.contains(&section.as_str()) {
+                return Err(format!(
+                    "set.{section}: a process may set only {SETTABLE:?} (the run's [run], [path] and process lists are shared)"
+                ));
+            }
+            let Some(fields) = v.as_table() else {
+                return Err(format!("set.{section} = {v}: must be a table of fields"));
+            };
+            let Some(toml::Value::Table(target)) = doc.get_mut(section) else {
+                return Err(format!("set.{section}: no such section"));
+            };
+            // An unknown field is refused by the schema when the result is parsed.
+            for (k, val) in fields {
+                target.insert(k.clone(), val.clone());
+            }
+        }
+        let text = toml::to_string(&doc).map_err(|e| e.to_string())?;
+        let name = format!("set of process {:?}", entry.name);
+        Launch::parse(&text, &name).map_err(|e| {
+            // The merged document's own line numbers mean nothing to the user.
+            match e {
+                LaunchError::Invalid {
+                    field,
+                    value,
+                    message,
+                    ..
+                } => format!("set: {field} = {value}: {message}"),
+                LaunchError::Syntax { message, .. } => format!("set: {message}"),
+                other => format!("set: {other}"),
+            }
+        })
+    }
 }
 
 /// Restart policies.
@@ -766,7 +824,9 @@ pub fn find_line(text: &str, section: &str, key: &str) -> usize {
         }
         if current == section {
             if let Some((k, _)) = line.split_once('=') {
-                if k.trim() == key {
+                // `key = ...`, or a dotted key below it (`set.vision = { .. }`).
+                let k = k.trim();
+                if k == key || k.strip_prefix(key).is_some_and(|r| r.starts_with('.')) {
                     return i + 1;
                 }
             }
@@ -803,10 +863,26 @@ impl Launch {
             source,
         })?;
         let mut launch = Launch::parse(&text, &file)?;
-        if let Some(csv) = &launch.path.file {
-            if csv.is_relative() {
-                let base = path.parent().unwrap_or(Path::new("."));
-                launch.path.file = Some(base.join(csv));
+        let base = path.parent().unwrap_or(Path::new("."));
+        for p in [&mut launch.path.file, &mut launch.camera.replay]
+            .into_iter()
+            .flatten()
+        {
+            if p.is_relative() {
+                *p = base.join(&*p);
+            }
+        }
+        // The same for a process's own camera.replay.
+        for e in launch.processes.iter_mut().chain(launch.standby.iter_mut()) {
+            let r = e
+                .set
+                .get_mut("camera")
+                .and_then(|c| c.as_table_mut())
+                .and_then(|c| c.get_mut("replay"));
+            if let Some(toml::Value::String(s)) = r {
+                if Path::new(s.as_str()).is_relative() {
+                    *s = base.join(s.as_str()).display().to_string();
+                }
             }
         }
         Ok(launch)

@@ -12,7 +12,7 @@ use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context, Result};
-use pixelstage_interfaces::launch::{find_line, Launch, ProcessEntry, BUILTIN};
+use pixelstage_interfaces::launch::{find_line, Launch, ProcessEntry, Role, BUILTIN};
 use pixelstage_interfaces::names;
 
 /// How to start one process.
@@ -24,20 +24,29 @@ pub struct Plan {
     pub program: PathBuf,
     /// Its arguments.
     pub args: Vec<String>,
+    /// The launch as it sees it (with its `set` tables), as JSON; none: the run's.
+    pub spec_json: Option<String>,
 }
 
 /// Resolve every process's program before anything starts; a missing binary is an
 /// error naming the launch file's line.
 pub fn plan(launch: &Launch, launch_text: &str, launch_name: &str) -> Result<Vec<Plan>> {
-    plan_table(&launch.processes, "process", launch_text, launch_name)
+    plan_table(
+        launch,
+        &launch.processes,
+        "process",
+        launch_text,
+        launch_name,
+    )
 }
 
 /// Resolve the `[[standby]]` entries' programs (before anything starts).
 pub fn plan_standby(launch: &Launch, launch_text: &str, launch_name: &str) -> Result<Vec<Plan>> {
-    plan_table(&launch.standby, "standby", launch_text, launch_name)
+    plan_table(launch, &launch.standby, "standby", launch_text, launch_name)
 }
 
 fn plan_table(
+    launch: &Launch,
     entries: &[ProcessEntry],
     table: &str,
     launch_text: &str,
@@ -65,10 +74,26 @@ fn plan_table(
             }
         };
         args.extend(p.args.iter().cloned());
+        let own = launch.for_process(p).map_err(|e| {
+            let line = nth_table_line(launch_text, table, i, "set");
+            anyhow::anyhow!("{launch_name}:{line}: {table} {:?}: {e}", p.name)
+        })?;
+        if let (Role::Camera, Some(dir)) = (p.role, &own.camera.replay) {
+            // The recording is read whole before anything starts.
+            let c = &own.camera;
+            pixelstage_vision::png::read_recording(dir, c.width as usize, c.height as usize)
+                .with_context(|| format!("{launch_name}: {table} {:?}", p.name))?;
+        }
+        let spec_json = if p.set.is_empty() {
+            None
+        } else {
+            Some(serde_json::to_string(&own)?)
+        };
         plans.push(Plan {
             entry: p.clone(),
             program,
             args,
+            spec_json,
         });
     }
     Ok(plans)
@@ -164,7 +189,10 @@ pub fn spawn_one(
         .env(names::ENV_WORKER, &plan.entry.name)
         .env(names::ENV_WORKER_INDEX, index.to_string())
         .env(names::ENV_GENERATION, generation.to_string())
-        .env(names::ENV_SPEC, spec_json)
+        .env(
+            names::ENV_SPEC,
+            plan.spec_json.as_deref().unwrap_or(spec_json),
+        )
         .env(names::ENV_LOG_DIR, log_dir)
         .env(names::ENV_RESTARTS, restarts.to_string())
         .envs(&plan.entry.env)

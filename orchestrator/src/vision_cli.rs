@@ -78,34 +78,8 @@ pub fn render(
 /// Largest weighted residual per pixel for which the model fit's result is taken.
 const MAX_CHI2: f64 = 4.0;
 
-/// Read a grayscale PNG as 8 bits (16-bit frames keep their top 8 bits).
 fn read_png(path: &Path) -> Result<(Vec<u8>, usize, usize, u8)> {
-    let reader = image::ImageReader::open(path)
-        .context("cannot open")?
-        .with_guessed_format()
-        .context("cannot read")?;
-    if reader.format() != Some(image::ImageFormat::Png) {
-        bail!("not a PNG file");
-    }
-    let img = reader.decode().context("cannot decode the PNG")?;
-    use image::DynamicImage as D;
-    let (bits, gray) = match img {
-        D::ImageLuma8(g) => (8, g),
-        D::ImageLuma16(g) => {
-            let (w, h) = g.dimensions();
-            let data: Vec<u8> = g.into_raw().into_iter().map(|v| (v >> 8) as u8).collect();
-            (
-                16,
-                image::GrayImage::from_raw(w, h, data).context("16-bit frame")?,
-            )
-        }
-        other => bail!(
-            "unsupported colour type {:?}: locate takes 8- or 16-bit grayscale",
-            other.color()
-        ),
-    };
-    let (w, h) = gray.dimensions();
-    Ok((gray.into_raw(), w as usize, h as usize, bits))
+    pixelstage_vision::png::read_gray(path)
 }
 
 fn status_name(s: u32) -> &'static str {

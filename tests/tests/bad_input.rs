@@ -189,3 +189,63 @@ fn gains_that_cannot_be_simulated_are_named() {
         assert!(e.contains(marker), "{marker}: {e}");
     }
 }
+
+#[test]
+fn a_process_parameter_that_is_unknown_or_not_its_own_is_named() {
+    for (tag, set, marker) in [
+        (
+            "setfield",
+            "set.vision = { locatr = \"fit\" }",
+            "unknown field `locatr`",
+        ),
+        (
+            "setrun",
+            "set.run = { duration_s = 1.0 }",
+            "a process may set only",
+        ),
+        (
+            "setvalue",
+            "set.vision = { tau_ms = -1.0 }",
+            "vision.tau_ms = -1",
+        ),
+    ] {
+        let edit = (
+            "name = \"locator\"\nrole = \"locator\"",
+            &*format!("name = \"locator\"\nrole = \"locator\"\n{set}"),
+        );
+        let (e, line) = fails_with_edit(tag, edit, set);
+        assert!(
+            e.contains(&format!("bad.toml:{line}: process \"locator\": set")),
+            "{e}"
+        );
+        assert!(e.contains(marker), "{e}");
+    }
+}
+
+#[test]
+fn a_replay_recording_that_cannot_be_read_is_named_before_the_run() {
+    let dir = scratch("replaybad");
+    let rec = dir.join("rec");
+    std::fs::create_dir_all(&rec).unwrap();
+    let run_with = |tag: &str| {
+        let text = launch_text(&[(
+            "name = \"camera\"\nrole = \"camera\"",
+            "name = \"camera\"\nrole = \"camera\"\nset.camera = { replay = \"rec\" }",
+        )]);
+        let f = write_launch(&dir, "bad.toml", &text);
+        fails(&["--launch", f.to_str().unwrap()], &run_id(tag))
+    };
+    let e = run_with("replayempty");
+    assert!(e.contains("no .png file"), "{e}");
+    std::fs::write(rec.join("a.png"), b"not a png").unwrap();
+    let e = run_with("replaygarbage");
+    assert!(e.contains("a.png") && e.contains("PNG"), "{e}");
+    // A frame of the wrong size.
+    let img = image::GrayImage::new(64, 48);
+    img.save(rec.join("a.png")).unwrap();
+    let e = run_with("replaysize");
+    assert!(
+        e.contains("64 x 48 pixels, but the camera is 640 x 480"),
+        "{e}"
+    );
+}

@@ -242,10 +242,11 @@ fn status_reads_a_running_run_from_outside_and_says_when_none_is_going() {
     );
 }
 
-/// The default launch file with a standby locator, for swaps.
+/// The default launch file with a standby locator of another method (the model
+/// fit, by its own parameters), for swaps.
 fn swap_launch(dir: &std::path::Path) -> std::path::PathBuf {
     let text = format!(
-        "{}\n[[standby]]\nname = \"locator-b\"\nrole = \"locator\"\n",
+        "{}\n[[standby]]\nname = \"locator-b\"\nrole = \"locator\"\nset.vision = {{ locator = \"fit\" }}\n",
         Launch::DEFAULT_TEXT
     );
     write_launch(dir, "swap.toml", &text)
@@ -290,10 +291,15 @@ fn a_locator_is_swapped_live_and_bad_swaps_are_refused() {
     let o = swap(&["locator", "--with", "locator-b"]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     assert!(String::from_utf8_lossy(&o.stdout).contains("swapped locator -> locator-b"));
-    assert!(
-        worker_pid(&id, "locator-b").is_some(),
-        "the replacement is not running"
-    );
+    let new = worker_pid(&id, "locator-b").expect("the replacement is not running");
+    // It runs with its own parameters: the model-fit locator.
+    let env = std::fs::read(format!("/proc/{new}/environ")).unwrap();
+    let spec = env
+        .split(|&b| b == 0)
+        .find_map(|kv| kv.strip_prefix(b"PIXELSTAGE_SPEC="))
+        .expect("spec in the environment");
+    let spec: serde_json::Value = serde_json::from_slice(spec).unwrap();
+    assert_eq!(spec["vision"]["locator"], "fit");
     assert!(
         !std::path::Path::new(&format!("/proc/{before}")).exists()
             || worker_pid(&id, "locator").is_none(),
@@ -314,6 +320,64 @@ fn a_locator_is_swapped_live_and_bad_swaps_are_refused() {
     let o = swap(&["locator", "--with", "locator-b"]);
     assert!(!o.status.success());
     assert!(String::from_utf8_lossy(&o.stderr).contains("no pixelstage run"));
+}
+
+#[test]
+fn the_camera_is_swapped_for_a_replay_of_recorded_png_frames() {
+    let _serial = serial();
+    let dir = scratch("replay");
+    let rec = dir.join("rec");
+    std::fs::create_dir_all(&rec).unwrap();
+    // Three recorded frames of the target 30 um right of the camera's axis.
+    for k in 0..3 {
+        let o = pixelstage()
+            .args(["render", "--x-um", "30", "--seed", &k.to_string(), "--out"])
+            .arg(rec.join(format!("f{k:03}.png")))
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    }
+    let text = format!(
+        "{}\n[[standby]]\nname = \"replay\"\nrole = \"camera\"\nset.camera = {{ replay = \"rec\" }}\n",
+        launch_text(&[("kind = \"square\"", "kind = \"step\""), ("x_mm = 0.5", "x_mm = 0.0"), ("y_mm = 0.5", "y_mm = 0.0")])
+    );
+    let launch = write_launch(&dir, "replay.toml", &text);
+    let id = run_id("replay");
+    let out = dir.join("out");
+    let child = start_realtime(&id, "3", Some(&launch), &out);
+    assert!(wait_until(Duration::from_secs(10), || worker_pid(
+        &id, "camera"
+    )
+    .is_some()));
+    std::thread::sleep(Duration::from_millis(1000));
+    let o = pixelstage()
+        .args(["swap", "camera", "--with", "replay", "--run-id", &id])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let o = child.wait_with_output().unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let s = summary(&out);
+    let done_s = s["swaps"][0]["window_s"][0].as_f64().unwrap();
+    // After the swap the locator measured the replayed frames: the stage at -30 um
+    // from the target seen 30 um right (the display shows it at the LCD's centre).
+    let trace = std::fs::read_to_string(out.join("trace.csv")).unwrap();
+    let head: Vec<&str> = trace.lines().next().unwrap().split(',').collect();
+    let col = |n: &str| head.iter().position(|h| *h == n).unwrap();
+    let (ct, cx) = (col("t_s"), col("meas_x_um"));
+    let late: Vec<f64> = trace
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').collect::<Vec<_>>())
+        .filter(|f| f[ct].parse::<f64>().unwrap() > done_s + 0.5)
+        .filter_map(|f| f[cx].parse::<f64>().ok())
+        .collect();
+    assert!(late.len() > 100, "{} rows after the swap", late.len());
+    let mean = late.iter().sum::<f64>() / late.len() as f64;
+    assert!(
+        (mean.abs() - 30.0).abs() < 1.0,
+        "measured x {mean} um after the swap"
+    );
 }
 
 #[test]

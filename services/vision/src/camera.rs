@@ -32,6 +32,8 @@ struct CameraWorker<'a> {
     poses: Vec<Pose>,
     period: u64,
     seq: u64,
+    /// `camera.replay`: the recorded frames and the next one to send.
+    replay: Option<(Vec<Vec<u8>>, usize)>,
 }
 
 impl Worker for CameraWorker<'_> {
@@ -40,6 +42,9 @@ impl Worker for CameraWorker<'_> {
     }
 
     fn tick(&mut self, now: &Now) -> Result<Outcome> {
+        if self.replay.is_some() {
+            return self.replay_frame(now);
+        }
         let hist = &mut self.history;
         self.truth.drain(now, |t| {
             if hist.len() == hist.capacity() {
@@ -96,25 +101,84 @@ impl Worker for CameraWorker<'_> {
         let stamp = self
             .ctx
             .stamp(now, t_end.saturating_sub(exposure_ns / 2), self.seq);
-        *sample.user_header_mut() = FrameHeader {
+        *sample.user_header_mut() = header(
             stamp,
             exposure_ns,
-            width: w as u32,
-            height: h as u32,
-            stride: w as u32,
-            format: pixel_format::MONO8,
-            display_x_um: d.target_x_um,
-            display_y_um: d.target_y_um,
-            display_seq: d.stamp.seq,
-        };
+            (w, h),
+            (d.target_x_um, d.target_y_um),
+            d.stamp.seq,
+        );
         // SAFETY: render wrote every byte of the payload.
         let sample = unsafe { sample.assume_init() };
         sample.send().map_err(|e| anyhow!("send frame: {e:?}"))?;
+        Ok(self.sent(now))
+    }
+}
+
+impl CameraWorker<'_> {
+    /// Send the next recorded frame (its bytes copied once, into the loaned sample):
+    /// a frame of the target at the LCD's centre, exposed now.
+    fn replay_frame(&mut self, now: &Now) -> Result<Outcome> {
+        if let Some(d) = self.display.latest(now)? {
+            self.last_display = d;
+        }
+        self.truth.drain(now, |_| {})?;
+        let Some((rec, next)) = self.replay.as_mut() else {
+            return Ok(Outcome::default());
+        };
+        let frame = &rec[*next % rec.len()];
+        *next += 1;
+        let cam = &self.renderer.cam;
+        let (w, h) = (cam.width, cam.height);
+        let sample = self
+            .frames
+            .loan_slice_uninit(w * h)
+            .map_err(|e| anyhow!("loan frame: {e:?}"))?;
+        let mut sample = sample.write_from_slice(frame);
+        let exposure_ns = (self.ctx.spec.camera.exposure_us * 1e3) as u64;
+        let stamp = self
+            .ctx
+            .stamp(now, now.t_ns.saturating_sub(exposure_ns / 2), self.seq);
+        *sample.user_header_mut() = header(
+            stamp,
+            exposure_ns,
+            (w, h),
+            (0.0, 0.0),
+            self.last_display.stamp.seq,
+        );
+        sample.send().map_err(|e| anyhow!("send frame: {e:?}"))?;
+        Ok(self.sent(now))
+    }
+
+    /// After a frame was sent: count it, and come back a frame period later.
+    fn sent(&mut self, now: &Now) -> Outcome {
         self.seq += 1;
-        Ok(Outcome {
+        Outcome {
             next_due: now.tick + self.period,
             published: Channel::Frames.bit(),
-        })
+        }
+    }
+}
+
+/// The header of a MONO8 frame of `size` (width, height) showing the target at
+/// `display` (um on the LCD).
+fn header(
+    stamp: pixelstage_interfaces::msg::Stamp,
+    exposure_ns: u64,
+    size: (usize, usize),
+    display: (f64, f64),
+    display_seq: u64,
+) -> FrameHeader {
+    FrameHeader {
+        stamp,
+        exposure_ns,
+        width: size.0 as u32,
+        height: size.1 as u32,
+        stride: size.0 as u32,
+        format: pixel_format::MONO8,
+        display_x_um: display.0,
+        display_y_um: display.1,
+        display_seq,
     }
 }
 
@@ -169,6 +233,13 @@ pub fn run(ctx: &Ctx) -> Result<()> {
         frames,
         period: l.frame_ticks(),
         seq: 0,
+        replay: match &l.camera.replay {
+            Some(dir) => Some((
+                crate::png::read_recording(dir, l.camera.width as usize, l.camera.height as usize)?,
+                0,
+            )),
+            None => None,
+        },
     };
     pixelstage_node::run(ctx, &mut w)
 }

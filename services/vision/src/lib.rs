@@ -9,6 +9,7 @@ pub mod linalg;
 pub mod locate;
 pub mod locator;
 pub mod noise;
+pub mod png;
 pub mod render;
 pub mod scene;
 pub mod sink;
