@@ -43,6 +43,7 @@ pub struct Master {
     swap_replies: Pub<SwapReply>,
     /// Ids of the swap requests already taken (the CLI resends until answered).
     swap_ids: std::cell::RefCell<std::collections::VecDeque<u64>>,
+    tick_ns: u64,
     heartbeats: Sub<Heartbeat>,
     /// Newest heartbeat per (process index, generation): CLOCK_MONOTONIC ns.
     last_beat: std::collections::HashMap<(u32, u32), u64>,
@@ -59,9 +60,14 @@ pub const SWAP_QOS: ipc::Qos = ipc::Qos {
 /// A swap under way: the replacement started, waiting for it to attach.
 struct Swapping {
     id: u64,
+    /// Index in the process list of the process being replaced.
     i: usize,
     new: Running,
+    /// CLOCK_MONOTONIC of the request, and of the replacement's attaching (lockstep).
     requested: u64,
+    attached: u64,
+    /// Lockstep: the tick at which the request was taken.
+    requested_tick: u64,
     from: String,
 }
 
@@ -97,24 +103,11 @@ impl Master {
             .listener_builder()
             .create()
             .map_err(err("create ack listener"))?;
-        let tq = ipc::Qos {
-            history: 0,
-            buffer: 4,
-            max_publishers: 2,
-            max_subscribers: 2,
-        };
         let mut ticks = Vec::new();
         let mut wakes = Vec::new();
-        for p in &launch.processes {
-            let t = ipc::open_typed::<Tick>(&node, &names::tick_service(run_id, &p.name), tq)?
-                .publisher_builder()
-                .create()
-                .map_err(err("create tick publisher"))?;
+        for slot in 0..launch.processes.len() {
+            let (t, w) = clock_slot(&node, run_id, slot)?;
             ticks.push(t);
-            let w = ipc::event(&node, &names::wake_event(run_id, &p.name))?
-                .notifier_builder()
-                .create()
-                .map_err(err("create wake notifier"))?;
             wakes.push(w);
         }
         let cq = ipc::Qos {
@@ -152,6 +145,7 @@ impl Master {
         .map_err(err("create heartbeat subscriber"))?;
         let n = launch.processes.len();
         Ok(Self {
+            tick_ns: launch.tick_ns(),
             heartbeats,
             last_beat: Default::default(),
             node,
@@ -177,25 +171,41 @@ impl Master {
         &self.node
     }
 
-    /// Wait until every worker in `pending` (bit mask) acknowledged `tick`; returns
-    /// the channels they published on.
-    fn wait_acks(&mut self, tick: u64, mut pending: u64, procs: &mut [Running]) -> Result<u64> {
+    /// Wait until every slot in `pending` (bit mask) acknowledged `tick` and every
+    /// slot in `ready` sent its ready acknowledgement; returns the channels they
+    /// published on. Progress is kept in the masks when it fails; a process of
+    /// `procs` that exits meanwhile is reported as [`Exited`], the replacement of a
+    /// swap under way (`shadow`) by clearing its bits and `shadow_exited`.
+    fn wait_acks(
+        &mut self,
+        tick: u64,
+        pending: &mut u64,
+        ready: &mut u64,
+        procs: &mut [Running],
+        mut shadow: Option<&mut Running>,
+        shadow_exited: &mut bool,
+    ) -> Result<u64> {
         let t0 = Instant::now();
         let mut published = 0;
         let mut checks = 0u32;
         loop {
             while let Some(a) = self.acks.receive().map_err(err("receive ack"))? {
                 let w = a.worker as usize;
-                if a.tick == tick && w < self.due.len() && pending & (1 << w) != 0 {
-                    pending &= !(1 << w);
+                if w >= self.due.len() {
+                    continue;
+                }
+                let bit = 1u64 << w;
+                if a.tick == Ack::READY && *ready & bit != 0 {
+                    *ready &= !bit;
+                    self.due[w] = a.next_due;
+                    self.wake_on[w] = a.wake_on;
+                } else if a.tick == tick && *pending & bit != 0 {
+                    *pending &= !bit;
                     self.due[w] = a.next_due;
                     published |= a.published;
-                    if tick == Ack::READY {
-                        self.wake_on[w] = a.wake_on;
-                    }
                 }
             }
-            if pending == 0 {
+            if *pending == 0 && *ready == 0 {
                 return Ok(published);
             }
             if t0.elapsed() < self.spin {
@@ -206,18 +216,33 @@ impl Master {
             checks += 1;
             if checks.is_multiple_of(8) {
                 if let Some(i) = procs::check_exited(procs) {
-                    bail!("{}", procs::describe_exit(&procs[i]));
+                    bail!(Exited(i));
+                }
+                if let Some(sh) = shadow.as_deref_mut() {
+                    if let Ok(Some(st)) = sh.child.try_wait() {
+                        sh.exited = Some(st);
+                        let bit = 1u64 << sh.index;
+                        *pending &= !bit;
+                        *ready &= !bit;
+                        *shadow_exited = true;
+                    }
                 }
                 if pixelstage_node::termination_requested() {
                     bail!(Interrupted);
                 }
             }
             if t0.elapsed() > self.ack_timeout {
-                let names: Vec<&str> = (0..procs.len())
-                    .filter(|w| pending & (1 << w) != 0)
-                    .map(|w| procs[w].plan.entry.name.as_str())
+                let names: Vec<String> = (0..self.due.len())
+                    .filter(|w| (*pending | *ready) & (1 << w) != 0)
+                    .map(|w| {
+                        procs
+                            .iter()
+                            .chain(shadow.as_deref())
+                            .find(|p| p.index == w)
+                            .map_or(format!("slot {w}"), |p| p.plan.entry.name.clone())
+                    })
                     .collect();
-                let what = if tick == Ack::READY {
+                let what = if *ready != 0 {
                     "attach".to_string()
                 } else {
                     format!("acknowledge tick {tick}")
@@ -232,8 +257,10 @@ impl Master {
 
     /// Wait for every worker's ready acknowledgement.
     pub fn wait_ready(&mut self, procs: &mut [Running]) -> Result<()> {
-        let all = (1u64 << procs.len()) - 1;
-        self.wait_acks(Ack::READY, all, procs).map(|_| ())
+        let mut ready = (1u64 << procs.len()) - 1;
+        let mut none = false;
+        self.wait_acks(Ack::READY, &mut 0, &mut ready, procs, None, &mut none)
+            .map(|_| ())
     }
 
     fn send_tick(&self, w: usize, tick: u64, t_ns: u64, stop: bool) -> Result<()> {
@@ -262,22 +289,28 @@ impl Master {
         Ok(())
     }
 
-    /// Step the run through `total` ticks, recording every tick.
+    /// Step the run through `total` ticks, recording every tick. Between ticks it
+    /// takes swap requests (the replacement attaches while the clock waits, then
+    /// runs alongside the old process, on its own clock slot, until it has taken
+    /// over); a process that exits is restarted by its policy and handles the tick
+    /// its predecessor did not finish.
+    #[allow(clippy::too_many_arguments)]
     pub fn run_lockstep(
         &mut self,
         launch: &Launch,
         procs: &mut [Running],
         rec: &mut Recorder,
         mut progress: impl FnMut(u64),
+        standby: &[procs::Plan],
+        mut spawn: impl FnMut(&procs::Plan, usize, u64, usize) -> Result<Running>,
     ) -> Result<Stop> {
         let total = launch.total_ticks();
         let tick_ns = launch.tick_ns();
         let mut published = 0u64;
+        let mut shadow: Option<Swapping> = None;
         for k in 0..total {
-            if k % 100 == 0 {
-                self.refuse_swaps(
-                    "live swap works in realtime runs (--clock realtime); this run is lockstep",
-                )?;
+            if shadow.is_none() && k % 10 == 0 {
+                shadow = self.start_lockstep_swap(k, procs, rec, standby, &mut spawn)?;
             }
             let mut set = 0u64;
             for w in 0..self.due.len() {
@@ -292,13 +325,66 @@ impl Master {
                         self.send_tick(w, k, k * tick_ns, false)?;
                     }
                 }
-                match self.wait_acks(k, set, procs) {
-                    Ok(p) => published = p,
-                    Err(e) if e.is::<Interrupted>() => return Ok(Stop::Interrupted),
-                    Err(e) => return Err(e),
+                let mut ready = 0u64;
+                // Restarted during this tick: the tick goes to them once they attached.
+                let mut resend = 0u64;
+                loop {
+                    let mut shadow_exited = false;
+                    let r = self.wait_acks(
+                        k,
+                        &mut set,
+                        &mut ready,
+                        procs,
+                        shadow.as_mut().map(|s| &mut s.new),
+                        &mut shadow_exited,
+                    );
+                    if shadow_exited {
+                        if let Some(sw) = shadow.take() {
+                            self.drop_slot(sw.new.index);
+                            self.reply(
+                                sw.id,
+                                false,
+                                &format!(
+                                    "the replacement {:?} exited before it took over; {} keeps running",
+                                    sw.new.plan.entry.name, sw.from
+                                ),
+                            );
+                        }
+                    }
+                    match r {
+                        Ok(p) => {
+                            published |= p;
+                            if resend == 0 {
+                                break;
+                            }
+                            for w in 0..self.due.len() {
+                                if resend & (1 << w) != 0 {
+                                    self.send_tick(w, k, k * tick_ns, false)?;
+                                }
+                            }
+                            set = resend;
+                            resend = 0;
+                        }
+                        Err(e) if e.is::<Interrupted>() => return Ok(Stop::Interrupted),
+                        Err(e) => {
+                            let Some(&Exited(i)) = e.downcast_ref::<Exited>() else {
+                                return Err(e);
+                            };
+                            self.restart(i, Some(k), procs, rec, &mut spawn)?;
+                            // The replacement handles the tick its predecessor did
+                            // not finish, once it attached.
+                            let bit = 1u64 << procs[i].index;
+                            ready |= bit;
+                            resend |= set & bit;
+                            set &= !bit;
+                        }
+                    }
                 }
             }
             self.drain_telemetry(rec)?;
+            if let Some(sw) = shadow.take() {
+                shadow = self.finish_lockstep_swap(sw, k, procs, rec)?;
+            }
             if k % 100 == 0 {
                 progress(k);
                 if pixelstage_node::termination_requested() {
@@ -306,8 +392,206 @@ impl Master {
                 }
             }
         }
+        if let Some(mut sw) = shadow.take() {
+            procs::terminate(&mut sw.new);
+            self.reply(
+                sw.id,
+                false,
+                &format!(
+                    "the run ended before the swap finished; {} ran to the end",
+                    sw.from
+                ),
+            );
+        }
         progress(total);
         Ok(Stop::Done)
+    }
+
+    /// Stop ticking clock slot `slot`.
+    fn drop_slot(&mut self, slot: usize) {
+        if slot < self.due.len() {
+            self.due[slot] = u64::MAX;
+            self.wake_on[slot] = 0;
+        }
+    }
+
+    /// Restart process `i` by its policy (after the backoff, doubled for each restart
+    /// within the window; the dead process's iceoryx2 resources removed first), in
+    /// its own clock slot. Lockstep (`k`: the tick it did not finish): the caller
+    /// waits for its ready acknowledgement.
+    fn restart(
+        &mut self,
+        i: usize,
+        k: Option<u64>,
+        procs: &mut [Running],
+        rec: &mut Recorder,
+        spawn: &mut impl FnMut(&procs::Plan, usize, u64, usize) -> Result<Running>,
+    ) -> Result<()> {
+        let detected = monotonic_ns();
+        if !may_restart(&procs[i], detected) {
+            bail!("{}", procs::describe_exit(&procs[i]));
+        }
+        let old = &procs[i];
+        let e = &old.plan.entry;
+        let recent = old.restarts.len() as u32;
+        std::thread::sleep(Duration::from_millis(
+            e.restart_backoff_ms.saturating_mul(1u64 << recent.min(10)),
+        ));
+        let _ = ipc::cleanup_dead_nodes(&self.run_id);
+        let mut new = spawn(
+            &old.plan,
+            old.index,
+            old.generation + 1,
+            old.restarts.len() + 1,
+        )?;
+        let restarted = monotonic_ns();
+        new.restarts = old.restarts.clone();
+        new.restarts.push(restarted);
+        let exit = procs::exit_text(old);
+        let when = match k {
+            Some(k) => format!("at tick {k}; the clock waits for its replacement"),
+            None => format!("{} ms to restart", (restarted - detected) / 1_000_000),
+        };
+        eprintln!(
+            "pixelstage: process {:?} exited ({exit}); restarted as generation {} ({when})",
+            e.name, new.generation
+        );
+        rec.restarts.push(crate::record::RestartEvent {
+            process: e.name.clone(),
+            exit,
+            generation: new.generation,
+            detected_mono_ns: detected,
+            restarted_mono_ns: restarted,
+            first_measurement_mono_ns: 0,
+            measurements_at_exit: rec.measurements,
+        });
+        procs[i] = new;
+        Ok(())
+    }
+
+    /// Between ticks: take a swap request, start the replacement on a clock slot of
+    /// its own and wait until it attached (the clock stands still meanwhile).
+    fn start_lockstep_swap(
+        &mut self,
+        k: u64,
+        procs: &mut [Running],
+        rec: &mut Recorder,
+        standby: &[procs::Plan],
+        spawn: &mut impl FnMut(&procs::Plan, usize, u64, usize) -> Result<Running>,
+    ) -> Result<Option<Swapping>> {
+        let Some(r) = self.next_swap_request()? else {
+            return Ok(None);
+        };
+        let (i, plan) = match resolve_swap(&r, procs, standby) {
+            Ok(v) => v,
+            Err(why) => {
+                self.reply(r.id, false, &why);
+                return Ok(None);
+            }
+        };
+        let slot = self.due.len();
+        if slot >= 64 {
+            self.reply(
+                r.id,
+                false,
+                "too many swaps in one lockstep run (64 clock slots)",
+            );
+            return Ok(None);
+        }
+        let (t, w) = clock_slot(&self.node, &self.run_id, slot)?;
+        self.ticks.push(t);
+        self.wakes.push(w);
+        self.due.push(u64::MAX);
+        self.wake_on.push(0);
+        let requested = monotonic_ns();
+        let from = procs[i].plan.entry.name.clone();
+        let mut new = match spawn(plan, slot, procs[i].generation + 1, 0) {
+            Ok(n) => n,
+            Err(e) => {
+                self.reply(
+                    r.id,
+                    false,
+                    &format!("the replacement did not start: {e:#}; {from} keeps running"),
+                );
+                return Ok(None);
+            }
+        };
+        eprintln!(
+            "pixelstage: swap {} at tick {k}: starting {:?} (generation {}) to replace {from:?}",
+            plan.entry.role.as_str(),
+            plan.entry.name,
+            new.generation
+        );
+        let mut ready = 1u64 << slot;
+        let mut exited = false;
+        let attached = self.wait_acks(
+            Ack::READY,
+            &mut 0,
+            &mut ready,
+            procs,
+            Some(&mut new),
+            &mut exited,
+        );
+        if exited || attached.is_err() {
+            procs::terminate(&mut new);
+            self.drop_slot(slot);
+            let why = match attached {
+                Err(e) if !exited => format!("{e:#}"),
+                _ => "it exited before it attached".to_string(),
+            };
+            self.reply(
+                r.id,
+                false,
+                &format!(
+                    "the replacement {:?} did not attach: {why}; {from} keeps running",
+                    plan.entry.name
+                ),
+            );
+            return Ok(None);
+        }
+        let _ = rec;
+        Ok(Some(Swapping {
+            id: r.id,
+            i,
+            requested,
+            requested_tick: k,
+            attached: monotonic_ns(),
+            from,
+            new,
+        }))
+    }
+
+    /// After tick `k`: has the replacement taken over? A locator once the servo loop
+    /// acts on its measurements (both run until then, so no measurement is missed);
+    /// any other role at once. Then the old process stops.
+    fn finish_lockstep_swap(
+        &mut self,
+        sw: Swapping,
+        k: u64,
+        procs: &mut [Running],
+        rec: &mut Recorder,
+    ) -> Result<Option<Swapping>> {
+        let locator = sw.new.plan.entry.role == pixelstage_interfaces::launch::Role::Locator;
+        if locator && rec.meas_generation < sw.new.generation {
+            return Ok(Some(sw));
+        }
+        let old_slot = procs[sw.i].index;
+        let mut old = std::mem::replace(&mut procs[sw.i], sw.new);
+        // The old process leaves between ticks: no tick for it any more.
+        self.drop_slot(old_slot);
+        procs::terminate(&mut old);
+        let _ = ipc::cleanup_dead_nodes(&self.run_id);
+        let done = monotonic_ns();
+        self.record_swap(
+            &sw.from,
+            sw.id,
+            sw.i,
+            procs,
+            rec,
+            [sw.requested, sw.attached, done],
+            [sw.requested_tick, k],
+        );
+        Ok(None)
     }
 
     /// Ask every worker to stop (lockstep: a stop tick; realtime: a stop message).
@@ -401,44 +685,7 @@ impl Master {
             self.drain_telemetry(rec)?;
             self.watch_heartbeats(launch, procs)?;
             if let Some(i) = procs::check_exited(procs) {
-                let detected = monotonic_ns();
-                if !may_restart(&procs[i], detected) {
-                    bail!("{}", procs::describe_exit(&procs[i]));
-                }
-                let old = &procs[i];
-                let e = &old.plan.entry;
-                // Back off, doubling for each restart within the window.
-                let recent = old.restarts.len() as u32;
-                let backoff = e.restart_backoff_ms.saturating_mul(1u64 << recent.min(10));
-                std::thread::sleep(Duration::from_millis(backoff));
-                // The dead process's iceoryx2 resources go before its replacement starts.
-                let _ = ipc::cleanup_dead_nodes(&self.run_id);
-                let mut new = spawn(
-                    &old.plan,
-                    old.index,
-                    old.generation + 1,
-                    old.restarts.len() + 1,
-                )?;
-                let restarted = monotonic_ns();
-                new.restarts = old.restarts.clone();
-                new.restarts.push(restarted);
-                let exit = procs::exit_text(old);
-                eprintln!(
-                    "pixelstage: process {:?} exited ({exit}); restarted as generation {} after {} ms",
-                    e.name,
-                    new.generation,
-                    (restarted - detected) / 1_000_000
-                );
-                rec.restarts.push(crate::record::RestartEvent {
-                    process: e.name.clone(),
-                    exit,
-                    generation: new.generation,
-                    detected_mono_ns: detected,
-                    restarted_mono_ns: restarted,
-                    first_measurement_mono_ns: 0,
-                    measurements_at_exit: rec.measurements,
-                });
-                procs[i] = new;
+                self.restart(i, None, procs, rec, &mut spawn)?;
             }
             if !rec.restarts.is_empty() || swapping.is_some() {
                 // A restarted or swapped-in worker needs the start epoch: deliver the
@@ -524,39 +771,15 @@ impl Master {
             let Some(r) = self.next_swap_request()? else {
                 return Ok(None);
             };
-            let (role, entry) = (from_field(&r.role), from_field(&r.entry));
-            let Some(i) = procs
-                .iter()
-                .position(|p| p.plan.entry.role.as_str() == role)
-            else {
-                let roles: Vec<&str> = procs.iter().map(|p| p.plan.entry.role.as_str()).collect();
-                self.reply(
-                    r.id,
-                    false,
-                    &format!("unknown role {role:?} (this run has {roles:?})"),
-                );
-                return Ok(None);
+            let (i, plan) = match resolve_swap(&r, procs, standby) {
+                Ok(v) => v,
+                Err(why) => {
+                    self.reply(r.id, false, &why);
+                    return Ok(None);
+                }
             };
-            let Some(plan) = standby.iter().find(|p| p.entry.name == entry) else {
-                let names: Vec<&str> = standby.iter().map(|p| p.entry.name.as_str()).collect();
-                self.reply(
-                    r.id,
-                    false,
-                    &format!("unknown standby entry {entry:?} (the launch file's [[standby]]: {names:?})"),
-                );
-                return Ok(None);
-            };
-            if plan.entry.role.as_str() != role {
-                self.reply(
-                    r.id,
-                    false,
-                    &format!(
-                        "standby entry {entry:?} is a {} process, not a {role}",
-                        plan.entry.role.as_str()
-                    ),
-                );
-                return Ok(None);
-            }
+            let role = plan.entry.role.as_str();
+            let entry = plan.entry.name.as_str();
             let requested = monotonic_ns();
             let new = match spawn(plan, procs[i].index, procs[i].generation + 1, 0) {
                 Ok(n) => n,
@@ -580,6 +803,8 @@ impl Master {
                 id: r.id,
                 i,
                 requested,
+                attached: 0,
+                requested_tick: 0,
                 from: procs[i].plan.entry.name.clone(),
                 new,
             }));
@@ -623,28 +848,117 @@ impl Master {
         procs::terminate(&mut old);
         let _ = ipc::cleanup_dead_nodes(&self.run_id);
         let done = monotonic_ns();
-        let to = procs[sw.i].plan.entry.name.clone();
+        let tick = |mono: u64| mono.saturating_sub(rec.epoch_mono_ns) / self.tick_ns;
+        let ticks = [tick(sw.requested), tick(done)];
+        self.record_swap(
+            &sw.from,
+            sw.id,
+            sw.i,
+            procs,
+            rec,
+            [sw.requested, attached_at, done],
+            ticks,
+        );
+        Ok(None)
+    }
+
+    /// Record a finished swap, tell the user, answer the request.
+    #[allow(clippy::too_many_arguments)]
+    fn record_swap(
+        &self,
+        from: &str,
+        id: u64,
+        i: usize,
+        procs: &[Running],
+        rec: &mut Recorder,
+        [requested, attached, done]: [u64; 3],
+        [requested_tick, done_tick]: [u64; 2],
+    ) {
+        let to = procs[i].plan.entry.name.clone();
         let msg = format!(
-            "swapped {} -> {to} (generation {}): attached {:.1} ms after the request, old one stopped {:.1} ms later",
-            sw.from,
-            procs[sw.i].generation,
-            (attached_at - sw.requested) as f64 * 1e-6,
-            (done - attached_at) as f64 * 1e-6
+            "swapped {from} -> {to} (generation {}): attached {:.1} ms after the request, old one stopped {:.1} ms later",
+            procs[i].generation,
+            attached.saturating_sub(requested) as f64 * 1e-6,
+            done.saturating_sub(attached) as f64 * 1e-6
         );
         eprintln!("pixelstage: {msg}");
         rec.swaps.push(crate::record::SwapEvent {
-            role: procs[sw.i].plan.entry.role.as_str().to_string(),
-            from: sw.from.clone(),
+            role: procs[i].plan.entry.role.as_str().to_string(),
+            from: from.to_string(),
             to,
-            generation: procs[sw.i].generation,
-            requested_mono_ns: sw.requested,
-            attached_mono_ns: attached_at,
+            generation: procs[i].generation,
+            requested_mono_ns: requested,
+            attached_mono_ns: attached,
             done_mono_ns: done,
+            requested_tick,
+            done_tick,
         });
-        self.reply(sw.id, true, &msg);
-        Ok(None)
+        self.reply(id, true, &msg);
     }
 }
+
+/// Check a swap request against the run: the index of the process it replaces and
+/// the standby entry that replaces it, or why not.
+fn resolve_swap<'a>(
+    r: &SwapRequest,
+    procs: &[Running],
+    standby: &'a [procs::Plan],
+) -> Result<(usize, &'a procs::Plan), String> {
+    let (role, entry) = (from_field(&r.role), from_field(&r.entry));
+    let Some(i) = procs
+        .iter()
+        .position(|p| p.plan.entry.role.as_str() == role)
+    else {
+        let roles: Vec<&str> = procs.iter().map(|p| p.plan.entry.role.as_str()).collect();
+        return Err(format!("unknown role {role:?} (this run has {roles:?})"));
+    };
+    let Some(plan) = standby.iter().find(|p| p.entry.name == entry) else {
+        let names: Vec<&str> = standby.iter().map(|p| p.entry.name.as_str()).collect();
+        return Err(format!(
+            "unknown standby entry {entry:?} (the launch file's [[standby]]: {names:?})"
+        ));
+    };
+    if plan.entry.role.as_str() != role {
+        return Err(format!(
+            "standby entry {entry:?} is a {} process, not a {role}",
+            plan.entry.role.as_str()
+        ));
+    }
+    Ok((i, plan))
+}
+
+/// The tick publisher and wake notifier of clock slot `slot` (a process's index in
+/// the launch file; a lockstep swap's replacement gets a slot of its own).
+fn clock_slot(node: &Node<Svc>, run_id: &str, slot: usize) -> Result<(Pub<Tick>, Notifier<Svc>)> {
+    let tq = ipc::Qos {
+        history: 0,
+        buffer: 4,
+        max_publishers: 2,
+        max_subscribers: 2,
+    };
+    let name = slot.to_string();
+    let t = ipc::open_typed::<Tick>(node, &names::tick_service(run_id, &name), tq)?
+        .publisher_builder()
+        .create()
+        .map_err(err("create tick publisher"))?;
+    let w = ipc::event(node, &names::wake_event(run_id, &name))?
+        .notifier_builder()
+        .create()
+        .map_err(err("create wake notifier"))?;
+    Ok((t, w))
+}
+
+/// A process exited during a lockstep tick: its index in the process list.
+#[derive(Debug)]
+struct Exited(usize);
+
+impl std::fmt::Display for Exited {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "process {} exited", self.0)
+    }
+}
+
+impl std::error::Error for Exited {}
 
 /// Whether `p`'s iceoryx2 node is alive in run `run_id`.
 fn node_alive(run_id: &str, p: &Running) -> bool {

@@ -605,24 +605,18 @@ fn run_started(
     };
 
     let wall0 = Instant::now();
+    let logs = out.join("logs");
+    let spawn = |plan: &procs::Plan, index, generation, restarts| {
+        procs::spawn_one(plan, index, generation, restarts, run_id, &spec_json, &logs)
+    };
     let result = master
         .wait_ready(&mut procs)
         .and_then(|_| match launch.run.clock {
-            ClockMode::Lockstep => master.run_lockstep(launch, &mut procs, &mut rec, &mut progress),
+            ClockMode::Lockstep => {
+                master.run_lockstep(launch, &mut procs, &mut rec, &mut progress, standby, spawn)
+            }
             ClockMode::Realtime => {
-                let logs = out.join("logs");
-                master.run_realtime(
-                    launch,
-                    &mut procs,
-                    &mut rec,
-                    &mut progress,
-                    standby,
-                    |plan, index, generation, restarts| {
-                        procs::spawn_one(
-                            plan, index, generation, restarts, run_id, &spec_json, &logs,
-                        )
-                    },
-                )
+                master.run_realtime(launch, &mut procs, &mut rec, &mut progress, standby, spawn)
             }
         });
     let wall_s = wall0.elapsed().as_secs_f64();

@@ -128,6 +128,11 @@ pub struct SwapEvent {
     pub attached_mono_ns: u64,
     /// Old process stopped (ns).
     pub done_mono_ns: u64,
+    /// The servo tick at which the request was taken (lockstep: the swap happens
+    /// between this tick and the next).
+    pub requested_tick: u64,
+    /// The servo tick after which the old process stopped.
+    pub done_tick: u64,
 }
 
 /// A swap as the summary reports it.
@@ -153,11 +158,7 @@ pub struct SwapSummary {
 impl SwapSummary {
     /// Summarise `e` from what `rec` recorded (`tick_ns` the servo tick).
     pub fn of(e: &SwapEvent, rec: &Recorder, tick_ns: u64) -> Self {
-        let tick = |mono: u64| mono.saturating_sub(rec.epoch_mono_ns) / tick_ns;
-        let (t0, t1) = (
-            tick(e.requested_mono_ns),
-            tick(e.done_mono_ns) + 1_000_000_000 / tick_ns,
-        );
+        let (t0, t1) = (e.requested_tick, e.done_tick + 1_000_000_000 / tick_ns);
         let (mut gap, mut outside) = (0u64, 0u64);
         for w in rec.measurement_ticks.windows(2) {
             if w[1] >= t0 && w[0] <= t1 {

@@ -380,28 +380,40 @@ fn the_camera_is_swapped_for_a_replay_of_recorded_png_frames() {
     );
 }
 
-#[test]
-fn a_lockstep_run_refuses_a_swap() {
-    let _serial = serial();
-    let dir = scratch("swapls");
-    let id = run_id("swapls");
-    let launch = swap_launch(&dir);
-    let child = pixelstage()
+/// Start a lockstep run of `secs` simulated seconds as `id` with `launch` into `out`.
+fn start_lockstep(
+    id: &str,
+    secs: &str,
+    launch: &std::path::Path,
+    out: &std::path::Path,
+) -> std::process::Child {
+    pixelstage()
         .args([
             "run",
             "--quiet",
             "--duration",
-            "10",
+            secs,
             "--run-id",
-            &id,
+            id,
             "--launch",
         ])
-        .arg(&launch)
+        .arg(launch)
         .arg("--out")
-        .arg(dir.join("out"))
-        .stdout(std::process::Stdio::null())
+        .arg(out)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
         .spawn()
-        .unwrap();
+        .unwrap()
+}
+
+#[test]
+fn a_lockstep_run_swaps_between_ticks_without_missing_a_measurement() {
+    let _serial = serial();
+    let dir = scratch("swapls");
+    let id = run_id("swapls");
+    let launch = swap_launch(&dir);
+    let out = dir.join("out");
+    let child = start_lockstep(&id, "20", &launch, &out);
     assert!(wait_until(Duration::from_secs(10), || worker_pid(
         &id, "locator"
     )
@@ -411,11 +423,59 @@ fn a_lockstep_run_refuses_a_swap() {
         .args(["swap", "locator", "--with", "locator-b", "--run-id", &id])
         .output()
         .unwrap();
-    assert_eq!(o.status.code(), Some(1));
-    assert!(
-        String::from_utf8_lossy(&o.stderr).contains("realtime"),
-        "{}",
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let o = child.wait_with_output().unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let s = summary(&out);
+    let w = &s["swaps"][0];
+    assert_eq!(w["to"], "locator-b", "{w}");
+    assert!(w["done_tick"].as_u64().unwrap() > w["requested_tick"].as_u64().unwrap());
+    // The new locator ran alongside the old one until the servo loop took its
+    // measurements: in simulated time no gap longer than one frame period (20 ms).
+    let gap = w["longest_measurement_gap_ms"].as_f64().unwrap();
+    assert!(gap > 0.0 && gap <= 21.0, "gap {gap} ms: {w}");
+    assert!(w["max_error_um"].as_f64().unwrap() < 5.0, "{w}");
+    assert_eq!(s["status"], "completed");
+    assert!(processes_of_run(&id).is_empty(), "processes left");
+}
+
+#[test]
+fn a_process_killed_in_a_lockstep_run_is_restarted_and_the_clock_waits_for_it() {
+    let _serial = serial();
+    let dir = scratch("restartls");
+    let text = launch_text(&[(
+        "name = \"camera\"\nrole = \"camera\"",
+        "name = \"camera\"\nrole = \"camera\"\nrestart = \"on-failure\"",
+    )]);
+    let launch = write_launch(&dir, "restart.toml", &text);
+    let id = run_id("restartls");
+    let out = dir.join("out");
+    let child = start_lockstep(&id, "20", &launch, &out);
+    assert!(wait_until(Duration::from_secs(10), || worker_pid(
+        &id, "camera"
+    )
+    .is_some()));
+    std::thread::sleep(Duration::from_millis(500));
+    let pid = worker_pid(&id, "camera").expect("camera running");
+    // SAFETY: kill sends a signal to a process of this test's run.
+    unsafe { libc::kill(pid as i32, libc::SIGKILL) };
+    let o = child.wait_with_output().unwrap();
+    let text = format!(
+        "{}{}",
+        String::from_utf8_lossy(&o.stdout),
         String::from_utf8_lossy(&o.stderr)
     );
-    assert!(child.wait_with_output().unwrap().status.success());
+    assert!(o.status.success(), "{text}");
+    let s = summary(&out);
+    let r = &s["restarts"][0];
+    assert_eq!(r["process"], "camera", "{s}");
+    assert!(r["exit"].as_str().unwrap().contains("SIGKILL"), "{r}");
+    // The run went on to the end, and the servo loop kept receiving measurements
+    // from the restarted camera's frames.
+    assert_eq!(s["status"], "completed");
+    assert_eq!(s["ticks_run"], 20_000);
+    let before = r["measurements_at_exit"].as_u64().unwrap();
+    let total = s["measurements_received"].as_u64().unwrap();
+    assert!(total > before + 100, "{before} -> {total}");
+    assert!(processes_of_run(&id).is_empty(), "processes left");
 }

@@ -273,6 +273,9 @@ struct ClockPorts {
 impl ClockPorts {
     fn new(ctx: &Ctx) -> Result<Self> {
         let run = &ctx.run_id;
+        // The clock addresses a process by its slot (its index; a swap's replacement
+        // in lockstep has one of its own).
+        let slot = ctx.worker_index.to_string();
         let q = ipc::Qos {
             history: 0,
             buffer: 16,
@@ -294,14 +297,13 @@ impl ClockPorts {
             max_publishers: 2,
             max_subscribers: 2,
         };
-        let tick_svc =
-            ipc::open_typed::<Tick>(&ctx.node, &names::tick_service(run, &ctx.worker), tq)?;
+        let tick_svc = ipc::open_typed::<Tick>(&ctx.node, &names::tick_service(run, &slot), tq)?;
         let tick_sub = tick_svc
             .subscriber_builder()
             .buffer_size(4)
             .create()
             .map_err(|e| anyhow::anyhow!("create tick subscriber: {e:?}"))?;
-        let wake = ipc::event(&ctx.node, &names::wake_event(run, &ctx.worker))?
+        let wake = ipc::event(&ctx.node, &names::wake_event(run, &slot))?
             .listener_builder()
             .create()
             .map_err(|e| anyhow::anyhow!("create wake listener: {e:?}"))?;
