@@ -479,15 +479,8 @@ impl Master {
         standby: &[procs::Plan],
         spawn: &mut impl FnMut(&procs::Plan, usize, u64, usize) -> Result<Running>,
     ) -> Result<Option<Swapping>> {
-        let Some(r) = self.next_swap_request()? else {
+        let Some((r, i, plan)) = self.next_valid_swap(procs, standby)? else {
             return Ok(None);
-        };
-        let (i, plan) = match resolve_swap(&r, procs, standby) {
-            Ok(v) => v,
-            Err(why) => {
-                self.reply(r.id, false, &why);
-                return Ok(None);
-            }
         };
         let slot = self.due.len();
         if slot >= 64 {
@@ -646,12 +639,21 @@ impl Master {
         Ok(None)
     }
 
-    /// Refuse swap requests (lockstep runs).
-    pub fn refuse_swaps(&self, why: &str) -> Result<()> {
+    /// The next swap request that names a role of the run and a standby entry of that
+    /// role (others are answered with the reason): the request, the index of the
+    /// process to replace, and the entry.
+    fn next_valid_swap<'a>(
+        &self,
+        procs: &[Running],
+        standby: &'a [procs::Plan],
+    ) -> Result<Option<(SwapRequest, usize, &'a procs::Plan)>> {
         while let Some(r) = self.next_swap_request()? {
-            self.reply(r.id, false, why);
+            match resolve_swap(&r, procs, standby) {
+                Ok((i, plan)) => return Ok(Some((r, i, plan))),
+                Err(why) => self.reply(r.id, false, &why),
+            }
         }
-        Ok(())
+        Ok(None)
     }
 
     /// A process that exits is restarted by its policy (`restart`, backoff, limit per
@@ -768,15 +770,8 @@ impl Master {
         spawn: &mut impl FnMut(&procs::Plan, usize, u64, usize) -> Result<Running>,
     ) -> Result<Option<Swapping>> {
         let Some(mut sw) = swapping else {
-            let Some(r) = self.next_swap_request()? else {
+            let Some((r, i, plan)) = self.next_valid_swap(procs, standby)? else {
                 return Ok(None);
-            };
-            let (i, plan) = match resolve_swap(&r, procs, standby) {
-                Ok(v) => v,
-                Err(why) => {
-                    self.reply(r.id, false, &why);
-                    return Ok(None);
-                }
             };
             let role = plan.entry.role.as_str();
             let entry = plan.entry.name.as_str();

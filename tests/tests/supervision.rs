@@ -246,7 +246,7 @@ fn status_reads_a_running_run_from_outside_and_says_when_none_is_going() {
 /// fit, by its own parameters), for swaps.
 fn swap_launch(dir: &std::path::Path) -> std::path::PathBuf {
     let text = format!(
-        "{}\n[[standby]]\nname = \"locator-b\"\nrole = \"locator\"\nset.vision = {{ locator = \"fit\" }}\n",
+        "{}\n[[standby]]\nname = \"locator-b\"\nrole = \"locator\"\nset.vision = {{ locator = \"fit\" }}\n\n[[standby]]\nname = \"locator-dud\"\nrole = \"locator\"\nbinary = \"/bin/false\"\n",
         Launch::DEFAULT_TEXT
     );
     write_launch(dir, "swap.toml", &text)
@@ -280,6 +280,10 @@ fn a_locator_is_swapped_live_and_bad_swaps_are_refused() {
         (
             vec!["camera", "--with", "locator-b"],
             "is a locator process",
+        ),
+        (
+            vec!["locator", "--with", "locator-dud"],
+            "exited before it attached",
         ),
     ] {
         let o = swap(&args);
