@@ -284,8 +284,8 @@ pub struct Telemetry {
 }
 
 /// `pixelstage swap` -> orchestrator: replace the running process of `role` by the
-/// standby entry `entry`.
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+/// standby entry `entry`, or (when `binary` is set) by that program with `args`.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[type_name("pixelstage::SwapRequest")]
 #[repr(C)]
 pub struct SwapRequest {
@@ -293,8 +293,30 @@ pub struct SwapRequest {
     pub id: u64,
     /// Role, NUL-padded ASCII.
     pub role: [u8; 16],
-    /// Standby entry name, NUL-padded ASCII.
+    /// Standby entry name, NUL-padded ASCII (empty when `binary` is given).
     pub entry: [u8; 32],
+    /// Absolute path of the replacement program, NUL-padded ("builtin": the
+    /// service compiled into `pixelstage`); empty: use `entry`.
+    pub binary: [u8; 256],
+    /// Its arguments, separated by [`SwapRequest::ARG_SEPARATOR`], NUL-padded.
+    pub args: [u8; 512],
+}
+
+impl SwapRequest {
+    /// Separates the arguments in `args` (ASCII unit separator).
+    pub const ARG_SEPARATOR: char = '\u{1f}';
+}
+
+impl Default for SwapRequest {
+    fn default() -> Self {
+        Self {
+            id: 0,
+            role: [0; 16],
+            entry: [0; 32],
+            binary: [0; 256],
+            args: [0; 512],
+        }
+    }
 }
 
 /// Orchestrator -> `pixelstage swap`: the outcome of a request.

@@ -314,8 +314,8 @@ pub fn run(exe: &Path, args: &BenchLatencyArgs) -> Result<()> {
                 let v = floor::measure(exe, transport, size, n, &tag)
                     .with_context(|| format!("floor {transport} {w}x{h}"))?;
                 let hg = hist(&v);
-                if !load {
-                    floor_curves.push((format!("floor {transport} {w}x{h}"), hg.clone()));
+                if !load && (w, h) == *sizes.last().expect("a size") {
+                    floor_curves.push((format!("{transport} {w}x{h}"), hg.clone()));
                 }
                 floors.push(FloorResult {
                     load,

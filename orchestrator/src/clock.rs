@@ -498,7 +498,7 @@ impl Master {
         self.wake_on.push(0);
         let requested = monotonic_ns();
         let from = procs[i].plan.entry.name.clone();
-        let mut new = match spawn(plan, slot, procs[i].generation + 1, 0) {
+        let mut new = match spawn(&plan, slot, procs[i].generation + 1, 0) {
             Ok(n) => n,
             Err(e) => {
                 self.reply(
@@ -642,11 +642,11 @@ impl Master {
     /// The next swap request that names a role of the run and a standby entry of that
     /// role (others are answered with the reason): the request, the index of the
     /// process to replace, and the entry.
-    fn next_valid_swap<'a>(
+    fn next_valid_swap(
         &self,
         procs: &[Running],
-        standby: &'a [procs::Plan],
-    ) -> Result<Option<(SwapRequest, usize, &'a procs::Plan)>> {
+        standby: &[procs::Plan],
+    ) -> Result<Option<(SwapRequest, usize, procs::Plan)>> {
         while let Some(r) = self.next_swap_request()? {
             match resolve_swap(&r, procs, standby) {
                 Ok((i, plan)) => return Ok(Some((r, i, plan))),
@@ -776,7 +776,7 @@ impl Master {
             let role = plan.entry.role.as_str();
             let entry = plan.entry.name.as_str();
             let requested = monotonic_ns();
-            let new = match spawn(plan, procs[i].index, procs[i].generation + 1, 0) {
+            let new = match spawn(&plan, procs[i].index, procs[i].generation + 1, 0) {
                 Ok(n) => n,
                 Err(e) => {
                     self.reply(
@@ -893,12 +893,13 @@ impl Master {
 }
 
 /// Check a swap request against the run: the index of the process it replaces and
-/// the standby entry that replaces it, or why not.
-fn resolve_swap<'a>(
+/// the plan of its replacement (a standby entry, or the program the request names),
+/// or why not.
+fn resolve_swap(
     r: &SwapRequest,
     procs: &[Running],
-    standby: &'a [procs::Plan],
-) -> Result<(usize, &'a procs::Plan), String> {
+    standby: &[procs::Plan],
+) -> Result<(usize, procs::Plan), String> {
     let (role, entry) = (from_field(&r.role), from_field(&r.entry));
     let Some(i) = procs
         .iter()
@@ -907,6 +908,18 @@ fn resolve_swap<'a>(
         let roles: Vec<&str> = procs.iter().map(|p| p.plan.entry.role.as_str()).collect();
         return Err(format!("unknown role {role:?} (this run has {roles:?})"));
     };
+    let binary = from_field(&r.binary);
+    if !binary.is_empty() {
+        let args: Vec<String> = from_field(&r.args)
+            .split(SwapRequest::ARG_SEPARATOR)
+            .filter(|a| !a.is_empty())
+            .map(str::to_string)
+            .collect();
+        let name = format!("{role}-{}", procs[i].generation + 1);
+        return procs::ad_hoc(&procs[i].plan, &name, &binary, args)
+            .map(|p| (i, p))
+            .map_err(|e| format!("{e:#}"));
+    }
     let Some(plan) = standby.iter().find(|p| p.entry.name == entry) else {
         let names: Vec<&str> = standby.iter().map(|p| p.entry.name.as_str()).collect();
         return Err(format!(
@@ -919,7 +932,7 @@ fn resolve_swap<'a>(
             plan.entry.role.as_str()
         ));
     }
-    Ok((i, plan))
+    Ok((i, plan.clone()))
 }
 
 /// The tick publisher and wake notifier of clock slot `slot` (a process's index in

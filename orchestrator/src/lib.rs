@@ -117,8 +117,19 @@ enum Command {
         /// motion | camera | locator | supervisor
         role: String,
         /// The standby entry's name.
-        #[arg(long = "with")]
-        with: String,
+        #[arg(
+            long = "with",
+            required_unless_present = "binary",
+            conflicts_with = "binary"
+        )]
+        with: Option<String>,
+        /// Instead of a standby entry: this program (or "builtin"), with the running
+        /// process's launch entry otherwise.
+        #[arg(long)]
+        binary: Option<String>,
+        /// The program's arguments (with --binary; everything after --args).
+        #[arg(long, num_args = 0.., allow_hyphen_values = true, requires = "binary")]
+        args: Vec<String>,
         /// The run; default: the only one going.
         #[arg(long)]
         run_id: Option<String>,
@@ -315,8 +326,19 @@ pub fn main_entry() -> ExitCode {
                 ExitCode::from(2)
             }
         },
-        Command::Swap { role, with, run_id } => {
-            match status::swap(&role, &with, run_id.as_deref()) {
+        Command::Swap {
+            role,
+            with,
+            binary,
+            args,
+            run_id,
+        } => {
+            let target = match (with, binary) {
+                (Some(entry), _) => status::SwapTarget::Entry(entry),
+                (None, Some(binary)) => status::SwapTarget::Program { binary, args },
+                (None, None) => unreachable!("clap requires one"),
+            };
+            match status::swap(&role, &target, run_id.as_deref()) {
                 Ok(true) => ExitCode::SUCCESS,
                 Ok(false) => ExitCode::FAILURE,
                 Err(e) => {

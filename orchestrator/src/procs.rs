@@ -122,6 +122,42 @@ fn nth_table_line(text: &str, table: &str, i: usize, key: &str) -> usize {
     }
 }
 
+/// An error unless `p` is an executable file.
+pub fn check_executable(p: &Path) -> Result<()> {
+    if is_executable(p) {
+        Ok(())
+    } else {
+        bail!("{} is not an executable file", p.display())
+    }
+}
+
+/// The plan of an ad-hoc replacement for `like` (a running process's plan): the
+/// program `binary` ("builtin" or an absolute path) with `args`, named `name`, with
+/// the running process's launch entry and parameters otherwise.
+pub fn ad_hoc(like: &Plan, name: &str, binary: &str, args: Vec<String>) -> Result<Plan> {
+    let mut entry = like.entry.clone();
+    entry.name = name.to_string();
+    entry.binary = binary.to_string();
+    entry.args = args.clone();
+    let (program, mut all) = if binary == BUILTIN {
+        (
+            std::env::current_exe().context("cannot find the pixelstage executable")?,
+            vec!["service".to_string(), entry.role.as_str().to_string()],
+        )
+    } else {
+        let p = PathBuf::from(binary);
+        check_executable(&p)?;
+        (p, Vec::new())
+    };
+    all.extend(args);
+    Ok(Plan {
+        entry,
+        program,
+        args: all,
+        spec_json: like.spec_json.clone(),
+    })
+}
+
 fn is_executable(p: &Path) -> bool {
     use std::os::unix::fs::PermissionsExt;
     p.metadata()

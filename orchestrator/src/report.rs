@@ -10,7 +10,7 @@ use crate::record::Row;
 const FONT: &[u8] = include_bytes!("../assets/DejaVuSans.ttf");
 
 /// The colours of the plots' series, in order (matplotlib's "tab10").
-pub const PALETTE: [RGBColor; 8] = [
+pub const PALETTE: [RGBColor; 10] = [
     RGBColor(31, 119, 180),
     RGBColor(214, 39, 40),
     RGBColor(44, 160, 44),
@@ -19,6 +19,8 @@ pub const PALETTE: [RGBColor; 8] = [
     RGBColor(140, 86, 75),
     RGBColor(227, 119, 194),
     RGBColor(23, 190, 207),
+    RGBColor(188, 189, 34),
+    RGBColor(127, 127, 127),
 ];
 
 /// Make the embedded font available to the plots (once).

@@ -6,7 +6,7 @@
 
 use std::time::{Duration, Instant};
 
-use anyhow::{bail, Result};
+use anyhow::{bail, Context as _, Result};
 use iceoryx2::node::NodeView;
 use iceoryx2::prelude::*;
 use pixelstage_interfaces::ipc;
@@ -309,6 +309,20 @@ pub fn status(run_id: Option<&str>, json: bool) -> Result<()> {
     Ok(())
 }
 
+/// What a swap replaces a process by.
+#[derive(Debug, Clone)]
+pub enum SwapTarget {
+    /// A `[[standby]]` entry of the launch file.
+    Entry(String),
+    /// A program and its arguments (or "builtin").
+    Program {
+        /// Path, or "builtin".
+        binary: String,
+        /// Arguments.
+        args: Vec<String>,
+    },
+}
+
 /// The run to act on: `run_id`, or the only one going.
 fn the_run(run_id: Option<&str>) -> Result<String> {
     let all = runs();
@@ -329,8 +343,27 @@ fn the_run(run_id: Option<&str>) -> Result<String> {
 /// `pixelstage swap ROLE --with ENTRY [--run-id ID]`: ask the run's orchestrator to
 /// replace the running process of ROLE by the standby entry ENTRY; prints the
 /// outcome. Ok(true) if swapped.
-pub fn swap(role: &str, entry: &str, run_id: Option<&str>) -> Result<bool> {
+pub fn swap(role: &str, target: &SwapTarget, run_id: Option<&str>) -> Result<bool> {
     use pixelstage_interfaces::msg::{from_field, to_field, SwapReply, SwapRequest};
+    let (entry, binary, args) = match target {
+        SwapTarget::Entry(e) => (e.clone(), String::new(), String::new()),
+        SwapTarget::Program { binary, args } => {
+            let b = if binary == pixelstage_interfaces::launch::BUILTIN {
+                binary.clone()
+            } else {
+                let p = std::fs::canonicalize(binary)
+                    .with_context(|| format!("--binary {binary}: no such file"))?;
+                crate::procs::check_executable(&p).with_context(|| format!("--binary {binary}"))?;
+                p.display().to_string()
+            };
+            let sep = SwapRequest::ARG_SEPARATOR.to_string();
+            let a = args.join(&sep);
+            if b.len() >= 256 || a.len() >= 512 || args.iter().any(|x| x.contains(&sep)) {
+                bail!("--binary / --args: the path must be under 256 bytes and the arguments under 512 in all");
+            }
+            (String::new(), b, a)
+        }
+    };
     let run = the_run(run_id)?;
     ipc::quiet_logs();
     let node = ipc::node(&run, "swap-cli")?;
@@ -351,7 +384,9 @@ pub fn swap(role: &str, entry: &str, run_id: Option<&str>) -> Result<bool> {
     let request = SwapRequest {
         id,
         role: to_field(role),
-        entry: to_field(entry),
+        entry: to_field(&entry),
+        binary: to_field(&binary),
+        args: to_field(&args),
     };
     let t0 = Instant::now();
     let mut sent = None::<Instant>;

@@ -285,6 +285,14 @@ fn a_locator_is_swapped_live_and_bad_swaps_are_refused() {
             vec!["locator", "--with", "locator-dud"],
             "exited before it attached",
         ),
+        (
+            vec!["locator", "--binary", "/bin/false"],
+            "exited before it attached",
+        ),
+        (
+            vec!["locator", "--binary", "/no/such/program"],
+            "no such file",
+        ),
     ] {
         let o = swap(&args);
         assert_eq!(o.status.code(), Some(1), "{args:?}");
@@ -304,6 +312,14 @@ fn a_locator_is_swapped_live_and_bad_swaps_are_refused() {
         .expect("spec in the environment");
     let spec: serde_json::Value = serde_json::from_slice(spec).unwrap();
     assert_eq!(spec["vision"]["locator"], "fit");
+    // And once more, by naming a program instead of an entry: the builtin locator.
+    let o = swap(&["locator", "--binary", "builtin"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(
+        String::from_utf8_lossy(&o.stdout).contains("swapped locator-b -> locator-2"),
+        "{}",
+        String::from_utf8_lossy(&o.stdout)
+    );
     assert!(
         !std::path::Path::new(&format!("/proc/{before}")).exists()
             || worker_pid(&id, "locator").is_none(),
@@ -320,6 +336,8 @@ fn a_locator_is_swapped_live_and_bad_swaps_are_refused() {
     // Measurements went on: no gap of more than a few frame periods.
     let gap = w["longest_measurement_gap_ms"].as_f64().unwrap();
     assert!(gap > 0.0 && gap < 500.0, "gap {gap} ms");
+    assert_eq!(s["swaps"][1]["to"], "locator-2");
+    assert_eq!(s["swaps"][1]["generation"], 2);
     // After the run: no run to swap in.
     let o = swap(&["locator", "--with", "locator-b"]);
     assert!(!o.status.success());
