@@ -178,6 +178,10 @@ pub enum PlannerKind {
     Smooth,
     /// The predictive planner, instantaneous correction.
     Instantaneous,
+    /// The path played through a simulation of the servo loop on the nominal plant
+    /// model before the run, the setpoint corrected until the simulated stage
+    /// follows it (iterative learning on the model).
+    Model,
 }
 
 impl Default for PathSection {

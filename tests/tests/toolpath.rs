@@ -116,3 +116,64 @@ fn a_csv_of_points_runs_at_the_feed_rate() {
     let f = s["final_error_um"].as_array().unwrap();
     assert!(f.iter().all(|v| v.as_f64().unwrap().abs() < 1.0), "{f:?}");
 }
+
+/// (t_s, x, y) of the commanded and of the true position in a run's trace.
+fn trace_positions(out: &std::path::Path) -> Vec<[f64; 5]> {
+    std::fs::read_to_string(out.join("trace.csv"))
+        .unwrap()
+        .lines()
+        .skip(1)
+        .map(|l| {
+            let f: Vec<f64> = l
+                .split(',')
+                .map(|v| v.parse().unwrap_or(f64::NAN))
+                .collect();
+            [f[0], f[1], f[2], f[3], f[4]]
+        })
+        .collect()
+}
+
+#[test]
+fn the_model_planner_follows_the_square_closer_than_plain_display() {
+    let dir = scratch("model-planner");
+    let mut outs = Vec::new();
+    for planner in ["plain", "model"] {
+        let text = launch_text(&[("planner = \"plain\" ", &format!("planner = \"{planner}\" "))]);
+        let launch = write_launch(&dir, &format!("{planner}.toml"), &text);
+        let out = dir.join(planner);
+        let o = run(&[
+            "--launch",
+            launch.to_str().unwrap(),
+            "--duration",
+            "4",
+            "--out",
+            out.to_str().unwrap(),
+        ]);
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        outs.push(trace_positions(&out));
+    }
+    // The error against the desired path: plain display's commands are the path.
+    let rms = |run: &[[f64; 5]]| {
+        let e2: f64 = outs[0]
+            .iter()
+            .zip(run)
+            .map(|(d, r)| (d[1] - r[3]).powi(2) + (d[2] - r[4]).powi(2))
+            .sum();
+        (e2 / run.len() as f64).sqrt()
+    };
+    let (plain, model) = (rms(&outs[0]), rms(&outs[1]));
+    assert!(
+        model < 0.5 * plain,
+        "plain {plain:.3} um, model {model:.3} um RMS"
+    );
+    // Its setpoint differs from the path: the correction is real, and small.
+    let diff = outs[0]
+        .iter()
+        .zip(&outs[1])
+        .map(|(d, m)| (d[1] - m[1]).hypot(d[2] - m[2]))
+        .fold(0.0, f64::max);
+    assert!(
+        diff > 0.05 && diff < 20.0,
+        "setpoint correction up to {diff} um"
+    );
+}

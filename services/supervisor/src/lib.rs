@@ -5,6 +5,7 @@ pub mod gcode;
 pub mod identify;
 pub mod path;
 pub mod planner;
+pub mod precomp;
 pub mod service;
 pub mod sysid;
 

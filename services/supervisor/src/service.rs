@@ -82,6 +82,8 @@ struct Supervisor<'a> {
     setpoint: Pub<Setpoint>,
     identification: Option<Identification>,
     planning: Option<Planning>,
+    /// `planner = "model"`: the setpoint corrected on the model before the run.
+    precomp: Option<crate::precomp::Precompensated>,
 }
 
 impl Supervisor<'_> {
@@ -92,7 +94,10 @@ impl Supervisor<'_> {
         // The setpoint: the path itself, or the planner's virtual intermittent
         // setpoints (the display always shows the desired path).
         let (s, e) = match &mut self.planning {
-            None => (desired, self.path.sample(t_end)),
+            None => match &self.precomp {
+                Some(pc) => (pc.sample(t, &self.path), pc.sample(t_end, &self.path)),
+                None => (desired, self.path.sample(t_end)),
+            },
             Some(pl) => {
                 let planner = &mut pl.planner;
                 pl.measurements.drain(now, |m| {
@@ -163,6 +168,14 @@ impl Worker for Supervisor<'_> {
 /// Run the supervisor process until the run stops.
 pub fn run(ctx: &Ctx) -> Result<()> {
     let path = crate::trajectory(&ctx.spec)?;
+    let precomp = (ctx.spec.path.planner == PlannerKind::Model).then(|| {
+        let pc = crate::precomp::Precompensated::plan(&ctx.spec, &path, 8);
+        eprintln!(
+            "supervisor: model planner: simulated RMS error per iteration {:.4?} um",
+            pc.rms_um
+        );
+        pc
+    });
     let mut s = Supervisor {
         ctx,
         path,
@@ -180,8 +193,9 @@ pub fn run(ctx: &Ctx) -> Result<()> {
         } else {
             None
         },
+        precomp,
         planning: match ctx.spec.path.planner {
-            PlannerKind::Plain => None,
+            PlannerKind::Plain | PlannerKind::Model => None,
             kind => {
                 let l = &ctx.spec;
                 let every = l.tau_ticks().max(1);

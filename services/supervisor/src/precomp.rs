@@ -1,0 +1,221 @@
+//! A model-predictive planner: before the run, the path is played through a
+//! simulation of the servo loop on the nominal plant model (the corrected Eq. 12,
+//! with the run's controller, feed-forward, drive, encoders, frame period and
+//! vision delay, but none of the machine's unknowns: no gain mismatch, no friction,
+//! no machine errors), and the setpoint is corrected until the simulated stage
+//! follows the path: iterative learning control on the model,
+//! `r_{j+1} = r_j + gain * Q(x_d - y_j)` on the display grid, Q a zero-phase
+//! smoothing over three grid points. The display still shows the desired path; the
+//! servo loop gets the corrected setpoint. The prediction is of the loop's own
+//! deterministic error (its lag at accelerations, the feed-forward's missing jerk
+//! term), which plain display leaves.
+
+use std::collections::VecDeque;
+
+use pixelstage_interfaces::launch::{Launch, PlantKind};
+use pixelstage_interfaces::msg::{status, Measurement, Setpoint, Stamp};
+use pixelstage_motion::servo::{Desired, ServoLoop};
+
+use crate::path::{State, Trajectory};
+
+/// The corrected setpoint on the display grid.
+#[derive(Debug, Clone)]
+pub struct Precompensated {
+    /// Grid step, s (the display period).
+    h: f64,
+    /// Setpoint positions at the grid points, um.
+    pos: Vec<[f64; 2]>,
+    /// The desired positions there, um.
+    desired: Vec<[f64; 2]>,
+    /// RMS of the simulated tracking error before each iteration and after the last, um.
+    pub rms_um: Vec<f64>,
+}
+
+/// Learning gain of each iteration.
+const GAIN: f64 = 0.8;
+
+impl Precompensated {
+    /// Plan the corrected setpoint of `path` for run `l` with `iterations` passes.
+    pub fn plan(l: &Launch, path: &Trajectory, iterations: usize) -> Self {
+        let period = l.display_ticks().max(1);
+        let h = period as f64 * l.tick_ns() as f64 * 1e-9;
+        let span = (path.duration_s() + 1.0).min(l.run.duration_s);
+        let n = (span / h).ceil() as usize + 2;
+        let desired: Vec<[f64; 2]> = (0..n).map(|k| path.sample(k as f64 * h).pos).collect();
+        let model = nominal(l);
+        let mut me = Self {
+            h,
+            pos: desired.clone(),
+            desired,
+            rms_um: Vec::new(),
+        };
+        for it in 0..=iterations {
+            let y = me.simulate(&model, n);
+            let e: Vec<[f64; 2]> = me
+                .desired
+                .iter()
+                .zip(&y)
+                .map(|(d, y)| [d[0] - y[0], d[1] - y[1]])
+                .collect();
+            let rms = (e.iter().map(|e| e[0] * e[0] + e[1] * e[1]).sum::<f64>()
+                / e.len().max(1) as f64)
+                .sqrt();
+            me.rms_um.push(rms);
+            if it == iterations {
+                break;
+            }
+            for (k, p) in me.pos.iter_mut().enumerate() {
+                let (a, b) = (e[k.saturating_sub(1)], e[(k + 1).min(n - 1)]);
+                for (ax, v) in p.iter_mut().enumerate() {
+                    *v += GAIN * (0.25 * a[ax] + 0.5 * e[k][ax] + 0.25 * b[ax]);
+                }
+            }
+        }
+        me
+    }
+
+    /// The corrected setpoint at time `t` s: position and velocity, linear between
+    /// the grid points (the supervisor samples it at them).
+    pub fn sample(&self, t: f64, path: &Trajectory) -> State {
+        let d = path.sample(t);
+        let n = self.pos.len();
+        let x = (t / self.h).max(0.0);
+        let k = (x.floor() as usize).min(n - 1);
+        let f = (x - k as f64).min(1.0);
+        let corr = |k: usize| {
+            let k = k.min(n - 1);
+            [
+                self.pos[k][0] - self.desired[k][0],
+                self.pos[k][1] - self.desired[k][1],
+            ]
+        };
+        let (c0, c1) = (corr(k), corr(k + 1));
+        let c = [c0[0] + f * (c1[0] - c0[0]), c0[1] + f * (c1[1] - c0[1])];
+        // Velocity of the correction: central difference on the grid.
+        let (cm, cp) = (corr(k.saturating_sub(1)), corr(k + 1));
+        let dv = [
+            (cp[0] - cm[0]) / (2.0 * self.h),
+            (cp[1] - cm[1]) / (2.0 * self.h),
+        ];
+        State {
+            pos: [d.pos[0] + c[0], d.pos[1] + c[1]],
+            vel: [d.vel[0] + dv[0], d.vel[1] + dv[1]],
+            acc: d.acc,
+        }
+    }
+
+    /// The simulated stage positions at the grid points under the current setpoint.
+    fn simulate(&self, l: &Launch, n: usize) -> Vec<[f64; 2]> {
+        let tick_ns = l.tick_ns();
+        let period = l.display_ticks().max(1);
+        let frame = l.frame_ticks().max(1);
+        let tau_ns = l.tau_ticks() * tick_ns;
+        let exposure_ns = (l.camera.exposure_us * 1e3) as u64;
+        let mut servo = ServoLoop::from_launch(l);
+        let mut pending: VecDeque<(u64, Measurement)> = VecDeque::new();
+        let mut out = Vec::with_capacity(n);
+        let mut sp = Setpoint::default();
+        // Pose at t_k (before tick k) and at t_{k-1}.
+        let mut pose = servo.truth_now();
+        let mut prev = pose;
+        let total = (n as u64 - 1) * period;
+        for k in 0..=total {
+            let t_ns = k * tick_ns;
+            if k % period == 0 {
+                let g = (k / period) as usize;
+                out.push([pose.0, pose.1]);
+                sp = self.segment(g, t_ns, period * tick_ns);
+            }
+            if k % frame == 0 && k > 0 {
+                // A frame exposed until t_k, stamped at the middle of its exposure.
+                let t_exp = t_ns.saturating_sub(exposure_ns / 2);
+                let f = 1.0 - (exposure_ns / 2) as f64 / tick_ns as f64;
+                let m = Measurement {
+                    stamp: Stamp {
+                        t_ns: t_exp,
+                        ..Stamp::default()
+                    },
+                    pos_x_um: prev.0 + f.clamp(0.0, 1.0) * (pose.0 - prev.0),
+                    pos_y_um: prev.1 + f.clamp(0.0, 1.0) * (pose.1 - prev.1),
+                    status: status::OK,
+                    ..Measurement::default()
+                };
+                pending.push_back((t_exp + tau_ns, m));
+            }
+            while pending.front().is_some_and(|(r, _)| *r <= t_ns) {
+                if let Some((_, m)) = pending.pop_front() {
+                    servo.accept(&m, k);
+                }
+            }
+            let d = Desired::from_setpoint(&sp, t_ns);
+            servo.tick(k, &d);
+            prev = pose;
+            pose = servo.truth_now();
+        }
+        out.truncate(n);
+        while out.len() < n {
+            out.push([pose.0, pose.1]);
+        }
+        out
+    }
+
+    /// The setpoint segment from grid point `g` (time `t_ns`) to the next.
+    fn segment(&self, g: usize, t_ns: u64, len_ns: u64) -> Setpoint {
+        let n = self.pos.len();
+        let at = |k: usize| self.pos[k.min(n - 1)];
+        let vel = |k: usize| {
+            let (a, b) = (at(k.saturating_sub(1)), at(k + 1));
+            let dt = if k == 0 { self.h } else { 2.0 * self.h };
+            [(b[0] - a[0]) / dt, (b[1] - a[1]) / dt]
+        };
+        let (p0, p1, v0, v1) = (at(g), at(g + 1), vel(g), vel(g + 1));
+        Setpoint {
+            stamp: Stamp {
+                t_ns,
+                pub_ns: t_ns,
+                ..Stamp::default()
+            },
+            end_ns: t_ns + len_ns,
+            x_um: p0[0],
+            y_um: p0[1],
+            vx_um_s: v0[0],
+            vy_um_s: v0[1],
+            end_x_um: p1[0],
+            end_y_um: p1[1],
+            end_vx_um_s: v1[0],
+            end_vy_um_s: v1[1],
+        }
+    }
+}
+
+/// The run as the planner's model sees it: the nominal plant, no machine errors.
+fn nominal(l: &Launch) -> Launch {
+    let mut m = l.clone();
+    m.motion.plant = PlantKind::Corrected;
+    m.motion.plant_gain = 1.0;
+    m.stage = Default::default();
+    m
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn learning_reduces_the_simulated_error_of_the_square() {
+        let l = Launch::parse(Launch::DEFAULT_TEXT, "sim.toml").unwrap();
+        let path = crate::trajectory(&l).unwrap();
+        let p = Precompensated::plan(&l, &path, 6);
+        let (first, last) = (p.rms_um[0], *p.rms_um.last().unwrap());
+        eprintln!("rms per iteration {:?}", p.rms_um);
+        assert!(last < 0.5 * first, "rms per iteration {:?}", p.rms_um);
+        // The correction stays small next to the path.
+        let worst = p
+            .pos
+            .iter()
+            .zip(&p.desired)
+            .map(|(a, b)| (a[0] - b[0]).hypot(a[1] - b[1]))
+            .fold(0.0, f64::max);
+        assert!(worst < 20.0, "correction up to {worst} um");
+    }
+}
