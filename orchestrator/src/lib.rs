@@ -425,6 +425,10 @@ struct Summary {
     /// servo loop's measurements around each (from the request to 1 s after).
     swaps: Vec<record::SwapSummary>,
     tracking_error_um: Tracking,
+    /// With a planner other than plain display the commands are the planner's, so
+    /// this is the radial error against the desired path itself (true position).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    tracking_error_vs_path_um: Option<record::ErrStats>,
     final_error_um: [f64; 2],
     /// Realtime runs: latency per series and receiving process ("frames@locator":
     /// publish to receive of the frame channel at the locator; "exposure-to-drive":
@@ -708,6 +712,7 @@ fn run_started(
             .map(|sw| record::SwapSummary::of(sw, &rec, launch.tick_ns()))
             .collect(),
         tracking_error_um: rec.tracking,
+        tracking_error_vs_path_um: error_vs_path(launch, &rec.rows),
         final_error_um: last.map_or([f64::NAN; 2], |r| {
             [r.cmd[0] - r.truth[0], r.cmd[1] - r.truth[1]]
         }),
@@ -832,6 +837,21 @@ fn compare_feedback(
 /// The built-in launch file of `compare-feedback`.
 pub const COMPARE_FEEDBACK_TEXT: &str = include_str!("../../deploy/compare-feedback.toml");
 
+/// The radial error of the true position against the desired path, when a planner
+/// other than plain display set the commands.
+fn error_vs_path(launch: &Launch, rows: &[record::Row]) -> Option<record::ErrStats> {
+    if launch.path.planner == pixelstage_interfaces::launch::PlannerKind::Plain {
+        return None;
+    }
+    let path = pixelstage_supervisor::trajectory(launch).ok()?;
+    let mut e = record::ErrStats::default();
+    for r in rows {
+        let d = path.sample(r.t_s).pos;
+        e.add((d[0] - r.truth[0]).hypot(d[1] - r.truth[1]));
+    }
+    Some(e)
+}
+
 fn print_summary(s: &Summary, out: &Path) {
     let t = &s.tracking_error_um;
     println!(
@@ -907,6 +927,12 @@ fn print_summary(s: &Summary, out: &Path) {
         "  tracking error (commanded - true): RMS {:.3} um, max {:.3} um; last second RMS {:.3} um; final ({:.3}, {:.3}) um",
         t.radial.rms_um, t.radial.max_um, t.radial_last_second.rms_um, s.final_error_um[0], s.final_error_um[1]
     );
+    if let Some(e) = &s.tracking_error_vs_path_um {
+        println!(
+            "  tracking error against the desired path (the commands are the planner's): RMS {:.3} um, max {:.3} um",
+            e.rms_um, e.max_um
+        );
+    }
     println!("  outputs in {}: {}", out.display(), s.outputs.join(", "));
 }
 

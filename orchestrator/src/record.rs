@@ -22,7 +22,8 @@ pub struct ErrStats {
 }
 
 impl ErrStats {
-    fn add(&mut self, e: f64) {
+    /// Add one error sample, um.
+    pub fn add(&mut self, e: f64) {
         self.n += 1;
         self.sum_sq += e * e;
         self.max_um = self.max_um.max(e.abs());
