@@ -104,7 +104,9 @@ pub enum WaitKind {
     Poll,
     /// Block until the publisher's event says there is data (iceoryx2 WaitSet).
     Event,
-    /// Busy-poll for `spin_us` after each tick, then block on the event.
+    /// Spin-then-wait: block until shortly before the next arrival expected from the
+    /// arrivals so far, busy-poll from there (`spin_us` plus the arrivals' jitter on
+    /// each side), then block on the event.
     Spin,
 }
 
@@ -624,6 +626,10 @@ pub struct ProcessEntry {
     pub set: toml::Table,
 }
 
+/// Most processes a launch file may start (the clock's acknowledgement service has
+/// room for them, restarted ones and a swap's replacement).
+pub const MAX_PROCESSES: usize = 12;
+
 /// The sections a process's `set` may change.
 pub const SETTABLE: [&str; 5] = ["vision", "camera", "motion", "stage", "display"];
 
@@ -1116,6 +1122,14 @@ impl Launch {
         }
         if self.processes.is_empty() {
             return Err(c.fail("process", "", "(none)", "the launch file starts no process"));
+        }
+        if self.processes.len() > MAX_PROCESSES {
+            return Err(c.fail(
+                "process",
+                "",
+                self.processes.len(),
+                &format!("a run starts at most {MAX_PROCESSES} processes"),
+            ));
         }
         let mut seen = std::collections::BTreeSet::new();
         for p in self.processes.iter().chain(&self.standby) {

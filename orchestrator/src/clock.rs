@@ -13,7 +13,7 @@ use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::prelude::*;
 use pixelstage_interfaces::ipc::{self, Pub, Sub, Svc};
-use pixelstage_interfaces::launch::Launch;
+use pixelstage_interfaces::launch::{Launch, Role};
 use pixelstage_interfaces::msg::{
     from_field, to_field, Ack, Control, Heartbeat, Stamp, SwapReply, SwapRequest, Telemetry, Tick,
 };
@@ -48,6 +48,9 @@ pub struct Master {
     /// Newest heartbeat per (process index, generation): CLOCK_MONOTONIC ns.
     last_beat: std::collections::HashMap<(u32, u32), u64>,
 }
+
+/// Lockstep: ticks a replacement locator has to get its measurements acted on.
+const LOCKSTEP_SWAP_TICKS: u64 = 10_000;
 
 /// The quality of service of the swap request and reply services.
 pub const SWAP_QOS: ipc::Qos = ipc::Qos {
@@ -176,17 +179,18 @@ impl Master {
     /// published on. Progress is kept in the masks when it fails; a process of
     /// `procs` that exits meanwhile is reported as [`Exited`], the replacement of a
     /// swap under way (`shadow`) by clearing its bits and `shadow_exited`.
+    #[allow(clippy::too_many_arguments)]
     fn wait_acks(
         &mut self,
         tick: u64,
         pending: &mut u64,
         ready: &mut u64,
+        published: &mut u64,
         procs: &mut [Running],
         mut shadow: Option<&mut Running>,
         shadow_exited: &mut bool,
-    ) -> Result<u64> {
+    ) -> Result<()> {
         let t0 = Instant::now();
-        let mut published = 0;
         let mut checks = 0u32;
         loop {
             while let Some(a) = self.acks.receive().map_err(err("receive ack"))? {
@@ -202,11 +206,11 @@ impl Master {
                 } else if a.tick == tick && *pending & bit != 0 {
                     *pending &= !bit;
                     self.due[w] = a.next_due;
-                    published |= a.published;
+                    *published |= a.published;
                 }
             }
             if *pending == 0 && *ready == 0 {
-                return Ok(published);
+                return Ok(());
             }
             if t0.elapsed() < self.spin {
                 std::hint::spin_loop();
@@ -257,10 +261,21 @@ impl Master {
 
     /// Wait for every worker's ready acknowledgement.
     pub fn wait_ready(&mut self, procs: &mut [Running]) -> Result<()> {
-        let mut ready = (1u64 << procs.len()) - 1;
+        let mut ready = procs.iter().fold(0u64, |m, p| m | 1u64 << p.index);
         let mut none = false;
-        self.wait_acks(Ack::READY, &mut 0, &mut ready, procs, None, &mut none)
-            .map(|_| ())
+        self.wait_acks(
+            Ack::READY,
+            &mut 0,
+            &mut ready,
+            &mut 0,
+            procs,
+            None,
+            &mut none,
+        )
+        .map_err(|e| match e.downcast_ref::<Exited>() {
+            Some(&Exited(i)) => anyhow!("{}", procs::describe_exit(&procs[i])),
+            None => e,
+        })
     }
 
     fn send_tick(&self, w: usize, tick: u64, t_ns: u64, stop: bool) -> Result<()> {
@@ -310,7 +325,33 @@ impl Master {
         let mut shadow: Option<Swapping> = None;
         for k in 0..total {
             if shadow.is_none() && k % 10 == 0 {
-                shadow = self.start_lockstep_swap(k, procs, rec, standby, &mut spawn)?;
+                match self.start_lockstep_swap(k, procs, standby, &mut spawn) {
+                    // Anything but a locator takes over before tick k, so that old
+                    // and new never both handle a tick.
+                    Ok(Some(sw)) if sw.new.plan.entry.role != Role::Locator => {
+                        self.finish_lockstep_swap(sw, k.saturating_sub(1), procs, rec)?;
+                    }
+                    Ok(sw) => shadow = sw,
+                    Err(e) => match e.downcast_ref::<Exited>() {
+                        // A process exited while the replacement attached: restart it
+                        // by its policy (the clock waits for it), then go on.
+                        Some(&Exited(i)) => {
+                            self.restart(i, Some(k), procs, rec, &mut spawn)?;
+                            let mut ready = 1u64 << procs[i].index;
+                            let mut none = false;
+                            self.wait_acks(
+                                Ack::READY,
+                                &mut 0,
+                                &mut ready,
+                                &mut 0,
+                                procs,
+                                None,
+                                &mut none,
+                            )?;
+                        }
+                        None => return Err(e),
+                    },
+                }
             }
             let mut set = 0u64;
             for w in 0..self.due.len() {
@@ -334,6 +375,7 @@ impl Master {
                         k,
                         &mut set,
                         &mut ready,
+                        &mut published,
                         procs,
                         shadow.as_mut().map(|s| &mut s.new),
                         &mut shadow_exited,
@@ -352,8 +394,7 @@ impl Master {
                         }
                     }
                     match r {
-                        Ok(p) => {
-                            published |= p;
+                        Ok(()) => {
                             if resend == 0 {
                                 break;
                             }
@@ -365,12 +406,28 @@ impl Master {
                             set = resend;
                             resend = 0;
                         }
-                        Err(e) if e.is::<Interrupted>() => return Ok(Stop::Interrupted),
+                        Err(e) if e.is::<Interrupted>() => {
+                            self.abandon_swap(shadow.take(), "the run was interrupted");
+                            return Ok(Stop::Interrupted);
+                        }
                         Err(e) => {
                             let Some(&Exited(i)) = e.downcast_ref::<Exited>() else {
+                                self.abandon_swap(shadow.take(), "the run failed");
                                 return Err(e);
                             };
-                            self.restart(i, Some(k), procs, rec, &mut spawn)?;
+                            if let Some(sw) = shadow.take_if(|sw| sw.i == i) {
+                                // The process being replaced died: its replacement,
+                                // running already, takes over now.
+                                let bit = 1u64 << procs[i].index;
+                                set &= !bit;
+                                resend &= !bit;
+                                self.promote(sw, k, procs, rec);
+                                continue;
+                            }
+                            if let Err(e) = self.restart(i, Some(k), procs, rec, &mut spawn) {
+                                self.abandon_swap(shadow.take(), "the run failed");
+                                return Err(e);
+                            }
                             // The replacement handles the tick its predecessor did
                             // not finish, once it attached.
                             let bit = 1u64 << procs[i].index;
@@ -388,23 +445,31 @@ impl Master {
             if k % 100 == 0 {
                 progress(k);
                 if pixelstage_node::termination_requested() {
+                    self.abandon_swap(shadow.take(), "the run was interrupted");
                     return Ok(Stop::Interrupted);
                 }
             }
         }
-        if let Some(mut sw) = shadow.take() {
+        self.abandon_swap(shadow.take(), "the run ended");
+        progress(total);
+        Ok(Stop::Done)
+    }
+
+    /// A swap under way that will not finish: stop the replacement (the old process
+    /// stays) and tell the requester why.
+    fn abandon_swap(&mut self, sw: Option<Swapping>, why: &str) {
+        if let Some(mut sw) = sw {
             procs::terminate(&mut sw.new);
+            self.drop_slot(sw.new.index);
             self.reply(
                 sw.id,
                 false,
                 &format!(
-                    "the run ended before the swap finished; {} ran to the end",
+                    "{why} before the swap finished; {} was not replaced",
                     sw.from
                 ),
             );
         }
-        progress(total);
-        Ok(Stop::Done)
     }
 
     /// Stop ticking clock slot `slot`.
@@ -433,7 +498,13 @@ impl Master {
         }
         let old = &procs[i];
         let e = &old.plan.entry;
-        let recent = old.restarts.len() as u32;
+        // Back off, doubling for each restart within the policy's window.
+        let window = (e.restart_window_s * 1e9) as u64;
+        let recent = old
+            .restarts
+            .iter()
+            .filter(|&&t| detected.saturating_sub(t) < window)
+            .count() as u32;
         std::thread::sleep(Duration::from_millis(
             e.restart_backoff_ms.saturating_mul(1u64 << recent.min(10)),
         ));
@@ -475,7 +546,6 @@ impl Master {
         &mut self,
         k: u64,
         procs: &mut [Running],
-        rec: &mut Recorder,
         standby: &[procs::Plan],
         spawn: &mut impl FnMut(&procs::Plan, usize, u64, usize) -> Result<Running>,
     ) -> Result<Option<Swapping>> {
@@ -521,10 +591,15 @@ impl Master {
             Ack::READY,
             &mut 0,
             &mut ready,
+            &mut 0,
             procs,
             Some(&mut new),
             &mut exited,
         );
+        let other_exit = attached
+            .as_ref()
+            .err()
+            .and_then(|e| e.downcast_ref::<Exited>().map(|x| x.0));
         if exited || attached.is_err() {
             procs::terminate(&mut new);
             self.drop_slot(slot);
@@ -540,9 +615,12 @@ impl Master {
                     plan.entry.name
                 ),
             );
+            if let Some(i) = other_exit {
+                // Not the replacement: a process of the run exited meanwhile.
+                bail!(Exited(i));
+            }
             return Ok(None);
         }
-        let _ = rec;
         Ok(Some(Swapping {
             id: r.id,
             i,
@@ -564,10 +642,25 @@ impl Master {
         procs: &mut [Running],
         rec: &mut Recorder,
     ) -> Result<Option<Swapping>> {
-        let locator = sw.new.plan.entry.role == pixelstage_interfaces::launch::Role::Locator;
+        let locator = sw.new.plan.entry.role == Role::Locator;
         if locator && rec.meas_generation < sw.new.generation {
+            if k.saturating_sub(sw.requested_tick) > LOCKSTEP_SWAP_TICKS {
+                let why = format!(
+                    "the servo loop took no measurement from the replacement {:?} within {LOCKSTEP_SWAP_TICKS} ticks",
+                    sw.new.plan.entry.name
+                );
+                self.abandon_swap(Some(sw), &why);
+                return Ok(None);
+            }
             return Ok(Some(sw));
         }
+        self.promote(sw, k, procs, rec);
+        Ok(None)
+    }
+
+    /// The replacement takes the old process's place (after tick `k`); the old one
+    /// stops, or has stopped already.
+    fn promote(&mut self, sw: Swapping, k: u64, procs: &mut [Running], rec: &mut Recorder) {
         let old_slot = procs[sw.i].index;
         let mut old = std::mem::replace(&mut procs[sw.i], sw.new);
         // The old process leaves between ticks: no tick for it any more.
@@ -584,7 +677,6 @@ impl Master {
             [sw.requested, sw.attached, done],
             [sw.requested_tick, k],
         );
-        Ok(None)
     }
 
     /// Ask every worker to stop (lockstep: a stop tick; realtime: a stop message).
@@ -596,11 +688,13 @@ impl Master {
                 ..Control::default()
             },
         );
-        let alive: Vec<usize> = (0..procs.len())
-            .filter(|&w| procs[w].exited.is_none())
+        let slots: Vec<usize> = procs
+            .iter()
+            .filter(|p| p.exited.is_none())
+            .map(|p| p.index)
             .collect();
-        for &w in &alive {
-            let _ = self.send_tick(w, u64::MAX - 1, 0, true);
+        for slot in slots {
+            let _ = self.send_tick(slot, u64::MAX - 1, 0, true);
         }
     }
 
@@ -687,7 +781,25 @@ impl Master {
             self.drain_telemetry(rec)?;
             self.watch_heartbeats(launch, procs)?;
             if let Some(i) = procs::check_exited(procs) {
-                self.restart(i, None, procs, rec, &mut spawn)?;
+                match swapping.take_if(|sw| sw.i == i) {
+                    // The process being replaced died: its replacement takes over.
+                    Some(sw) => {
+                        let tick = |m: u64| m.saturating_sub(rec.epoch_mono_ns) / self.tick_ns;
+                        let k = tick(monotonic_ns());
+                        let attached = monotonic_ns();
+                        self.promote(
+                            Swapping {
+                                attached,
+                                requested_tick: tick(sw.requested),
+                                ..sw
+                            },
+                            k,
+                            procs,
+                            rec,
+                        );
+                    }
+                    None => self.restart(i, None, procs, rec, &mut spawn)?,
+                }
             }
             if !rec.restarts.is_empty() || swapping.is_some() {
                 // A restarted or swapped-in worker needs the start epoch: deliver the
@@ -710,6 +822,7 @@ impl Master {
             progress(now.saturating_sub(epoch) / tick_ns);
             std::thread::sleep(Duration::from_millis(2));
         }
+        self.abandon_swap(swapping.take(), "the run ended");
         // Let the last ticks' telemetry arrive.
         std::thread::sleep(Duration::from_millis(5));
         self.drain_telemetry(rec)?;
@@ -731,7 +844,7 @@ impl Master {
             self.last_beat
                 .insert((h.worker, h.stamp.generation), h.stamp.pub_ns);
         }
-        let timeout = launch.run.heartbeat_timeout_ms * 1_000_000;
+        let timeout = launch.run.heartbeat_timeout_ms.saturating_mul(1_000_000);
         if timeout == 0 {
             return Ok(());
         }

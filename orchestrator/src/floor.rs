@@ -89,7 +89,7 @@ pub fn receiver(
                 let t = pixelstage_interfaces::time::monotonic_ns();
                 // The payload is readable in place: touch its two ends.
                 let p = got.payload();
-                std::hint::black_box((p[0], p[p.len() - 1]));
+                std::hint::black_box((p.first(), p.last()));
                 lat.push(t - *got.user_header());
                 drop(got);
                 ack.notify()?;
@@ -135,8 +135,22 @@ pub fn measure(
     let child = match transport {
         "uds" | "uds-paced" => {
             let l = UnixListener::bind(&sock)?;
-            let child = spawn()?;
-            let (mut s, _) = l.accept()?;
+            let mut child = spawn()?;
+            // Accept, unless the receiver dies first.
+            l.set_nonblocking(true)?;
+            let t0 = std::time::Instant::now();
+            let mut s = loop {
+                match l.accept() {
+                    Ok((s, _)) => break s,
+                    Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => {
+                        alive(&mut child, t0)?;
+                        std::thread::sleep(Duration::from_millis(2));
+                    }
+                    Err(e) => return Err(e.into()),
+                }
+            };
+            s.set_nonblocking(false)?;
+            s.set_read_timeout(Some(Duration::from_secs(10)))?;
             let mut buf = vec![0u8; size + 8];
             let mut ack = [0u8; 1];
             for k in 0..n {
@@ -164,11 +178,13 @@ pub fn measure(
                 .create()?;
             let ack_ev = ipc::event(&node, "lat/ack-ev")?;
             let acks = ack_ev.listener_builder().create()?;
-            let child = spawn()?;
+            let mut child = spawn()?;
             // Wait until the receiver is attached.
             let mut attached = 0;
+            let t0 = std::time::Instant::now();
             while attached == 0 {
                 acks.timed_wait(|_| attached += 1, Duration::from_millis(100))?;
+                alive(&mut child, t0)?;
             }
             for k in 0..n {
                 let loan = publisher.loan_slice_uninit(size)?;
@@ -178,8 +194,12 @@ pub fn measure(
                 sample.send()?;
                 wake.notify()?;
                 let mut got = 0;
+                let t0 = std::time::Instant::now();
                 while got == 0 {
                     acks.timed_wait(|_| got += 1, Duration::from_millis(500))?;
+                    if got == 0 {
+                        alive(&mut child, t0)?;
+                    }
                 }
                 if let Some(p) = period {
                     // Paced like the camera: the receiver sleeps between messages.
@@ -198,6 +218,18 @@ pub fn measure(
         .lines()
         .filter_map(|l| l.parse().ok())
         .collect())
+}
+
+/// An error if the receiver exited, or 10 s have passed since `t0`.
+fn alive(child: &mut Child, t0: std::time::Instant) -> anyhow::Result<()> {
+    if let Some(st) = child.try_wait()? {
+        anyhow::bail!("the receiver exited ({st})");
+    }
+    anyhow::ensure!(
+        t0.elapsed() < Duration::from_secs(10),
+        "the receiver did not answer within 10 s"
+    );
+    Ok(())
 }
 
 /// A busy loop on every core: one `pixelstage burn` process per CPU (killed on drop).

@@ -190,7 +190,8 @@ pub struct Running {
     pub exited: Option<std::process::ExitStatus>,
     /// Generation: 0 for the first start, +1 for each restart.
     pub generation: u64,
-    /// Its position in the launch file.
+    /// Its clock slot: its position in the launch file, or (a lockstep swap's
+    /// replacement) a slot of its own; passed to it as `PIXELSTAGE_WORKER_INDEX`.
     pub index: usize,
     /// When it was restarted (CLOCK_MONOTONIC ns), for the policy's window.
     pub restarts: Vec<u64>,

@@ -246,7 +246,7 @@ fn status_reads_a_running_run_from_outside_and_says_when_none_is_going() {
 /// fit, by its own parameters), for swaps.
 fn swap_launch(dir: &std::path::Path) -> std::path::PathBuf {
     let text = format!(
-        "{}\n[[standby]]\nname = \"locator-b\"\nrole = \"locator\"\nset.vision = {{ locator = \"fit\" }}\n\n[[standby]]\nname = \"locator-dud\"\nrole = \"locator\"\nbinary = \"/bin/false\"\n",
+        "{}\n[[standby]]\nname = \"locator-b\"\nrole = \"locator\"\nset.vision = {{ locator = \"fit\" }}\n\n[[standby]]\nname = \"locator-dud\"\nrole = \"locator\"\nbinary = \"/bin/false\"\n\n[[standby]]\nname = \"camera-b\"\nrole = \"camera\"\nset.camera = {{ psf_sigma_px = 1.1 }}\n",
         Launch::DEFAULT_TEXT
     );
     write_launch(dir, "swap.toml", &text)
@@ -446,9 +446,21 @@ fn a_lockstep_run_swaps_between_ticks_without_missing_a_measurement() {
         .output()
         .unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    // A camera too: it takes over between two ticks, the old one never ticks again.
+    let o = pixelstage()
+        .args(["swap", "camera", "--with", "camera-b", "--run-id", &id])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let o = child.wait_with_output().unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let s = summary(&out);
+    let c = &s["swaps"][1];
+    assert_eq!(c["to"], "camera-b", "{c}");
+    assert!(
+        c["longest_measurement_gap_ms"].as_f64().unwrap() <= 41.0,
+        "{c}"
+    );
     let w = &s["swaps"][0];
     assert_eq!(w["to"], "locator-b", "{w}");
     assert!(w["done_tick"].as_u64().unwrap() > w["requested_tick"].as_u64().unwrap());

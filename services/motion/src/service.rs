@@ -37,8 +37,11 @@ impl Worker for Motion<'_> {
         let before = servo.measurements;
         let mut exposed = None;
         self.measurements.drain(now, |m| {
+            let n = servo.measurements;
             servo.accept(&m, tick);
-            exposed = Some(m.stamp.t_ns);
+            if servo.measurements > n {
+                exposed = Some(m.stamp.t_ns);
+            }
         })?;
         let took = servo.measurements > before;
         self.models.drain(now, |m| {

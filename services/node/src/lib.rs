@@ -618,7 +618,10 @@ fn run_realtime<W: Worker>(
         beat.maybe_send(ctx)?;
         let target = epoch_ns.saturating_add(due.saturating_mul(tick_ns));
         let woken_by_data = if listeners.is_empty() {
-            sleep_until(target);
+            // At most half a heartbeat period at a time, so that a worker with a long
+            // period keeps beating.
+            let limit = monotonic_ns() + beat.period_ns / 2;
+            sleep_until(target.min(limit));
             false
         } else {
             // Until data arrives or the worker's own next tick; at most a heartbeat
