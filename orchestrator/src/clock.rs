@@ -259,9 +259,8 @@ impl Master {
         }
     }
 
-    /// Wait for every worker's ready acknowledgement.
-    pub fn wait_ready(&mut self, procs: &mut [Running]) -> Result<()> {
-        let mut ready = procs.iter().fold(0u64, |m, p| m | 1u64 << p.index);
+    /// Wait for the ready acknowledgements of the clock slots in `ready`.
+    fn wait_attached(&mut self, mut ready: u64, procs: &mut [Running]) -> Result<()> {
         let mut none = false;
         self.wait_acks(
             Ack::READY,
@@ -272,10 +271,16 @@ impl Master {
             None,
             &mut none,
         )
-        .map_err(|e| match e.downcast_ref::<Exited>() {
-            Some(&Exited(i)) => anyhow!("{}", procs::describe_exit(&procs[i])),
-            None => e,
-        })
+    }
+
+    /// Wait for every worker's ready acknowledgement.
+    pub fn wait_ready(&mut self, procs: &mut [Running]) -> Result<()> {
+        let ready = procs.iter().fold(0u64, |m, p| m | 1u64 << p.index);
+        self.wait_attached(ready, procs)
+            .map_err(|e| match e.downcast_ref::<Exited>() {
+                Some(&Exited(i)) => anyhow!("{}", procs::describe_exit(&procs[i])),
+                None => e,
+            })
     }
 
     fn send_tick(&self, w: usize, tick: u64, t_ns: u64, stop: bool) -> Result<()> {
@@ -337,17 +342,7 @@ impl Master {
                         // by its policy (the clock waits for it), then go on.
                         Some(&Exited(i)) => {
                             self.restart(i, Some(k), procs, rec, &mut spawn)?;
-                            let mut ready = 1u64 << procs[i].index;
-                            let mut none = false;
-                            self.wait_acks(
-                                Ack::READY,
-                                &mut 0,
-                                &mut ready,
-                                &mut 0,
-                                procs,
-                                None,
-                                &mut none,
-                            )?;
+                            self.wait_attached(1u64 << procs[i].index, procs)?;
                         }
                         None => return Err(e),
                     },
