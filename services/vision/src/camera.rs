@@ -55,6 +55,14 @@ impl Worker for CameraWorker<'_> {
         if let Some(d) = self.display.latest(now)? {
             self.last_display = d;
         }
+        if self.history.is_empty() {
+            // No stage pose yet (a camera just started or restarted): nothing to
+            // render the target at; try again next tick.
+            return Ok(Outcome {
+                next_due: now.tick + 1,
+                published: 0,
+            });
+        }
         let d = self.last_display;
         // The exposure ends at the newest pose; motion blur is the mean of the
         // images at poses spread evenly over it, one per 0.1 px of motion (at least
