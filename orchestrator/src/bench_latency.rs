@@ -194,7 +194,11 @@ struct FloorResult {
     width: u32,
     height: u32,
     transport: String,
+    /// One hop: the frame, sent to received.
     latency: Quantiles,
+    /// The pipeline: the frame sent, located (read) by the receiver, its 96-byte
+    /// measurement received back by the sender (camera -> locator -> motion).
+    chain: Quantiles,
 }
 
 fn hist(values: &[u64]) -> Histogram<u64> {
@@ -311,7 +315,7 @@ pub fn run(exe: &Path, args: &BenchLatencyArgs) -> Result<()> {
                     if load { " under load" } else { "" }
                 );
                 let tag = format!("{}{w}{}", &transport[..3], load as u8);
-                let v = floor::measure(exe, transport, size, n, &tag)
+                let (v, chain) = floor::measure(exe, transport, size, n, &tag)
                     .with_context(|| format!("floor {transport} {w}x{h}"))?;
                 let hg = hist(&v);
                 if !load && (w, h) == *sizes.last().expect("a size") {
@@ -323,6 +327,7 @@ pub fn run(exe: &Path, args: &BenchLatencyArgs) -> Result<()> {
                     height: h,
                     transport: transport.to_string(),
                     latency: Quantiles::of(&hg),
+                    chain: Quantiles::of(&hist(&chain)),
                 });
             }
         }
@@ -410,7 +415,48 @@ fn report_table(results: &[ScenarioResult], floors: &[FloorResult]) -> String {
             q_row(&f.latency)
         );
     }
+    let _ = writeln!(
+        s,
+        "\n## The pipeline over each transport: frame sent to its measurement received back, us\n"
+    );
+    let _ = writeln!(
+        s,
+        "| load | frame | transport | p50 | p90 | p99 | p99.9 | max |\n|---|---|---|---|---|---|---|---|"
+    );
+    for f in floors {
+        let _ = writeln!(
+            s,
+            "| {} | {}x{} | {} | {} |",
+            if f.load { "busy" } else { "idle" },
+            f.width,
+            f.height,
+            f.transport,
+            q_row(&f.chain)
+        );
+    }
     let _ = writeln!(s, "\n## Ratios at the median\n");
+    for f in floors.iter().filter(|f| f.transport.starts_with("uds")) {
+        let ipc = if f.transport.ends_with("-paced") {
+            "ipc-event-paced"
+        } else {
+            "ipc-event"
+        };
+        if let Some(i) = floors.iter().find(|g| {
+            g.transport == ipc && g.width == f.width && g.height == f.height && g.load == f.load
+        }) {
+            let _ = writeln!(
+                s,
+                "- pipeline, {} {}x{}: Unix socket ({}) {:.1} us = {:.1}x iceoryx2 ({ipc}) {:.1} us",
+                if f.load { "busy" } else { "idle" },
+                f.width,
+                f.height,
+                f.transport,
+                f.chain.p50_us,
+                f.chain.p50_us / i.chain.p50_us,
+                i.chain.p50_us
+            );
+        }
+    }
     let floor_of = |w: u32, h: u32, t: &str, load: bool| {
         floors
             .iter()

@@ -17,6 +17,26 @@ use std::time::Duration;
 use iceoryx2::prelude::*;
 use pixelstage_interfaces::ipc;
 
+/// Size of the measurement sent back by the receiver (about a `Measurement`'s).
+const MEAS_BYTES: usize = 96;
+
+/// The measurements the receiver sends back (the chain's second hop).
+fn measurements(
+    node: &Node<ipc::Svc>,
+) -> anyhow::Result<
+    iceoryx2::service::port_factory::publish_subscribe::PortFactory<
+        ipc::Svc,
+        [u64; MEAS_BYTES / 8],
+        (),
+    >,
+> {
+    Ok(node
+        .service_builder(&ServiceName::new("lat/meas")?)
+        .publish_subscribe::<[u64; MEAS_BYTES / 8]>()
+        .subscriber_max_buffer_size(2)
+        .open_or_create()?)
+}
+
 /// The benchmark's frame service: `[u8]` payloads with the send time as header.
 fn frames(
     node: &Node<ipc::Svc>,
@@ -49,7 +69,11 @@ pub fn receiver(
                 let t = pixelstage_interfaces::time::monotonic_ns();
                 let sent = u64::from_le_bytes(buf[..8].try_into()?);
                 lat.push(t - sent);
-                s.write_all(&[1])?;
+                // The measurement back to the sender (the next stage of the chain),
+                // carrying the frame's stamp.
+                let mut m = [0u8; MEAS_BYTES];
+                m[..8].copy_from_slice(&buf[..8]);
+                s.write_all(&m)?;
             }
         }
         _ => {
@@ -61,6 +85,7 @@ pub fn receiver(
             let ack = ipc::event(&node, "lat/ack-ev")?
                 .notifier_builder()
                 .create()?;
+            let meas = measurements(&node)?.publisher_builder().create()?;
             let spin = transport.starts_with("ipc-spin");
             // Tell the sender we are attached.
             ack.notify()?;
@@ -90,8 +115,13 @@ pub fn receiver(
                 // The payload is readable in place: touch its two ends.
                 let p = got.payload();
                 std::hint::black_box((p.first(), p.last()));
-                lat.push(t - *got.user_header());
+                let stamp = *got.user_header();
+                lat.push(t - stamp);
                 drop(got);
+                // The measurement back to the sender, carrying the frame's stamp.
+                let mut m = [0u64; MEAS_BYTES / 8];
+                m[0] = stamp;
+                meas.loan_uninit()?.write_payload(m).send()?;
                 ack.notify()?;
             }
         }
@@ -103,15 +133,17 @@ pub fn receiver(
     Ok(())
 }
 
-/// The sending side: starts the receiver, sends `rounds` payloads, returns the
-/// receiver's latencies (ns).
+/// The sending side: starts the receiver, sends `n` payloads; returns the receiver's
+/// one-way latencies and the chain's (ns): frame sent to the receiver's measurement
+/// of it received back here (two hops, the frame's and a 96-byte measurement's, as
+/// camera -> locator -> motion).
 pub fn measure(
     exe: &Path,
     transport: &str,
     size: usize,
     n: usize,
     tag: &str,
-) -> anyhow::Result<Vec<u64>> {
+) -> anyhow::Result<(Vec<u64>, Vec<u64>)> {
     let run = format!("lat{}{}", std::process::id(), tag);
     let sock = std::env::temp_dir().join(format!("{run}.sock"));
     let _ = std::fs::remove_file(&sock);
@@ -132,6 +164,7 @@ pub fn measure(
     let period = transport
         .ends_with("-paced")
         .then_some(Duration::from_millis(20));
+    let mut chain = Vec::with_capacity(n);
     let child = match transport {
         "uds" | "uds-paced" => {
             let l = UnixListener::bind(&sock)?;
@@ -152,7 +185,7 @@ pub fn measure(
             s.set_nonblocking(false)?;
             s.set_read_timeout(Some(Duration::from_secs(10)))?;
             let mut buf = vec![0u8; size + 8];
-            let mut ack = [0u8; 1];
+            let mut ack = [0u8; MEAS_BYTES];
             for k in 0..n {
                 // The payload is written, then stamped and sent.
                 buf[8..].fill((k % 251) as u8);
@@ -160,6 +193,8 @@ pub fn measure(
                     .copy_from_slice(&pixelstage_interfaces::time::monotonic_ns().to_le_bytes());
                 s.write_all(&buf)?;
                 s.read_exact(&mut ack)?;
+                let t = pixelstage_interfaces::time::monotonic_ns();
+                chain.push(t.saturating_sub(u64::from_le_bytes(ack[..8].try_into()?)));
                 if let Some(p) = period {
                     std::thread::sleep(p);
                 }
@@ -178,6 +213,7 @@ pub fn measure(
                 .create()?;
             let ack_ev = ipc::event(&node, "lat/ack-ev")?;
             let acks = ack_ev.listener_builder().create()?;
+            let meas = measurements(&node)?.subscriber_builder().create()?;
             let mut child = spawn()?;
             // Wait until the receiver is attached.
             let mut attached = 0;
@@ -201,6 +237,10 @@ pub fn measure(
                         alive(&mut child, t0)?;
                     }
                 }
+                let t = pixelstage_interfaces::time::monotonic_ns();
+                while let Some(m) = meas.receive()? {
+                    chain.push(t.saturating_sub(m[0]));
+                }
                 if let Some(p) = period {
                     // Paced like the camera: the receiver sleeps between messages.
                     std::thread::sleep(p);
@@ -214,10 +254,11 @@ pub fn measure(
     anyhow::ensure!(out.status.success(), "receiver failed: {:?}", out.status);
     let _ = std::fs::remove_file(&sock);
     let _ = ipc::remove_domain_if_empty(&run);
-    Ok(String::from_utf8_lossy(&out.stdout)
+    let one_way = String::from_utf8_lossy(&out.stdout)
         .lines()
         .filter_map(|l| l.parse().ok())
-        .collect())
+        .collect();
+    Ok((one_way, chain))
 }
 
 /// An error if the receiver exited, or 10 s have passed since `t0`.
