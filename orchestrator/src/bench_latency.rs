@@ -3,7 +3,8 @@
 //! on every core with and without realtime priority, extra subscribers on the frame
 //! channel, frame sizes from 640 x 480 to 2048 x 2048, each waiting strategy), and
 //! in the same run the raw floor of the frame channel (an iceoryx2 ping-pong of the
-//! same payload) and the same payload over a copying Unix socket.
+//! same payload), the same payload over a copying Unix socket, and a two-stage
+//! pipeline (frame out, measurement back) over each.
 //!
 //! Every scenario is a real run: the default square under the default loop, started
 //! by the orchestrator as separate processes over iceoryx2, with `vision.tau_ms = 0`
