@@ -365,6 +365,31 @@ pub fn run(exe: &Path, args: &BenchLatencyArgs) -> Result<()> {
     Ok(())
 }
 
+/// A table of the floor measurements, one figure of each (`pick`).
+fn floor_table(
+    s: &mut String,
+    title: &str,
+    floors: &[FloorResult],
+    pick: impl Fn(&FloorResult) -> &Quantiles,
+) {
+    let _ = writeln!(s, "\n## {title}\n");
+    let _ = writeln!(
+        s,
+        "| load | frame | transport | p50 | p90 | p99 | p99.9 | max |\n|---|---|---|---|---|---|---|---|"
+    );
+    for f in floors {
+        let _ = writeln!(
+            s,
+            "| {} | {}x{} | {} | {} |",
+            if f.load { "busy" } else { "idle" },
+            f.width,
+            f.height,
+            f.transport,
+            q_row(pick(f))
+        );
+    }
+}
+
 fn q_row(q: &Quantiles) -> String {
     format!(
         "{:.1} | {:.1} | {:.1} | {:.1} | {:.1}",
@@ -400,41 +425,18 @@ fn report_table(results: &[ScenarioResult], floors: &[FloorResult]) -> String {
             r.name, t.n, t.p50_us, t.p99_us, t.max_us
         );
     }
-    let _ = writeln!(s, "\n## Floor: one hop of the same payload, us\n");
-    let _ = writeln!(
-        s,
-        "| load | frame | transport | p50 | p90 | p99 | p99.9 | max |\n|---|---|---|---|---|---|---|---|"
+    floor_table(
+        &mut s,
+        "Floor: one hop of the same payload, us",
+        floors,
+        |f| &f.latency,
     );
-    for f in floors {
-        let _ = writeln!(
-            s,
-            "| {} | {}x{} | {} | {} |",
-            if f.load { "busy" } else { "idle" },
-            f.width,
-            f.height,
-            f.transport,
-            q_row(&f.latency)
-        );
-    }
-    let _ = writeln!(
-        s,
-        "\n## The pipeline over each transport: frame sent to its measurement received back, us\n"
+    floor_table(
+        &mut s,
+        "The pipeline over each transport: frame sent to its measurement received back, us",
+        floors,
+        |f| &f.chain,
     );
-    let _ = writeln!(
-        s,
-        "| load | frame | transport | p50 | p90 | p99 | p99.9 | max |\n|---|---|---|---|---|---|---|---|"
-    );
-    for f in floors {
-        let _ = writeln!(
-            s,
-            "| {} | {}x{} | {} | {} |",
-            if f.load { "busy" } else { "idle" },
-            f.width,
-            f.height,
-            f.transport,
-            q_row(&f.chain)
-        );
-    }
     let _ = writeln!(s, "\n## Ratios at the median\n");
     for f in floors.iter().filter(|f| f.transport.starts_with("uds")) {
         let ipc = if f.transport.ends_with("-paced") {

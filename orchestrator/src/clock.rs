@@ -450,6 +450,20 @@ impl Master {
         Ok(Stop::Done)
     }
 
+    /// A realtime swap's replacement that failed (`what` it did): stop it, and tell the
+    /// requester that the old process keeps running.
+    fn refuse_swap(&self, mut sw: Swapping, what: &str) {
+        procs::terminate(&mut sw.new);
+        self.reply(
+            sw.id,
+            false,
+            &format!(
+                "the replacement {:?} {what}; {} keeps running",
+                sw.new.plan.entry.name, sw.from
+            ),
+        );
+    }
+
     /// A swap under way that will not finish: stop the replacement (the old process
     /// stays) and tell the requester why.
     fn abandon_swap(&mut self, sw: Option<Swapping>, why: &str) {
@@ -914,14 +928,7 @@ impl Master {
         };
         let now = monotonic_ns();
         if let Ok(Some(st)) = sw.new.child.try_wait() {
-            self.reply(
-                sw.id,
-                false,
-                &format!(
-                    "the replacement {:?} exited before it attached ({st}); {} keeps running",
-                    sw.new.plan.entry.name, sw.from
-                ),
-            );
+            self.refuse_swap(sw, &format!("exited before it attached ({st})"));
             return Ok(None);
         }
         // Attached: a locator once the servo loop acts on its measurements; any
@@ -933,15 +940,7 @@ impl Master {
         };
         if !attached {
             if now - sw.requested > 10_000_000_000 {
-                procs::terminate(&mut sw.new);
-                self.reply(
-                    sw.id,
-                    false,
-                    &format!(
-                        "the replacement {:?} never attached within 10 s; {} keeps running",
-                        sw.new.plan.entry.name, sw.from
-                    ),
-                );
+                self.refuse_swap(sw, "never attached within 10 s");
                 return Ok(None);
             }
             return Ok(Some(sw));

@@ -8,6 +8,17 @@ use std::time::Duration;
 
 use common::*;
 
+/// Wait for a run to end; its output and its stdout and stderr as text.
+fn finish(child: std::process::Child) -> (std::process::Output, String) {
+    let o = child.wait_with_output().unwrap();
+    let text = format!(
+        "{}{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    );
+    (o, text)
+}
+
 /// The pid of run `run_id`'s process `worker`.
 fn worker_pid(run_id: &str, worker: &str) -> Option<u32> {
     let needle = format!("PIXELSTAGE_WORKER={worker}");
@@ -70,12 +81,7 @@ fn kill_locator(tag: &str, policy: &str) -> (bool, String, Option<serde_json::Va
     let killed = pixelstage_interfaces::time::monotonic_ns();
     // SAFETY: kill sends a signal to a process of this test's run.
     unsafe { libc::kill(pid as i32, libc::SIGKILL) };
-    let o = child.wait_with_output().unwrap();
-    let text = format!(
-        "{}{}",
-        String::from_utf8_lossy(&o.stdout),
-        String::from_utf8_lossy(&o.stderr)
-    );
+    let (o, text) = finish(child);
     let summary = out.join("summary.json").exists().then(|| summary(&out));
     assert!(processes_of_run(&id).is_empty(), "processes left");
     assert!(shm_files_of_run(&id).is_empty(), "shared memory left");
@@ -135,12 +141,7 @@ fn a_hung_locator_is_found_by_its_missing_heartbeats_and_restarted() {
     // SAFETY: kill sends a signal to a process of this test's run. SIGSTOP: the
     // process is still there, its iceoryx2 node alive, but it does nothing.
     unsafe { libc::kill(pid as i32, libc::SIGSTOP) };
-    let o = child.wait_with_output().unwrap();
-    let text = format!(
-        "{}{}",
-        String::from_utf8_lossy(&o.stdout),
-        String::from_utf8_lossy(&o.stderr)
-    );
+    let (o, text) = finish(child);
     assert!(o.status.success(), "{text}");
     let s = summary(&out);
     let r = &s["restarts"][0];
@@ -493,12 +494,7 @@ fn a_process_killed_in_a_lockstep_run_is_restarted_and_the_clock_waits_for_it() 
     let pid = worker_pid(&id, "camera").expect("camera running");
     // SAFETY: kill sends a signal to a process of this test's run.
     unsafe { libc::kill(pid as i32, libc::SIGKILL) };
-    let o = child.wait_with_output().unwrap();
-    let text = format!(
-        "{}{}",
-        String::from_utf8_lossy(&o.stdout),
-        String::from_utf8_lossy(&o.stderr)
-    );
+    let (o, text) = finish(child);
     assert!(o.status.success(), "{text}");
     let s = summary(&out);
     let r = &s["restarts"][0];
