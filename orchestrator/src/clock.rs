@@ -508,12 +508,7 @@ impl Master {
         let old = &procs[i];
         let e = &old.plan.entry;
         // Back off, doubling for each restart within the policy's window.
-        let window = (e.restart_window_s * 1e9) as u64;
-        let recent = old
-            .restarts
-            .iter()
-            .filter(|&&t| detected.saturating_sub(t) < window)
-            .count() as u32;
+        let recent = recent_restarts(old, detected);
         std::thread::sleep(Duration::from_millis(
             e.restart_backoff_ms.saturating_mul(1u64 << recent.min(10)),
         ));
@@ -1107,13 +1102,16 @@ fn may_restart(p: &Running, now_ns: u64) -> bool {
         RestartPolicy::OnFailure => failed,
         RestartPolicy::Always => true,
     };
-    let window = (e.restart_window_s * 1e9) as u64;
-    let recent = p
-        .restarts
+    allowed && recent_restarts(p, now_ns) < e.restart_limit
+}
+
+/// How often `p`'s process was restarted within its policy's window before `now_ns`.
+fn recent_restarts(p: &Running, now_ns: u64) -> u32 {
+    let window = (p.plan.entry.restart_window_s * 1e9) as u64;
+    p.restarts
         .iter()
         .filter(|&&t| now_ns.saturating_sub(t) < window)
-        .count() as u32;
-    allowed && recent < e.restart_limit
+        .count() as u32
 }
 
 /// Marker error: the orchestrator was asked to stop.

@@ -8,6 +8,15 @@ use std::time::Duration;
 
 use common::*;
 
+/// `pixelstage swap ROLE --with ENTRY` against run `id`, which must succeed.
+fn swap_ok(id: &str, role: &str, entry: &str) {
+    let o = pixelstage()
+        .args(["swap", role, "--with", entry, "--run-id", id])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+}
+
 /// Wait for a run to end; its output and its stdout and stderr as text.
 fn finish(child: std::process::Child) -> (std::process::Output, String) {
     let o = child.wait_with_output().unwrap();
@@ -373,11 +382,7 @@ fn the_camera_is_swapped_for_a_replay_of_recorded_png_frames() {
     )
     .is_some()));
     std::thread::sleep(Duration::from_millis(1000));
-    let o = pixelstage()
-        .args(["swap", "camera", "--with", "replay", "--run-id", &id])
-        .output()
-        .unwrap();
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    swap_ok(&id, "camera", "replay");
     let o = child.wait_with_output().unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let s = summary(&out);
@@ -442,17 +447,9 @@ fn a_lockstep_run_swaps_between_ticks_without_missing_a_measurement() {
     )
     .is_some()));
     std::thread::sleep(Duration::from_millis(300));
-    let o = pixelstage()
-        .args(["swap", "locator", "--with", "locator-b", "--run-id", &id])
-        .output()
-        .unwrap();
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    swap_ok(&id, "locator", "locator-b");
     // A camera too: it takes over between two ticks, the old one never ticks again.
-    let o = pixelstage()
-        .args(["swap", "camera", "--with", "camera-b", "--run-id", &id])
-        .output()
-        .unwrap();
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    swap_ok(&id, "camera", "camera-b");
     let o = child.wait_with_output().unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let s = summary(&out);
