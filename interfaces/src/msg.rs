@@ -191,6 +191,8 @@ pub mod status {
     pub const LOW_CONTRAST: u32 = 2;
     /// The line fit did not converge or too few edge points.
     pub const FIT_FAILED: u32 = 3;
+    /// Two or more targets of similar strength in the frame.
+    pub const AMBIGUOUS: u32 = 4;
 }
 
 /// Vision -> motion, supervisor: where the camera saw the target.

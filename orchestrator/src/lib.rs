@@ -10,6 +10,7 @@ pub mod clock;
 pub mod control_cli;
 pub mod floor;
 pub mod latency;
+pub mod locate_eval;
 pub mod procs;
 pub mod record;
 pub mod report;
@@ -73,7 +74,9 @@ enum Command {
         /// Target pattern.
         #[arg(long, value_enum, default_value = "crosshair")]
         pattern: PatternArg,
-        /// fit (the model-fit refiner, the most accurate) or paper (the paper's method).
+        /// fit (the better-posed of the two model fits: generic, needing only the
+        /// frame, and display, needing the launch file's display and camera),
+        /// generic, display, or paper (the paper's method).
         #[arg(long, value_enum, default_value = "fit")]
         method: MethodArg,
         /// Launch file for [display] and [camera] (the fit's model); default: built in.
@@ -217,7 +220,20 @@ impl PatternArg {
 #[derive(Debug, Clone, Copy, PartialEq, clap::ValueEnum)]
 enum MethodArg {
     Fit,
+    Generic,
+    Display,
     Paper,
+}
+
+impl MethodArg {
+    fn method(self) -> vision_cli::Method {
+        match self {
+            Self::Fit => vision_cli::Method::Fit,
+            Self::Generic => vision_cli::Method::Generic,
+            Self::Display => vision_cli::Method::Display,
+            Self::Paper => vision_cli::Method::Paper,
+        }
+    }
 }
 
 #[derive(Debug, Clone, Copy, clap::ValueEnum)]
@@ -305,7 +321,7 @@ pub fn main_entry() -> ExitCode {
             files,
         } => {
             let r = vision_cli::load(launch.as_deref(), pattern.kind())
-                .and_then(|l| vision_cli::locate(&l, method == MethodArg::Fit, &files));
+                .and_then(|l| vision_cli::locate(&l, method.method(), &files));
             match r {
                 Ok(true) => ExitCode::SUCCESS,
                 Ok(false) => ExitCode::FAILURE,

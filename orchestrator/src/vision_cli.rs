@@ -5,9 +5,12 @@ use std::path::{Path, PathBuf};
 use anyhow::{bail, Context, Result};
 use pixelstage_interfaces::launch::{Launch, PatternKind};
 use pixelstage_interfaces::msg::status;
+use pixelstage_vision::display::Emission;
 use pixelstage_vision::locate::fit::{refine_multistart, Model};
 use pixelstage_vision::locate::fit_rotated::refine_rotated;
-use pixelstage_vision::locate::{ImageView, TargetLocator};
+use pixelstage_vision::locate::frame::Frame;
+use pixelstage_vision::locate::generic::GenericFit;
+use pixelstage_vision::locate::{locate_generic, Found, ImageView, TargetLocator};
 use pixelstage_vision::render::{Camera, Pose, Renderer};
 use pixelstage_vision::scene::Scene;
 
@@ -75,11 +78,22 @@ pub fn render(
     }))
 }
 
-/// Largest weighted residual per pixel for which the model fit's result is taken.
+/// Largest weighted residual per pixel for which the display-aware fit's result is
+/// taken.
 const MAX_CHI2: f64 = 4.0;
 
-fn read_png(path: &Path) -> Result<(Vec<u8>, usize, usize, u8)> {
-    pixelstage_vision::png::read_gray(path)
+/// Which locator `pixelstage locate` runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Method {
+    /// The better-posed of the generic and the display-aware fit (the smaller
+    /// residual per pixel).
+    Fit,
+    /// The generic model fit: nothing but the frame.
+    Generic,
+    /// The display-aware fit: the launch file's display and camera.
+    Display,
+    /// The paper's method.
+    Paper,
 }
 
 fn status_name(s: u32) -> &'static str {
@@ -87,73 +101,252 @@ fn status_name(s: u32) -> &'static str {
         status::OK => "ok",
         status::NOT_FOUND => "not_found",
         status::LOW_CONTRAST => "low_contrast",
+        status::AMBIGUOUS => "ambiguous",
         _ => "fit_failed",
+    }
+}
+
+fn num(v: f64) -> serde_json::Value {
+    if v.is_finite() {
+        serde_json::json!(v)
+    } else {
+        serde_json::Value::Null
+    }
+}
+
+/// One located frame, as `locate` prints it.
+struct Located {
+    method: &'static str,
+    x: f64,
+    y: f64,
+    theta: f64,
+    sigma: [f64; 2],
+    crlb: [f64; 2],
+    chi2_per_px: f64,
+    rms_dn: f64,
+    extra: serde_json::Value,
+}
+
+impl Located {
+    fn json(&self) -> serde_json::Value {
+        serde_json::json!({
+            "status": "ok", "method": self.method,
+            "x_px": num(self.x), "y_px": num(self.y),
+            "theta_deg": num(self.theta.to_degrees()),
+            "sigma_px": [num(self.sigma[0]), num(self.sigma[1])],
+            "crlb_px": {"x": num(self.crlb[0]), "y": num(self.crlb[1]),
+                        "radial": num(self.crlb[0].hypot(self.crlb[1]))},
+            "residual": {"chi2_per_px": num(self.chi2_per_px), "rms_dn": num(self.rms_dn)},
+            "model": self.extra,
+        })
+    }
+}
+
+fn generic_json(g: &GenericFit) -> serde_json::Value {
+    let levels: Vec<_> = g.levels.iter().map(|&v| num(v)).collect();
+    serde_json::json!({
+        "blur_sigma_px": num(g.blur_sigma_px),
+        "line_width_px": [num(g.line_width_px[0]), num(g.line_width_px[1])],
+        "levels_dn": levels,
+        "gain_field": g.gain_field.iter().map(|&v| num(v)).collect::<Vec<_>>(),
+        "noise": {"read_dn": num(g.noise.0.sqrt()), "shot_dn2_per_dn": num(g.noise.1)},
+        "pixels": g.pixels, "masked": g.masked, "evaluations": g.iterations,
+    })
+}
+
+/// The display-aware fit from the paper's result `p`, or why not.
+fn display_fit(
+    l: &Launch,
+    em: &Emission,
+    view: &ImageView,
+    p: &Found,
+    model: &mut Model,
+) -> Result<Located, String> {
+    if !p.ok() {
+        return Err(format!(
+            "the display-aware fit starts from the paper's method, which gave {}",
+            status_name(p.status)
+        ));
+    }
+    let (tx, ty) = target_on_lcd(l);
+    let mut cam = Camera::from_launch(l);
+    if (cam.width, cam.height) != (view.width, view.height) {
+        return Err(format!(
+            "the display-aware fit needs the launch file's camera ({} x {} px); the frame is {} x {}",
+            cam.width, cam.height, view.width, view.height
+        ));
+    }
+    cam.fixed_pattern_seed = 0;
+    let (wx, wy) = cam.unproject(p.x_px, p.y_px);
+    // Unrotated: the separable model; rotated: rotation free too.
+    let th = p.theta_rad;
+    let r = if th.abs() < 1e-3 {
+        let init = Pose {
+            x_um: wx - tx,
+            y_um: wy - ty,
+            theta_rad: 0.0,
+        };
+        refine_multistart(&cam, em, view, init, model)
+    } else {
+        let init = Pose::placing((tx, ty), (wx, wy), th);
+        refine_rotated(&cam, em, |u, v| view.row(v)[u] as f64, init)
+    };
+    if r.status != status::OK {
+        return Err("the display-aware fit did not converge".into());
+    }
+    let (fx, fy) = r.pose.apply(tx, ty);
+    let (u, v) = cam.project(fx, fy);
+    Ok(Located {
+        method: "display",
+        x: u,
+        y: v,
+        theta: r.pose.theta_rad,
+        sigma: r.sigma_px,
+        crlb: r.sigma_px,
+        chi2_per_px: r.chi2_per_px,
+        rms_dn: f64::NAN,
+        extra: serde_json::json!({"gain": num(r.gain), "offset_dn": num(r.offset_dn)}),
+    })
+}
+
+/// Locate the target in one frame by `method`.
+fn locate_one(
+    l: &Launch,
+    em: &Emission,
+    method: Method,
+    frame: &Frame,
+    model: &mut Model,
+) -> serde_json::Value {
+    let pattern = l.display.pattern;
+    // The paper's method and the display-aware fit read 8 bits (16-bit frames: the
+    // top 8).
+    let eight: Vec<u8> = (0..frame.height)
+        .flat_map(|y| (0..frame.width).map(move |x| (x, y)))
+        .map(|(x, y)| {
+            let v = frame.at(x, y);
+            if frame.bits == 8 {
+                v as u8
+            } else {
+                (v as u32 >> 8) as u8
+            }
+        })
+        .collect();
+    let needs_paper = matches!(method, Method::Paper | Method::Display | Method::Fit);
+    let view = ImageView::new(&eight, frame.width, frame.height, frame.width);
+    let paper = match (needs_paper, view) {
+        (true, Some(v)) => Some(TargetLocator::from_launch(l).locate(&v)),
+        _ => None,
+    };
+    let fail = |status: u32, method: &str, reason: String| serde_json::json!({"status": status_name(status), "method": method, "reason": reason});
+    let generic = || locate_generic(frame, pattern);
+    let display = |model: &mut Model| match (view, &paper) {
+        (Some(v), Some(p)) => display_fit(l, em, &v, p, model),
+        _ => Err("the frame is empty".to_string()),
+    };
+    match method {
+        Method::Paper => {
+            let Some(p) = paper else {
+                return fail(status::NOT_FOUND, "paper", "the frame is empty".into());
+            };
+            if !p.ok() {
+                return serde_json::json!({"status": status_name(p.status), "method": "paper",
+                    "reason": "the paper's method found no target"});
+            }
+            let mut j = Located {
+                method: "paper",
+                x: p.x_px,
+                y: p.y_px,
+                theta: p.theta_rad,
+                sigma: p.sigma_px,
+                crlb: [f64::NAN; 2],
+                chi2_per_px: f64::NAN,
+                rms_dn: f64::NAN,
+                extra: serde_json::json!({}),
+            }
+            .json();
+            j["um_per_px_from_reference"] = num(p.um_per_px);
+            j
+        }
+        Method::Generic => match generic() {
+            Ok(g) => generic_located(&g).json(),
+            Err((s, why)) => fail(s, "generic", why),
+        },
+        Method::Display => match display(model) {
+            Ok(d) => d.json(),
+            Err(why) => fail(status::FIT_FAILED, "display", why),
+        },
+        Method::Fit => {
+            let g = generic();
+            let d = display(model);
+            // The better-posed model: the one that explains the frame better.
+            match (g, d) {
+                (Ok(g), Ok(d)) if d.chi2_per_px < MAX_CHI2 && d.chi2_per_px < g.chi2_per_px => {
+                    let mut j = d.json();
+                    j["other"] = serde_json::json!({"method": "generic",
+                        "chi2_per_px": num(g.chi2_per_px)});
+                    j
+                }
+                (Ok(g), d) => {
+                    let mut j = generic_located(&g).json();
+                    if let Ok(d) = d {
+                        j["other"] = serde_json::json!({"method": "display",
+                            "chi2_per_px": num(d.chi2_per_px)});
+                    }
+                    j
+                }
+                (Err(_), Ok(d)) if d.chi2_per_px < MAX_CHI2 => d.json(),
+                (Err((s, why)), Ok(d)) => fail(
+                    s,
+                    "fit",
+                    format!(
+                        "{why}; the display-aware fit leaves {:.1} per px of residual (the frame is not this display's)",
+                        d.chi2_per_px
+                    ),
+                ),
+                (Err((s, why)), Err(dwhy)) => fail(s, "fit", format!("{why}; {dwhy}")),
+            }
+        }
+    }
+}
+
+fn generic_located(g: &GenericFit) -> Located {
+    Located {
+        method: "generic",
+        x: g.x,
+        y: g.y,
+        theta: g.theta,
+        sigma: g.sigma_px,
+        crlb: g.crlb_px,
+        chi2_per_px: g.chi2_per_px,
+        rms_dn: g.rms_dn,
+        extra: generic_json(g),
     }
 }
 
 /// Locate the target in each file, printing one JSON object per line. Returns false
 /// if any file could not be read.
-pub fn locate(l: &Launch, method_fit: bool, files: &[PathBuf]) -> Result<bool> {
+pub fn locate(l: &Launch, method: Method, files: &[PathBuf]) -> Result<bool> {
     let scene = Scene::from_launch(l);
     let (tx, ty) = target_on_lcd(l);
     let em = scene.emission(tx, ty);
     let mut model = Model::default();
     let mut all_read = true;
+    let pattern = format!("{:?}", l.display.pattern).to_lowercase();
     for f in files {
         let name = f.display().to_string();
-        let line = match read_png(f) {
+        let line = match pixelstage_vision::png::read_frame(f) {
             Err(e) => {
                 all_read = false;
                 serde_json::json!({"file": name, "status": "unreadable", "error": format!("{e:#}")})
             }
-            Ok((data, w, h, bits)) => {
-                let view = ImageView::new(&data, w, h, w).context("frame")?;
-                let p = TargetLocator::from_launch(l).locate(&view);
-                let mut method = "paper";
-                let (mut x, mut y, mut sig, mut theta) = (p.x_px, p.y_px, p.sigma_px, p.theta_rad);
-                if p.ok() && method_fit {
-                    // The model fit needs the frame's camera: the launch file's.
-                    let mut cam = Camera::from_launch(l);
-                    if (cam.width, cam.height) == (w, h) {
-                        cam.fixed_pattern_seed = 0;
-                        let (wx, wy) = cam.unproject(p.x_px, p.y_px);
-                        // Unrotated: the separable model; rotated: rotation free too.
-                        let th = p.theta_rad;
-                        let r = if th.abs() < 1e-3 {
-                            let init = Pose {
-                                x_um: wx - tx,
-                                y_um: wy - ty,
-                                theta_rad: 0.0,
-                            };
-                            refine_multistart(&cam, &em, &view, init, &mut model)
-                        } else {
-                            let init = Pose::placing((tx, ty), (wx, wy), th);
-                            refine_rotated(&cam, &em, |u, v| view.row(v)[u] as f64, init)
-                        };
-                        // A frame the model cannot explain down to its noise is not
-                        // this display's: keep the paper's result.
-                        if r.status == status::OK && r.chi2_per_px < MAX_CHI2 {
-                            let (fx, fy) = r.pose.apply(tx, ty);
-                            let (u, v) = cam.project(fx, fy);
-                            (x, y, sig, theta) = (u, v, r.sigma_px, r.pose.theta_rad);
-                            method = "fit";
-                        }
-                    }
-                }
-                let num = |v: f64| {
-                    if v.is_finite() {
-                        serde_json::json!(v)
-                    } else {
-                        serde_json::Value::Null
-                    }
-                };
-                serde_json::json!({
-                    "file": name, "x_px": num(x), "y_px": num(y),
-                    "theta_deg": num(theta.to_degrees()),
-                    "status": status_name(p.status), "method": method,
-                    "sigma_px": [num(sig[0]), num(sig[1])], "bits": bits,
-                    "um_per_px_from_reference": num(p.um_per_px),
-                })
+            Ok(frame) => {
+                let mut j = locate_one(l, &em, method, &frame, &mut model);
+                j["file"] = serde_json::json!(name);
+                j["pattern"] = serde_json::json!(pattern);
+                j["bits"] = serde_json::json!(frame.bits);
+                j["width"] = serde_json::json!(frame.width);
+                j["height"] = serde_json::json!(frame.height);
+                j
             }
         };
         println!("{line}");

@@ -13,4 +13,5 @@ pub mod png;
 pub mod render;
 pub mod scene;
 pub mod sink;
+pub mod synth;
 pub mod targets;

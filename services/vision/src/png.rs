@@ -4,6 +4,8 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context as _, Result};
 
+use crate::locate::frame::{Frame, MAX_PIXELS};
+
 /// Read a grayscale PNG as 8 bits (16-bit frames keep their top 8 bits); returns the
 /// pixels, width, height and the file's bit depth.
 pub fn read_gray(path: &Path) -> Result<(Vec<u8>, usize, usize, u8)> {
@@ -33,6 +35,46 @@ pub fn read_gray(path: &Path) -> Result<(Vec<u8>, usize, usize, u8)> {
     };
     let (w, h) = gray.dimensions();
     Ok((gray.into_raw(), w as usize, h as usize, bits))
+}
+
+/// Read a grayscale PNG whole as a [`Frame`] (16-bit frames keep all 16 bits). The
+/// size is checked from the header before any pixel is decoded: frames of more than
+/// [`MAX_PIXELS`] are refused, not allocated.
+pub fn read_frame(path: &Path) -> Result<Frame> {
+    let open = || -> Result<image::ImageReader<std::io::BufReader<std::fs::File>>> {
+        let r = image::ImageReader::open(path)
+            .context("cannot open")?
+            .with_guessed_format()
+            .context("cannot read")?;
+        if r.format() != Some(image::ImageFormat::Png) {
+            bail!("not a PNG file");
+        }
+        Ok(r)
+    };
+    let (w, h) = open()?
+        .into_dimensions()
+        .context("cannot read the PNG header")?;
+    let (w, h) = (w as usize, h as usize);
+    if w == 0 || h == 0 {
+        bail!("the frame is {w} x {h} px: empty");
+    }
+    if w.saturating_mul(h) > MAX_PIXELS {
+        bail!("the frame is {w} x {h} px, more than the {MAX_PIXELS} px the locator takes");
+    }
+    let mut reader = open()?;
+    let mut limits = image::Limits::default();
+    limits.max_alloc = Some(4 * MAX_PIXELS as u64);
+    reader.limits(limits);
+    let img = reader.decode().context("cannot decode the PNG")?;
+    use image::DynamicImage as D;
+    match img {
+        D::ImageLuma8(g) => Frame::from_u8(g.as_raw(), w, h, w).context("8-bit frame"),
+        D::ImageLuma16(g) => Frame::from_u16(g.into_raw(), w, h).context("16-bit frame"),
+        other => bail!(
+            "unsupported colour type {:?}: 8- or 16-bit grayscale only",
+            other.color()
+        ),
+    }
 }
 
 /// Every PNG of folder `dir`, in name order, each `width` x `height`: a recording to

@@ -5,9 +5,48 @@
 
 pub mod checker;
 pub mod crosshair;
+pub mod detect;
+pub mod edge;
 pub mod fit;
 pub mod fit_rotated;
+pub mod frame;
+pub mod generic;
 pub mod lines;
+
+/// Detect and fit a target of kind `pattern` in `f` knowing nothing but the frame:
+/// [`detect::detect`], then [`generic::fit`]. A fit that does not converge, or whose
+/// centre leaves the detection by more than 3 px, is a [`detect::Miss`] too.
+pub fn locate_generic(
+    f: &frame::Frame,
+    pattern: PatternKind,
+) -> Result<generic::GenericFit, (u32, String)> {
+    let det = detect::detect(f, pattern).map_err(|m| {
+        let s = match m {
+            detect::Miss::NotFound(_) => status::NOT_FOUND,
+            detect::Miss::LowContrast(_) => status::LOW_CONTRAST,
+            detect::Miss::Ambiguous(_) => status::AMBIGUOUS,
+        };
+        (s, m.reason().to_string())
+    })?;
+    let g = generic::fit(f, &det);
+    let moved = (g.x - det.x).hypot(g.y - det.y);
+    if !g.converged {
+        return Err((
+            status::FIT_FAILED,
+            format!(
+                "the model fit did not converge in {} evaluations (chi2 {:.2} per px)",
+                g.iterations, g.chi2_per_px
+            ),
+        ));
+    }
+    if moved > 3.0 || !(g.x.is_finite() && g.y.is_finite()) {
+        return Err((
+            status::FIT_FAILED,
+            format!("the model fit moved {moved:.1} px from the detection"),
+        ));
+    }
+    Ok(g)
+}
 
 use pixelstage_interfaces::launch::PatternKind;
 use pixelstage_interfaces::msg::status;

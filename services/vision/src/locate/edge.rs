@@ -1,0 +1,192 @@
+//! The image of a straight step edge: a unit step blurred by an isotropic Gaussian
+//! PSF of `sigma` and integrated exactly over a square pixel at rotation `theta`.
+//!
+//! Across the edge (coordinate `t` along its normal) the pixel's footprint projects
+//! to the convolution of two boxes, of widths `a = |cos theta|` and `b = |sin theta|`,
+//! so the pixel value is `S(t) = E[Phi((t + xi) / sigma)]` with `xi` the sum of two
+//! uniform variables. With `Phi1`, `Phi2` the first and second antiderivatives of the
+//! normal CDF,
+//!
+//! `S(t) = sigma^2 / (a b) * sum_{s1, s2 = +-1} s1 s2 Phi2((t + s1 a/2 + s2 b/2) / sigma)`
+//!
+//! (for `b -> 0`, one box and `sigma^2 + b^2/12`). Because a Gaussian blur obeys the
+//! heat equation, `dS/dsigma = sigma S''(t)`. `S`, `S'`, `S''` are tabulated with
+//! their derivatives once per parameter state and read by cubic Hermite
+//! interpolation, so a model evaluation costs no special function per pixel.
+
+const FRAC_1_SQRT_2PI: f64 = 0.398_942_280_401_432_7;
+
+#[inline]
+fn pdf(z: f64) -> f64 {
+    FRAC_1_SQRT_2PI * (-0.5 * z * z).exp()
+}
+
+#[inline]
+fn cdf(z: f64) -> f64 {
+    0.5 * libm::erfc(-z * std::f64::consts::FRAC_1_SQRT_2)
+}
+
+#[inline]
+fn phi1(z: f64) -> f64 {
+    z * cdf(z) + pdf(z)
+}
+
+#[inline]
+fn phi2(z: f64) -> f64 {
+    0.5 * ((z * z + 1.0) * cdf(z) + z * pdf(z))
+}
+
+/// `S`, `S'`, `S''`, `S'''` at `t`, exactly.
+pub fn edge_exact(t: f64, sigma: f64, theta: f64) -> [f64; 4] {
+    let a = theta.cos().abs().max(1e-9);
+    let b = theta.sin().abs();
+    if b < 1e-3 {
+        let s = (sigma * sigma + b * b / 12.0).sqrt();
+        let (zp, zm) = ((t + 0.5 * a) / s, (t - 0.5 * a) / s);
+        return [
+            s / a * (phi1(zp) - phi1(zm)),
+            (cdf(zp) - cdf(zm)) / a,
+            (pdf(zp) - pdf(zm)) / (a * s),
+            (-zp * pdf(zp) + zm * pdf(zm)) / (a * s * s),
+        ];
+    }
+    let mut out = [0.0; 4];
+    for (s1, s2) in [(1.0, 1.0), (1.0, -1.0), (-1.0, 1.0), (-1.0, -1.0)] {
+        let sgn = s1 * s2;
+        let z = (t + 0.5 * s1 * a + 0.5 * s2 * b) / sigma;
+        out[0] += sgn * phi2(z);
+        out[1] += sgn * phi1(z);
+        out[2] += sgn * cdf(z);
+        out[3] += sgn * pdf(z);
+    }
+    let ab = a * b;
+    [
+        out[0] * sigma * sigma / ab,
+        out[1] * sigma / ab,
+        out[2] / ab,
+        out[3] / (ab * sigma),
+    ]
+}
+
+/// Node spacing of the table, px.
+const H: f64 = 1.0 / 32.0;
+
+/// `S`, `S'`, `S''` for one (sigma, theta), tabulated over the edge's reach.
+#[derive(Debug, Clone, Default)]
+pub struct EdgeTable {
+    /// Below `-reach` S = 0; above `reach` S = 1; derivatives 0 outside.
+    pub reach: f64,
+    sigma: f64,
+    theta: f64,
+    nodes: Vec<[f64; 4]>,
+}
+
+/// S, dS/dt and d2S/dt2 at one point.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct EdgeValue {
+    /// The pixel value of a unit step, 0..1.
+    pub s: f64,
+    /// dS/dt.
+    pub d1: f64,
+    /// d2S/dt2 (so dS/dsigma = sigma d2).
+    pub d2: f64,
+}
+
+impl EdgeTable {
+    /// Rebuild for (sigma, theta) unless it is already that.
+    pub fn set(&mut self, sigma: f64, theta: f64) {
+        if sigma == self.sigma && theta == self.theta && !self.nodes.is_empty() {
+            return;
+        }
+        self.sigma = sigma;
+        self.theta = theta;
+        let half_box = 0.5 * (theta.cos().abs() + theta.sin().abs());
+        let n = ((half_box + 8.5 * sigma) / H).ceil() as usize;
+        self.reach = n as f64 * H;
+        self.nodes.clear();
+        self.nodes
+            .extend((0..=2 * n).map(|i| edge_exact(-self.reach + i as f64 * H, sigma, theta)));
+    }
+
+    /// The edge at `t` (px along its normal, from the edge).
+    #[inline]
+    pub fn at(&self, t: f64) -> EdgeValue {
+        let x = (t + self.reach) / H;
+        if x.is_nan() || x <= 0.0 {
+            return EdgeValue::default();
+        }
+        let i = x as usize;
+        if i + 1 >= self.nodes.len() {
+            return EdgeValue {
+                s: 1.0,
+                d1: 0.0,
+                d2: 0.0,
+            };
+        }
+        let f = x - i as f64;
+        let (p, q) = (&self.nodes[i], &self.nodes[i + 1]);
+        let f2 = f * f;
+        let f3 = f2 * f;
+        let h00 = 2.0 * f3 - 3.0 * f2 + 1.0;
+        let h10 = (f3 - 2.0 * f2 + f) * H;
+        let h01 = -2.0 * f3 + 3.0 * f2;
+        let h11 = (f3 - f2) * H;
+        EdgeValue {
+            s: h00 * p[0] + h10 * p[1] + h01 * q[0] + h11 * q[1],
+            d1: h00 * p[1] + h10 * p[2] + h01 * q[1] + h11 * q[2],
+            d2: h00 * p[2] + h10 * p[3] + h01 * q[2] + h11 * q[3],
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The pixel integral of the blurred step by brute force: a 64 x 64 grid of
+    /// sub-pixel points over the rotated pixel.
+    fn brute(t: f64, sigma: f64, theta: f64) -> f64 {
+        let (c, s) = (theta.cos(), theta.sin());
+        let n = 64;
+        let mut acc = 0.0;
+        for i in 0..n {
+            for j in 0..n {
+                let (dx, dy) = (
+                    (i as f64 + 0.5) / n as f64 - 0.5,
+                    (j as f64 + 0.5) / n as f64 - 0.5,
+                );
+                acc += cdf((t + dx * s + dy * c) / sigma);
+            }
+        }
+        acc / (n * n) as f64
+    }
+
+    #[test]
+    fn matches_brute_force_and_its_own_derivatives() {
+        for &theta in &[0.0, 1e-4, 0.05, 0.3, 0.7] {
+            for &sigma in &[0.5, 1.0, 2.5] {
+                let mut tab = EdgeTable::default();
+                tab.set(sigma, theta);
+                for &t in &[-2.3, -0.7, 0.0, 0.31, 1.4, 3.0] {
+                    let e = edge_exact(t, sigma, theta);
+                    let b = brute(t, sigma, theta);
+                    // 64 x 64 midpoints: the rule's own error is ~1e-5.
+                    assert!((e[0] - b).abs() < 3e-5, "{theta} {sigma} {t}: {} {b}", e[0]);
+                    let v = tab.at(t);
+                    assert!((v.s - e[0]).abs() < 1e-7, "table {} vs {}", v.s, e[0]);
+                    let h = 1e-5;
+                    let num = (edge_exact(t + h, sigma, theta)[0]
+                        - edge_exact(t - h, sigma, theta)[0])
+                        / (2.0 * h);
+                    assert!((v.d1 - num).abs() < 1e-6, "d1 {} vs {num}", v.d1);
+                    let ds = (edge_exact(t, sigma + h, theta)[0]
+                        - edge_exact(t, sigma - h, theta)[0])
+                        / (2.0 * h);
+                    assert!((sigma * v.d2 - ds).abs() < 1e-5, "dsigma {} vs {ds}", v.d2);
+                }
+                assert_eq!(tab.at(-tab.reach - 1.0).s, 0.0);
+                assert_eq!(tab.at(tab.reach + 1.0).s, 1.0);
+            }
+        }
+    }
+}

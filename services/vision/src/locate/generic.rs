@@ -1,0 +1,613 @@
+//! The generic model-fit refiner: a parametric image of the target, fitted to the
+//! frame alone by Levenberg-Marquardt with every nuisance parameter free.
+//!
+//! The model (13 parameters):
+//! - geometry: centre (cx, cy), rotation theta (the two families perpendicular);
+//! - blur: an isotropic Gaussian PSF of sigma, integrated exactly over each square
+//!   pixel ([`super::edge`]);
+//! - crosshair: the widths of the horizontal and the vertical line, the background
+//!   B and the line's step A (either sign: bright or dark lines); the two lines'
+//!   union, `P = H + V - H V`, is exact for a separable blur;
+//!   checker: the four areas' levels, keyed by quadrant (TL, TR, BL, BR);
+//! - illumination: a quadratic gain field `G = 1 + g1 X + g2 Y + g3 X^2 + g4 XY +
+//!   g5 Y^2` over the frame (X, Y in half-frame units), for gradients and vignetting.
+//!
+//! The fit reads the pixels of a band around each line (or edge) over the whole
+//! length seen, which holds all the positional information. The weights come from
+//! a noise model `var = a + b mu` (read and shot noise) estimated from the
+//! residuals, so the estimate is the maximum-likelihood one; the inverse of the
+//! Fisher information at the solution is the frame's Cramer-Rao bound. Pixels the
+//! model cannot explain (reference marks, dust, a second object) are masked and
+//! the fit repeated.
+
+use nalgebra::{SMatrix, SVector};
+use pixelstage_interfaces::launch::PatternKind;
+
+use super::detect::{Detection, LineEst};
+use super::edge::EdgeTable;
+use super::frame::Frame;
+
+/// Number of model parameters.
+pub const NP: usize = 13;
+type Mat = SMatrix<f64, NP, NP>;
+type Vec13 = SVector<f64, NP>;
+
+const CX: usize = 0;
+const CY: usize = 1;
+const TH: usize = 2;
+const SG: usize = 3;
+const GAIN0: usize = 8;
+/// Prior precision of each gain-field coefficient (a standard deviation of 1).
+const PRIOR: f64 = 1.0;
+
+/// What the generic fit found.
+#[derive(Debug, Clone, PartialEq)]
+pub struct GenericFit {
+    /// Pattern fitted.
+    pub pattern: PatternKind,
+    /// Centre, px.
+    pub x: f64,
+    /// See `x`.
+    pub y: f64,
+    /// Rotation, rad.
+    pub theta: f64,
+    /// Standard uncertainty of (x, y), px: the bound, inflated by the residual where
+    /// the model explains the frame less well than its noise.
+    pub sigma_px: [f64; 2],
+    /// The Cramer-Rao bound of (x, y) for this frame under the fitted model and the
+    /// estimated noise, px.
+    pub crlb_px: [f64; 2],
+    /// Gaussian blur, px.
+    pub blur_sigma_px: f64,
+    /// Line widths (horizontal, vertical), px; crosshair only (NaN for a checker).
+    pub line_width_px: [f64; 2],
+    /// Crosshair: background and line level, DN; checker: TL, TR, BL, BR levels.
+    pub levels: Vec<f64>,
+    /// Gain field coefficients g1..g5.
+    pub gain_field: [f64; 5],
+    /// Noise model: read variance (DN^2) and shot-noise slope (DN^2 per DN).
+    pub noise: (f64, f64),
+    /// Weighted squared residual per pixel (about 1 when the model explains the
+    /// frame down to its noise).
+    pub chi2_per_px: f64,
+    /// RMS residual, DN.
+    pub rms_dn: f64,
+    /// Pixels fitted.
+    pub pixels: usize,
+    /// Pixels masked as not the model's.
+    pub masked: usize,
+    /// Model evaluations.
+    pub iterations: u32,
+    /// Whether the fit converged.
+    pub converged: bool,
+}
+
+/// One pixel of the fit region.
+#[derive(Debug, Clone, Copy)]
+struct Px {
+    x: f64,
+    y: f64,
+    v: f64,
+}
+
+/// The fit problem.
+struct Problem<'a> {
+    pattern: PatternKind,
+    px: &'a [Px],
+    /// Frame centre and half-size for the gain field's coordinates.
+    centre: (f64, f64),
+    scale: f64,
+    tab: EdgeTable,
+}
+
+/// Sum of the normal equations over a set of pixels.
+struct Normal {
+    a: Mat,
+    b: Vec13,
+    chi2: f64,
+}
+
+impl Problem<'_> {
+    /// Model value and Jacobian at pixel `q`; `sc` is (sin, cos) of theta.
+    #[inline(always)]
+    fn model(&self, p: &Vec13, sc: (f64, f64), q: &Px, j: &mut [f64; NP]) -> f64 {
+        let (s, c) = sc;
+        let (dx, dy) = (q.x - p[CX], q.y - p[CY]);
+        let u = dx * c - dy * s;
+        let v = dx * s + dy * c;
+        let sig = p[SG];
+        let xx = (q.x - self.centre.0) / self.scale;
+        let yy = (q.y - self.centre.1) / self.scale;
+        let basis = [xx, yy, xx * xx, xx * yy, yy * yy];
+        let g = 1.0 + (0..5).map(|k| p[GAIN0 + k] * basis[k]).sum::<f64>();
+        // dM/du, dM/dv, dM/dsigma, M, and the level derivatives.
+        let (m, mu, mv, ms);
+        match self.pattern {
+            PatternKind::Crosshair => {
+                let (wh, wv, bg, amp) = (p[4], p[5], p[6], p[7]);
+                let (hp, hm) = (self.tab.at(v + 0.5 * wh), self.tab.at(v - 0.5 * wh));
+                let (vp, vm) = (self.tab.at(u + 0.5 * wv), self.tab.at(u - 0.5 * wv));
+                let h = hp.s - hm.s;
+                let vv = vp.s - vm.s;
+                let pp = h + vv - h * vv;
+                let (hv, hw, hs) = (hp.d1 - hm.d1, 0.5 * (hp.d1 + hm.d1), sig * (hp.d2 - hm.d2));
+                let (vu, vw, vs) = (vp.d1 - vm.d1, 0.5 * (vp.d1 + vm.d1), sig * (vp.d2 - vm.d2));
+                m = bg + amp * pp;
+                mv = amp * (1.0 - vv) * hv;
+                mu = amp * (1.0 - h) * vu;
+                ms = amp * ((1.0 - vv) * hs + (1.0 - h) * vs);
+                j[4] = g * amp * (1.0 - vv) * hw;
+                j[5] = g * amp * (1.0 - h) * vw;
+                j[6] = g;
+                j[7] = g * pp;
+            }
+            PatternKind::Checker => {
+                let (eu, ev) = (self.tab.at(u), self.tab.at(v));
+                let (l0, l1, l2, l3) = (p[4], p[5], p[6], p[7]);
+                let q = [
+                    (1.0 - eu.s) * (1.0 - ev.s),
+                    eu.s * (1.0 - ev.s),
+                    (1.0 - eu.s) * ev.s,
+                    eu.s * ev.s,
+                ];
+                m = l0 * q[0] + l1 * q[1] + l2 * q[2] + l3 * q[3];
+                let ku = (l1 - l0) * (1.0 - ev.s) + (l3 - l2) * ev.s;
+                let kv = (l2 - l0) * (1.0 - eu.s) + (l3 - l1) * eu.s;
+                mu = eu.d1 * ku;
+                mv = ev.d1 * kv;
+                ms = sig * (eu.d2 * ku + ev.d2 * kv);
+                for k in 0..4 {
+                    j[4 + k] = g * q[k];
+                }
+            }
+        }
+        // u = dx c - dy s, v = dx s + dy c.
+        j[CX] = g * (-c * mu - s * mv);
+        j[CY] = g * (s * mu - c * mv);
+        j[TH] = g * (-v * mu + u * mv);
+        j[SG] = g * ms;
+        for k in 0..5 {
+            j[GAIN0 + k] = basis[k] * m;
+        }
+        g * m
+    }
+
+    /// Normal equations over every `stride`-th pixel with noise model `(a, b)`.
+    fn normal(&mut self, p: &Vec13, noise: (f64, f64), stride: usize, mask: &[bool]) -> Normal {
+        self.tab.set(p[SG], p[TH]);
+        let mut a = [[0.0f64; NP]; NP];
+        let mut bv = [0.0f64; NP];
+        let mut chi2 = 0.0;
+        let mut j = [0.0; NP];
+        let sc = p[TH].sin_cos();
+        for (i, q) in self.px.iter().enumerate().step_by(stride) {
+            if mask[i] {
+                continue;
+            }
+            let mu = self.model(p, sc, q, &mut j);
+            let w = 1.0 / (noise.0 + noise.1 * mu.max(0.0));
+            let r = q.v - mu;
+            chi2 += w * r * r;
+            for k in 0..NP {
+                let wj = w * j[k];
+                bv[k] += wj * r;
+                let row = &mut a[k];
+                for l in k..NP {
+                    row[l] += wj * j[l];
+                }
+            }
+        }
+        let mut am = Mat::zeros();
+        for k in 0..NP {
+            for l in k..NP {
+                am[(k, l)] = a[k][l];
+                am[(l, k)] = a[k][l];
+            }
+        }
+        // A weak prior (sigma 1) on the gain field keeps directions the bands cannot
+        // see (e.g. XY on an unrotated cross) at zero.
+        let mut b = Vec13::from_column_slice(&bv);
+        for k in GAIN0..NP {
+            am[(k, k)] += PRIOR;
+            b[k] -= p[k];
+            chi2 += p[k] * p[k];
+        }
+        Normal { a: am, b, chi2 }
+    }
+
+    /// Residuals (DN) and model values over the unmasked pixels.
+    fn residuals(&mut self, p: &Vec13) -> Vec<(f64, f64)> {
+        self.tab.set(p[SG], p[TH]);
+        let mut j = [0.0; NP];
+        let sc = p[TH].sin_cos();
+        self.px
+            .iter()
+            .map(|q| {
+                let mu = self.model(p, sc, q, &mut j);
+                (q.v - mu, mu)
+            })
+            .collect()
+    }
+}
+
+/// Keep parameters physical: blur and widths positive and bounded.
+fn clamp(p: &mut Vec13, pattern: PatternKind) {
+    p[SG] = p[SG].clamp(0.15, 8.0);
+    if pattern == PatternKind::Crosshair {
+        p[4] = p[4].clamp(0.3, 80.0);
+        p[5] = p[5].clamp(0.3, 80.0);
+    }
+    for k in GAIN0..NP {
+        p[k] = p[k].clamp(-3.0, 3.0);
+    }
+}
+
+/// Levenberg-Marquardt from `p` until the centre moves less than `tol` px.
+fn lm(
+    prob: &mut Problem,
+    p: &mut Vec13,
+    noise: (f64, f64),
+    stride: usize,
+    mask: &[bool],
+    tol: f64,
+    max_evals: u32,
+) -> (u32, bool) {
+    let mut lambda = 1e-3;
+    let mut cur = prob.normal(p, noise, stride, mask);
+    let mut evals = 1;
+    while evals < max_evals {
+        let mut m = cur.a;
+        for k in 0..NP {
+            m[(k, k)] *= 1.0 + lambda;
+        }
+        let Some(chol) = m.cholesky() else {
+            lambda *= 10.0;
+            if lambda > 1e8 {
+                return (evals, false);
+            }
+            continue;
+        };
+        let mut d = chol.solve(&cur.b);
+        // Trust region on the geometry.
+        let scale = (d[CX].abs().max(d[CY].abs()) / 3.0)
+            .max(d[TH].abs() / 0.05)
+            .max(1.0);
+        d /= scale;
+        let mut np = *p + d;
+        clamp(&mut np, prob.pattern);
+        let next = prob.normal(&np, noise, stride, mask);
+        evals += 1;
+        if next.chi2.is_finite() && next.chi2 <= cur.chi2 {
+            let moved = (np[CX] - p[CX]).abs().max((np[CY] - p[CY]).abs());
+            *p = np;
+            cur = next;
+            lambda = (lambda / 3.0).max(1e-9);
+            // Gauss-Newton converges quadratically: what is left after a step of
+            // `tol` is of order tol^2.
+            if moved < tol {
+                return (evals, true);
+            }
+        } else {
+            lambda *= 4.0;
+            if lambda > 1e8 {
+                // No step lowers chi2: at the minimum to the precision of the sums.
+                return (evals, true);
+            }
+        }
+    }
+    (evals, false)
+}
+
+/// Noise model `var = a + b mu` from residuals, by least squares on `r^2`, with
+/// `a` at least `floor`.
+fn noise_model(res: &[(f64, f64)], mask: &[bool], floor: f64) -> (f64, f64) {
+    let (mut n, mut sm, sr, mut smm, mut smr) = (0.0, 0.0, 0.0f64, 0.0, 0.0);
+    let mut sr = sr;
+    for (i, &(r, mu)) in res.iter().enumerate() {
+        if mask[i] {
+            continue;
+        }
+        let (m, r2) = (mu.max(0.0), r * r);
+        n += 1.0;
+        sm += m;
+        sr += r2;
+        smm += m * m;
+        smr += m * r2;
+    }
+    if n < 10.0 {
+        return (floor.max(1.0), 0.0);
+    }
+    let det = n * smm - sm * sm;
+    let (mut a, mut b) = if det.abs() > 1e-9 * n * smm.max(1.0) {
+        ((sr * smm - sm * smr) / det, (n * smr - sm * sr) / det)
+    } else {
+        (sr / n, 0.0)
+    };
+    if b < 0.0 || a < floor {
+        // Read noise only, or a floor on it.
+        b = b.max(0.0);
+        a = ((sr - b * sm) / n).max(floor);
+        if a <= floor {
+            b = ((sr - floor * n) / sm.max(1e-9)).max(0.0);
+        }
+    }
+    (a, b)
+}
+
+/// The band of pixels around a line (half-width `half` across, `margin` px in from
+/// ends that are in the frame), skipping pixels `skip` says are taken.
+fn band(
+    f: &Frame,
+    l: &LineEst,
+    half: f64,
+    margin: f64,
+    skip: impl Fn(f64, f64) -> bool,
+    out: &mut Vec<Px>,
+) {
+    let diag = ((f.width * f.width + f.height * f.height) as f64).sqrt();
+    let lo = if l.extent.0 <= -diag {
+        -2.0 * diag
+    } else {
+        l.extent.0 + margin
+    };
+    let hi = if l.extent.1 >= diag {
+        2.0 * diag
+    } else {
+        l.extent.1 - margin
+    };
+    if hi <= lo {
+        return;
+    }
+    let n = (-l.d.1, l.d.0);
+    let along_x = l.d.0.abs() >= l.d.1.abs();
+    let (outer, inner) = if along_x {
+        (f.width, f.height)
+    } else {
+        (f.height, f.width)
+    };
+    for o in 0..outer {
+        let of = o as f64;
+        // Position along the line where it crosses this column (row).
+        let (d_o, d_i, p_o, p_i) = if along_x {
+            (l.d.0, l.d.1, l.p.0, l.p.1)
+        } else {
+            (l.d.1, l.d.0, l.p.1, l.p.0)
+        };
+        let t = (of - p_o) / d_o;
+        if t < lo - half || t > hi + half {
+            continue;
+        }
+        let centre = p_i + t * d_i;
+        let w = half / d_o.abs();
+        let a = (centre - w).ceil().max(0.0) as usize;
+        let z = ((centre + w).floor() as isize).min(inner as isize - 1);
+        if z < a as isize {
+            continue;
+        }
+        for i in a..=z as usize {
+            let (x, y) = if along_x {
+                (of, i as f64)
+            } else {
+                (i as f64, of)
+            };
+            let (rx, ry) = (x - l.p.0, y - l.p.1);
+            let along = rx * l.d.0 + ry * l.d.1;
+            let across = rx * n.0 + ry * n.1;
+            if along < lo || along > hi || across.abs() > half || skip(x, y) {
+                continue;
+            }
+            out.push(Px {
+                x,
+                y,
+                v: f.at(x as usize, y as usize),
+            });
+        }
+    }
+}
+
+/// Whether (x, y) lies in the band of `l` (as [`band`] takes it).
+fn in_band(f: &Frame, l: &LineEst, half: f64, margin: f64, x: f64, y: f64) -> bool {
+    let diag = ((f.width * f.width + f.height * f.height) as f64).sqrt();
+    let lo = if l.extent.0 <= -diag {
+        -2.0 * diag
+    } else {
+        l.extent.0 + margin
+    };
+    let hi = if l.extent.1 >= diag {
+        2.0 * diag
+    } else {
+        l.extent.1 - margin
+    };
+    let (rx, ry) = (x - l.p.0, y - l.p.1);
+    let along = rx * l.d.0 + ry * l.d.1;
+    let across = -rx * l.d.1 + ry * l.d.0;
+    along >= lo && along <= hi && across.abs() <= half
+}
+
+/// The fit region for a target with blur `sigma`.
+fn region(f: &Frame, det: &Detection, sigma: f64, widths: [f64; 2]) -> Vec<Px> {
+    let mut px = Vec::new();
+    let reach = 4.0 * sigma + 2.5;
+    let halves = match det.pattern {
+        PatternKind::Crosshair => [0.5 * widths[0] + reach, 0.5 * widths[1] + reach],
+        // An edge's position correlates with the mean of its two levels (both
+        // even about it), which the flat parts beside the edge pin down: a wider
+        // band (bench: the fit's own bound 1.12x the full-frame one at +1 px, 1.05x
+        // at +10, 1.03x at +20).
+        PatternKind::Checker => [reach + 12.0, reach + 12.0],
+    };
+    let margin = reach + 6.0;
+    let [h, v] = det.lines;
+    band(f, &h, halves[0], margin, |_, _| false, &mut px);
+    band(
+        f,
+        &v,
+        halves[1],
+        margin,
+        |x, y| in_band(f, &h, halves[0], margin, x, y),
+        &mut px,
+    );
+    px
+}
+
+/// Starting parameters from a detection.
+fn start(f: &Frame, det: &Detection) -> Vec13 {
+    let mut p = Vec13::zeros();
+    p[CX] = det.x;
+    p[CY] = det.y;
+    p[TH] = det.theta;
+    p[SG] = 1.0;
+    match det.pattern {
+        PatternKind::Crosshair => {
+            p[4] = det.lines[0].width.clamp(1.0, 60.0);
+            p[5] = det.lines[1].width.clamp(1.0, 60.0);
+            p[6] = det.background_dn;
+            p[7] = det.contrast_dn;
+        }
+        PatternKind::Checker => {
+            let (h, v) = (det.lines[0].d, det.lines[1].d);
+            let dist = 10.0;
+            for (k, (su, sv)) in [(-1.0, -1.0), (1.0, -1.0), (-1.0, 1.0), (1.0, 1.0)]
+                .into_iter()
+                .enumerate()
+            {
+                let (x, y) = (
+                    det.x + dist * (su * h.0 + sv * v.0),
+                    det.y + dist * (su * h.1 + sv * v.1),
+                );
+                let mut acc = 0.0;
+                let mut n = 0.0;
+                for (ox, oy) in [(0.0, 0.0), (2.0, 0.0), (-2.0, 0.0), (0.0, 2.0), (0.0, -2.0)] {
+                    if let Some(val) = f.bilinear(x + ox, y + oy) {
+                        acc += val;
+                        n += 1.0;
+                    }
+                }
+                p[4 + k] = if n > 0.0 { acc / n } else { det.background_dn };
+            }
+        }
+    }
+    p
+}
+
+/// Fit the model to `f` from detection `det`.
+pub fn fit(f: &Frame, det: &Detection) -> GenericFit {
+    let mut p = start(f, det);
+    let floor = if f.bits == 8 { 1.0 / 12.0 } else { 1e-3 };
+    let mut noise = ((det.noise_dn * det.noise_dn).max(floor), 0.0);
+    let centre = (0.5 * (f.width as f64 - 1.0), 0.5 * (f.height as f64 - 1.0));
+    let scale = 0.5 * f.width.max(f.height) as f64;
+    let mut evals = 0;
+    // Phase 1: a wide band (blur unknown), a quarter of its pixels, uniform weights.
+    let px = region(f, det, 2.5, [p[4], p[5]]);
+    let mut converged;
+    {
+        let mask = vec![false; px.len()];
+        let mut prob = Problem {
+            pattern: det.pattern,
+            px: &px,
+            centre,
+            scale,
+            tab: EdgeTable::default(),
+        };
+        let (e, _) = lm(&mut prob, &mut p, noise, 4, &mask, 1e-2, 40);
+        evals += e;
+    }
+    // Phase 2: the band for the blur found, every pixel, weighted by the noise
+    // model, outliers masked.
+    let px = region(f, det, p[SG], [p[4], p[5]]);
+    let mut mask = vec![false; px.len()];
+    let mut prob = Problem {
+        pattern: det.pattern,
+        px: &px,
+        centre,
+        scale,
+        tab: EdgeTable::default(),
+    };
+    let res = prob.residuals(&p);
+    noise = noise_model(&res, &mask, floor);
+    let (e, c) = lm(&mut prob, &mut p, noise, 1, &mask, 1e-4, 30);
+    evals += e;
+    converged = c;
+    let mut res = prob.residuals(&p);
+    let mut masked = 0;
+    for _round in 0..2 {
+        let outliers: Vec<usize> = res
+            .iter()
+            .enumerate()
+            .filter(|(i, &(r, mu))| !mask[*i] && r * r > 25.0 * (noise.0 + noise.1 * mu.max(0.0)))
+            .map(|(i, _)| i)
+            .collect();
+        if outliers.is_empty() || outliers.len() * 20 > px.len() {
+            break;
+        }
+        // Mask every pixel within 3 px of an outlier.
+        let marks: std::collections::HashSet<(i64, i64)> = outliers
+            .iter()
+            .flat_map(|&i| {
+                let (x, y) = (px[i].x as i64, px[i].y as i64);
+                (-3..=3).flat_map(move |dy| (-3..=3).map(move |dx| (x + dx, y + dy)))
+            })
+            .collect();
+        for (i, q) in px.iter().enumerate() {
+            if marks.contains(&(q.x as i64, q.y as i64)) {
+                mask[i] = true;
+            }
+        }
+        masked = mask.iter().filter(|&&m| m).count();
+        let (e, c) = lm(&mut prob, &mut p, noise, 1, &mask, 1e-4, 30);
+        evals += e;
+        converged = c;
+        res = prob.residuals(&p);
+    }
+    noise = noise_model(&res, &mask, floor);
+    let fin = prob.normal(&p, noise, 1, &mask);
+    let used = px.len() - masked;
+    let chi2_px = (fin.chi2 - (GAIN0..NP).map(|k| p[k] * p[k]).sum::<f64>()) / used.max(1) as f64;
+    let rms = (res
+        .iter()
+        .zip(&mask)
+        .filter(|(_, &m)| !m)
+        .map(|(r, _)| r.0 * r.0)
+        .sum::<f64>()
+        / used.max(1) as f64)
+        .sqrt();
+    // The prior is not information from the frame: take it out of the bound.
+    let mut fisher = fin.a;
+    for k in GAIN0..NP {
+        fisher[(k, k)] -= PRIOR;
+        fisher[(k, k)] += 1e-9 * fisher[(k, k)].abs() + 1e-12;
+    }
+    let cov = fisher.try_inverse();
+    let crlb = match cov {
+        Some(c) => [c[(CX, CX)].max(0.0).sqrt(), c[(CY, CY)].max(0.0).sqrt()],
+        None => [f64::NAN; 2],
+    };
+    let inflate = chi2_px.max(1.0).sqrt();
+    let pattern = det.pattern;
+    GenericFit {
+        pattern,
+        x: p[CX],
+        y: p[CY],
+        theta: p[TH],
+        sigma_px: [crlb[0] * inflate, crlb[1] * inflate],
+        crlb_px: crlb,
+        blur_sigma_px: p[SG],
+        line_width_px: match pattern {
+            PatternKind::Crosshair => [p[4], p[5]],
+            PatternKind::Checker => [f64::NAN; 2],
+        },
+        levels: match pattern {
+            PatternKind::Crosshair => vec![p[6], p[6] + p[7]],
+            PatternKind::Checker => vec![p[4], p[5], p[6], p[7]],
+        },
+        gain_field: [p[8], p[9], p[10], p[11], p[12]],
+        noise,
+        chi2_per_px: chi2_px,
+        rms_dn: rms,
+        pixels: used,
+        masked,
+        iterations: evals,
+        converged: converged && crlb[0].is_finite(),
+    }
+}
