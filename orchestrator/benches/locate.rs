@@ -11,6 +11,25 @@ fn main() {
         let s = summarise(&rows, p);
         println!("foreign {p:?}: {s:?}");
     }
+    for p in [PatternKind::Crosshair, PatternKind::Checker] {
+        let mut d: Vec<f64> = rows
+            .iter()
+            .filter(|r| r.pattern == p)
+            .map(|r| r.detect_us)
+            .collect();
+        let mut f: Vec<f64> = rows
+            .iter()
+            .filter(|r| r.pattern == p)
+            .map(|r| r.fit_us)
+            .collect();
+        d.sort_by(f64::total_cmp);
+        f.sort_by(f64::total_cmp);
+        println!(
+            "{p:?}: detect median {:.0} us, fit median {:.0} us",
+            d[d.len() / 2],
+            f[f.len() / 2]
+        );
+    }
     for r in &rows {
         if r.err.is_none() {
             println!("  {}: {}", r.name, r.status);
@@ -21,7 +40,11 @@ fn main() {
         .and_then(|v| v.parse().ok())
         .unwrap_or(12);
     for p in [PatternKind::Crosshair, PatternKind::Checker] {
-        let frames = synth_frames(p, n, 1000, 320, 240);
+        let seed0: u64 = std::env::var("SEED0")
+            .ok()
+            .and_then(|v| v.parse().ok())
+            .unwrap_or(1000);
+        let frames = synth_frames(p, n, seed0, 320, 240);
         let rows = score_synth(&frames);
         let s = summarise(&rows, p);
         println!("synth {p:?}: {s:?}");

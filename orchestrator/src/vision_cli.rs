@@ -146,6 +146,7 @@ fn generic_json(g: &GenericFit) -> serde_json::Value {
     let levels: Vec<_> = g.levels.iter().map(|&v| num(v)).collect();
     serde_json::json!({
         "blur_sigma_px": num(g.blur_sigma_px),
+        "pillbox_radius_px": num(g.pillbox_radius_px),
         "line_width_px": [num(g.line_width_px[0]), num(g.line_width_px[1])],
         "levels_dn": levels,
         "gain_field": g.gain_field.iter().map(|&v| num(v)).collect::<Vec<_>>(),
@@ -278,22 +279,31 @@ fn locate_one(
         Method::Fit => {
             let g = generic();
             let d = display(model);
-            // The better-posed model: the one that explains the frame better.
+            // The better-posed model: the one that explains the frame better, both
+            // judged under the launch file's camera noise (the generic fit's own
+            // noise estimate comes from its residuals and would absorb a misfit).
+            let cam = Camera::from_launch(l);
+            let cam_noise = (
+                cam.read_noise_dn.powi(2) + 1.0 / 12.0,
+                1.0 / cam.gain_e_per_dn,
+            );
             match (g, d) {
-                (Ok(g), Ok(d)) if d.chi2_per_px < MAX_CHI2 && d.chi2_per_px < g.chi2_per_px => {
-                    let mut j = d.json();
-                    j["other"] = serde_json::json!({"method": "generic",
-                        "chi2_per_px": num(g.chi2_per_px)});
-                    j
-                }
-                (Ok(g), d) => {
-                    let mut j = generic_located(&g).json();
-                    if let Ok(d) = d {
+                (Ok(g), Ok(d)) => {
+                    let g_chi2 = g.chi2_under(frame, cam_noise);
+                    if d.chi2_per_px < MAX_CHI2 && d.chi2_per_px < g_chi2 {
+                        let mut j = d.json();
+                        j["other"] = serde_json::json!({"method": "generic",
+                            "chi2_per_px_camera_noise": num(g_chi2)});
+                        j
+                    } else {
+                        let mut j = generic_located(&g).json();
                         j["other"] = serde_json::json!({"method": "display",
-                            "chi2_per_px": num(d.chi2_per_px)});
+                            "chi2_per_px": num(d.chi2_per_px),
+                            "generic_chi2_per_px_camera_noise": num(g_chi2)});
+                        j
                     }
-                    j
                 }
+                (Ok(g), Err(_)) => generic_located(&g).json(),
                 (Err(_), Ok(d)) if d.chi2_per_px < MAX_CHI2 => d.json(),
                 (Err((s, why)), Ok(d)) => fail(
                     s,

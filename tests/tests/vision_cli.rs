@@ -33,7 +33,10 @@ fn rendered_frames_are_located_at_their_ground_truth() {
         assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
         let found = &json_lines(&o.stdout)[0];
         assert_eq!(found["status"], "ok");
-        assert_eq!(found["method"], method);
+        // The model fit picks the display-aware model on this project's frames:
+        // it explains the LCD's stripes, which the generic one does not.
+        let used = if method == "fit" { "display" } else { method };
+        assert_eq!(found["method"], used, "{found}");
         let ex = found["x_px"].as_f64().unwrap() - truth["x_px"].as_f64().unwrap();
         let ey = found["y_px"].as_f64().unwrap() - truth["y_px"].as_f64().unwrap();
         let tol = if method == "fit" { 0.005 } else { 0.03 };
@@ -155,8 +158,9 @@ fn foreign_crosshair(
 #[test]
 fn frames_not_rendered_by_this_project_are_located() {
     let dir = scratch("cli-foreign");
-    // The last one has the default camera's size, so the model fit is tried: it cannot
-    // explain the frame (no stripes, other profile) and the paper's result stands.
+    // The last one has the default camera's size, so the display-aware fit is tried
+    // too: it cannot explain the frame (no stripes, other profile), and the generic
+    // fit is taken.
     let cases = [
         ((500, 400), 3.0, 0.0),
         ((500, 400), 8.0, 6.0),
@@ -179,6 +183,6 @@ fn frames_not_rendered_by_this_project_are_located() {
             "width {width}, {deg} deg: error ({ex}, {ey}) px: {f}"
         );
         assert!(eth.abs() < 0.1, "width {width}: theta error {eth} deg");
-        assert_eq!(f["method"], "paper", "{f}");
+        assert_eq!(f["method"], "generic", "{f}");
     }
 }

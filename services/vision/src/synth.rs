@@ -148,16 +148,20 @@ impl Synth {
     pub fn ideal(&self) -> Vec<f64> {
         let ss = self.supersample.max(1);
         let h = 1.0 / ss as f64;
-        let (gw, gh) = (self.width * ss, self.height * ss);
-        // Grid point (i, j) is at pixel coordinate (i + 0.5) h - 0.5.
-        let pos = |i: usize| (i as f64 + 0.5) * h - 0.5;
+        // The grid reaches `m` px beyond the frame on every side, so that the
+        // PSF near the frame's edges reads the scene, not a guess at it.
+        let m = (4.5 * self.psf_sigma + self.psf_radius).ceil() as usize + 2;
+        let (gw, gh) = ((self.width + 2 * m) * ss, (self.height + 2 * m) * ss);
+        // Grid point (i, j) is at pixel coordinate (i + 0.5) h - 0.5 - m.
+        let pos = |i: usize| (i as f64 + 0.5) * h - 0.5 - m as f64;
         let mut g = vec![0.0f64; gw * gh];
         for j in 0..gh {
             for i in 0..gw {
                 g[j * gw + i] = self.scene(pos(i), pos(j), h);
             }
         }
-        // Values beyond the grid: the nearest edge value (the scene continues).
+        // Values beyond the grid (only the margin's outer part reads them): the
+        // nearest grid value.
         if self.psf_sigma > 0.0 {
             let sg = self.psf_sigma * ss as f64;
             let r = (4.5 * sg).ceil() as isize;
@@ -203,8 +207,8 @@ impl Synth {
             for x in 0..self.width {
                 let mut acc = 0.0;
                 for j in 0..ss {
-                    let row = &g[(y * ss + j) * gw + x * ss..(y * ss + j) * gw + x * ss + ss];
-                    acc += row.iter().sum::<f64>();
+                    let o = ((y + m) * ss + j) * gw + (x + m) * ss;
+                    acc += g[o..o + ss].iter().sum::<f64>();
                 }
                 let (xx, yy) = ((x as f64 - hx) / half, (y as f64 - hy) / half);
                 let field = 1.0 + self.gradient.0 * xx + self.gradient.1 * yy
@@ -440,9 +444,11 @@ pub fn random_scene(
     let cy = u(0.25 * h, 0.75 * h);
     let kind = u(0.0, 3.0);
     let (psf_sigma, psf_radius) = if kind < 1.0 {
-        (u(0.5, 2.0), 0.0)
+        (u(0.5, 3.0), 0.0)
     } else if kind < 2.0 {
-        (0.0, u(0.8, 3.0))
+        // Defocus: a pillbox, with a little Gaussian (a disc's hard rim is aliased
+        // on the 4 x 4 grid, which would show as a bias of the renderer's own).
+        (0.3, u(0.8, 3.0))
     } else {
         (u(0.3, 1.0), u(0.6, 2.0))
     };

@@ -151,10 +151,11 @@ impl Binned {
         b * self.k as f64 + 0.5 * (self.k as f64 - 1.0)
     }
 
-    /// Gradients above the noise: max(4 x median, 3 % of the 99.9th percentile).
+    /// Gradients above the noise: max(4 x median, 3 % of the 99.9th percentile), the
+    /// median over every pixel (on a noise-free frame, 0).
     fn threshold(&self) -> f32 {
-        let mut m: Vec<f32> = self.mag.iter().copied().filter(|&v| v > 0.0).collect();
-        if m.is_empty() {
+        let mut m: Vec<f32> = self.mag.clone();
+        if m.iter().all(|&v| v == 0.0) {
             return f32::INFINITY;
         }
         let mid = m.len() / 2;
@@ -456,15 +457,42 @@ fn trace(
         })
         .collect();
     let mut levels: Vec<f64> = used.iter().map(|p| p.4).collect();
-    let (t_lo, t_hi) = used
-        .iter()
-        .fold((f64::MAX, f64::MIN), |(a, z), p| (a.min(p.0), z.max(p.0)));
-    // A line that is seen at the last station inside the frame runs off it.
-    let (in_lo, in_hi) = inside_taus
-        .iter()
-        .fold((f64::MAX, f64::MIN), |(a, z), &t| (a.min(t), z.max(t)));
-    let ext_lo = if t_lo <= in_lo + step { -diag } else { t_lo };
-    let ext_hi = if t_hi >= in_hi - step { diag } else { t_hi };
+    // How far it runs: out from the centre on each side, up to the first two
+    // stations in a row that do not see it at half its median strength (past a
+    // finite arm's end, or a finite checker's border); a side seen up to its last
+    // station inside the frame runs off the frame.
+    let amp_mid = median(&mut amps.iter().map(|a| a.abs()).collect::<Vec<_>>());
+    let good = |tau: f64| {
+        used.iter()
+            .any(|p| (p.0 - tau).abs() < 0.25 * step && p.3.abs() >= 0.5 * amp_mid)
+    };
+    let reach_side = |sign: f64| -> f64 {
+        let mut side: Vec<f64> = inside_taus
+            .iter()
+            .copied()
+            .filter(|t| t * sign > 0.0)
+            .collect();
+        side.sort_by(|a, b| (a * sign).total_cmp(&(b * sign)));
+        let (mut last, mut misses) = (sign * skip, 0);
+        for &t in &side {
+            if good(t) {
+                last = t;
+                misses = 0;
+            } else {
+                misses += 1;
+                if misses >= 2 {
+                    return last;
+                }
+            }
+        }
+        if misses == 0 && !side.is_empty() {
+            sign * diag
+        } else {
+            last
+        }
+    };
+    let ext_lo = reach_side(-1.0);
+    let ext_hi = reach_side(1.0);
     // The refined line: through c + r0 n, direction d + b n.
     let norm = (1.0 + b * b).sqrt();
     let dn = ((d.0 + b * n.0) / norm, (d.1 + b * n.1) / norm);

@@ -71,14 +71,23 @@ pub fn edge_exact(t: f64, sigma: f64, theta: f64) -> [f64; 4] {
 /// Node spacing of the table, px.
 const H: f64 = 1.0 / 32.0;
 
-/// `S`, `S'`, `S''` for one (sigma, theta), tabulated over the edge's reach.
+/// Below this pillbox radius (px) the pillbox is taken by its variance, `R^2 / 4`,
+/// added to the Gaussian's (exact to `O(R^4)`).
+const SMALL_R: f64 = 0.15;
+
+/// `S`, `S'`, `S''` (and `dS/dq`) for one (sigma, theta, q), tabulated over the
+/// edge's reach. The PSF is a Gaussian of `sigma` convolved with a pillbox (a
+/// uniform disc, a defocused lens) of radius `sqrt(q)`: across an edge the disc
+/// projects to a semicircle of variance `q / 4`, convolved with the Gaussian-and-
+/// pixel edge on the table's grid with the exact mass of each grid cell.
 #[derive(Debug, Clone, Default)]
 pub struct EdgeTable {
     /// Below `-reach` S = 0; above `reach` S = 1; derivatives 0 outside.
     pub reach: f64,
-    sigma: f64,
-    theta: f64,
-    nodes: Vec<[f64; 4]>,
+    key: (f64, f64, f64),
+    /// Per node: S and its first three derivatives, dS/dq and its t-derivative.
+    nodes: Vec<[f64; 6]>,
+    base: Vec<[f64; 4]>,
 }
 
 /// S, dS/dt and d2S/dt2 at one point.
@@ -90,22 +99,82 @@ pub struct EdgeValue {
     pub d1: f64,
     /// d2S/dt2 (so dS/dsigma = sigma d2).
     pub d2: f64,
+    /// dS/dq, q the squared pillbox radius.
+    pub dq: f64,
+}
+
+/// Mass and first moment of the semicircle of radius `r` between `a` and `b`.
+fn semicircle_cell(r: f64, a: f64, b: f64) -> (f64, f64) {
+    let cdf = |x: f64| {
+        let x = x.clamp(-r, r);
+        0.5 + (x * (r * r - x * x).sqrt() + r * r * (x / r).asin()) / (std::f64::consts::PI * r * r)
+    };
+    let m1 = |x: f64| {
+        let x = x.clamp(-r, r);
+        -2.0 / (3.0 * std::f64::consts::PI * r * r) * (r * r - x * x).powf(1.5)
+    };
+    (cdf(b) - cdf(a), m1(b) - m1(a))
 }
 
 impl EdgeTable {
-    /// Rebuild for (sigma, theta) unless it is already that.
-    pub fn set(&mut self, sigma: f64, theta: f64) {
-        if sigma == self.sigma && theta == self.theta && !self.nodes.is_empty() {
+    /// Rebuild for (sigma, theta) and a pillbox of squared radius `q` unless it is
+    /// already that.
+    pub fn set(&mut self, sigma: f64, theta: f64, q: f64) {
+        let q = q.max(0.0);
+        if (sigma, theta, q) == self.key && !self.nodes.is_empty() {
             return;
         }
-        self.sigma = sigma;
-        self.theta = theta;
+        self.key = (sigma, theta, q);
+        let r = q.sqrt();
         let half_box = 0.5 * (theta.cos().abs() + theta.sin().abs());
-        let n = ((half_box + 8.5 * sigma) / H).ceil() as usize;
-        self.reach = n as f64 * H;
         self.nodes.clear();
-        self.nodes
-            .extend((0..=2 * n).map(|i| edge_exact(-self.reach + i as f64 * H, sigma, theta)));
+        if r < SMALL_R {
+            // The pillbox by its variance: sigma_e^2 = sigma^2 + q/4, and
+            // dS/dq = dS/d(sigma_e^2) / 4 = S'' / 8.
+            let se = (sigma * sigma + 0.25 * q).sqrt();
+            let n = ((half_box + 7.0 * se) / H).ceil() as usize;
+            self.reach = n as f64 * H;
+            let reach = self.reach;
+            self.nodes.extend((0..=2 * n).map(|i| {
+                let e = edge_exact(-reach + i as f64 * H, se, theta);
+                [e[0], e[1], e[2], e[3], e[2] / 8.0, e[3] / 8.0]
+            }));
+            return;
+        }
+        let j = (r / H).ceil() as usize;
+        let n = ((half_box + 7.0 * sigma + r) / H).ceil() as usize;
+        self.reach = n as f64 * H;
+        // The Gaussian-and-pixel edge on the grid, j cells wider on each side.
+        let nb = n + j;
+        let reach_b = nb as f64 * H;
+        self.base.clear();
+        self.base
+            .extend((0..=2 * nb).map(|i| edge_exact(-reach_b + i as f64 * H, sigma, theta)));
+        let cells: Vec<(f64, f64)> = (0..=2 * j)
+            .map(|k| {
+                let c = (k as f64 - j as f64) * H;
+                semicircle_cell(r, c - 0.5 * H, c + 0.5 * H)
+            })
+            .collect();
+        for i in 0..=2 * n {
+            // Node i of this table is node i + j of the base; the cell at offset
+            // r_k = (k - j) H reads the base at t - r_k: index i + 2j - k.
+            let mut acc = [0.0f64; 6];
+            for (k, &(m0, m1)) in cells.iter().enumerate() {
+                let b = &self.base[i + 2 * j - k];
+                acc[0] += m0 * b[0];
+                acc[1] += m0 * b[1];
+                acc[2] += m0 * b[2];
+                acc[3] += m0 * b[3];
+                // dS/dR = -(1/R) sum m1 S_g'(t - r); dS/dq = dS/dR / (2R).
+                acc[4] += m1 * b[1];
+                acc[5] += m1 * b[2];
+            }
+            let k = -1.0 / (2.0 * q);
+            acc[4] *= k;
+            acc[5] *= k;
+            self.nodes.push(acc);
+        }
     }
 
     /// The edge at `t` (px along its normal, from the edge).
@@ -119,8 +188,7 @@ impl EdgeTable {
         if i + 1 >= self.nodes.len() {
             return EdgeValue {
                 s: 1.0,
-                d1: 0.0,
-                d2: 0.0,
+                ..EdgeValue::default()
             };
         }
         let f = x - i as f64;
@@ -135,6 +203,7 @@ impl EdgeTable {
             s: h00 * p[0] + h10 * p[1] + h01 * q[0] + h11 * q[1],
             d1: h00 * p[1] + h10 * p[2] + h01 * q[1] + h11 * q[2],
             d2: h00 * p[2] + h10 * p[3] + h01 * q[2] + h11 * q[3],
+            dq: h00 * p[4] + h10 * p[5] + h01 * q[4] + h11 * q[5],
         }
     }
 }
@@ -166,7 +235,7 @@ mod tests {
         for &theta in &[0.0, 1e-4, 0.05, 0.3, 0.7] {
             for &sigma in &[0.5, 1.0, 2.5] {
                 let mut tab = EdgeTable::default();
-                tab.set(sigma, theta);
+                tab.set(sigma, theta, 0.0);
                 for &t in &[-2.3, -0.7, 0.0, 0.31, 1.4, 3.0] {
                     let e = edge_exact(t, sigma, theta);
                     let b = brute(t, sigma, theta);
@@ -183,6 +252,32 @@ mod tests {
                         - edge_exact(t, sigma - h, theta)[0])
                         / (2.0 * h);
                     assert!((sigma * v.d2 - ds).abs() < 1e-5, "dsigma {} vs {ds}", v.d2);
+                }
+                // With a pillbox: the derivative in q matches a difference quotient
+                // of the tables, and the pillbox keeps the edge antisymmetric.
+                for q in [0.01f64, 0.6, 4.0] {
+                    let (mut a, mut b, mut c) = (
+                        EdgeTable::default(),
+                        EdgeTable::default(),
+                        EdgeTable::default(),
+                    );
+                    let h = 1e-4 * q.max(0.1);
+                    a.set(sigma, theta, q);
+                    b.set(sigma, theta, q + h);
+                    c.set(sigma, theta, q - h);
+                    for &t in &[-1.1, 0.0, 0.4, 2.2] {
+                        let num = (b.at(t).s - c.at(t).s) / (2.0 * h);
+                        // The grid's cell masses are exact, the moment's derivative
+                        // is not quite: a fraction of a percent (it steers the
+                        // iterations only; the values are what is fitted).
+                        let dq = a.at(t).dq;
+                        assert!(
+                            (dq - num).abs() < 2e-4 + 0.01 * num.abs(),
+                            "{sigma} {theta} q {q} t {t}: dq {dq} vs {num}"
+                        );
+                        let anti = a.at(t).s + a.at(-t).s - 1.0;
+                        assert!(anti.abs() < 1e-9, "antisymmetry {anti}");
+                    }
                 }
                 assert_eq!(tab.at(-tab.reach - 1.0).s, 0.0);
                 assert_eq!(tab.at(tab.reach + 1.0).s, 1.0);

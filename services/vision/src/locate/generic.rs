@@ -1,10 +1,10 @@
 //! The generic model-fit refiner: a parametric image of the target, fitted to the
 //! frame alone by Levenberg-Marquardt with every nuisance parameter free.
 //!
-//! The model (13 parameters):
+//! The model (14 parameters):
 //! - geometry: centre (cx, cy), rotation theta (the two families perpendicular);
-//! - blur: an isotropic Gaussian PSF of sigma, integrated exactly over each square
-//!   pixel ([`super::edge`]);
+//! - blur: an isotropic Gaussian PSF of sigma convolved with a pillbox (defocus) of
+//!   radius R, integrated exactly over each square pixel ([`super::edge`]);
 //! - crosshair: the widths of the horizontal and the vertical line, the background
 //!   B and the line's step A (either sign: bright or dark lines); the two lines'
 //!   union, `P = H + V - H V`, is exact for a separable blur;
@@ -28,17 +28,33 @@ use super::edge::EdgeTable;
 use super::frame::Frame;
 
 /// Number of model parameters.
-pub const NP: usize = 13;
+pub const NP: usize = 14;
 type Mat = SMatrix<f64, NP, NP>;
 type Vec13 = SVector<f64, NP>;
+/// The squared radius of the PSF's pillbox part, px^2.
+const QQ: usize = 13;
 
 const CX: usize = 0;
 const CY: usize = 1;
 const TH: usize = 2;
 const SG: usize = 3;
 const GAIN0: usize = 8;
-/// Prior precision of each gain-field coefficient (a standard deviation of 1).
-const PRIOR: f64 = 1.0;
+/// Weak priors (precision, about zero): the gain field's coefficients (a standard
+/// deviation of 1) keep directions the bands cannot see (e.g. XY on an unrotated
+/// cross) at zero; the pillbox's squared radius (2 px^2) settles the blur's shape
+/// where the data cannot tell a Gaussian from a disc.
+fn prior(k: usize) -> f64 {
+    match k {
+        GAIN0..QQ => 1.0,
+        QQ => 0.25,
+        _ => 0.0,
+    }
+}
+
+/// The priors' share of chi2 at `p`.
+fn prior_chi2(p: &Vec13) -> f64 {
+    (GAIN0..NP).map(|k| prior(k) * p[k] * p[k]).sum()
+}
 
 /// What the generic fit found.
 #[derive(Debug, Clone, PartialEq)]
@@ -59,6 +75,8 @@ pub struct GenericFit {
     pub crlb_px: [f64; 2],
     /// Gaussian blur, px.
     pub blur_sigma_px: f64,
+    /// Radius of the PSF's pillbox (defocus) part, px.
+    pub pillbox_radius_px: f64,
     /// Line widths (horizontal, vertical), px; crosshair only (NaN for a checker).
     pub line_width_px: [f64; 2],
     /// Crosshair: background and line level, DN; checker: TL, TR, BL, BR levels.
@@ -80,6 +98,36 @@ pub struct GenericFit {
     pub iterations: u32,
     /// Whether the fit converged.
     pub converged: bool,
+    /// The parameter vector at the solution.
+    pub params: [f64; NP],
+    /// The detection it started from (its lines set the region fitted).
+    pub detection: Detection,
+}
+
+impl GenericFit {
+    /// Weighted squared residual per pixel of this fit under another noise model
+    /// `var = a + b mu` (e.g. a camera's known one): how well the model explains the
+    /// frame, comparable with another model's under the same noise.
+    pub fn chi2_under(&self, f: &Frame, noise: (f64, f64)) -> f64 {
+        let p = Vec13::from_column_slice(&self.params);
+        let px = region(
+            f,
+            &self.detection,
+            p[SG],
+            p[QQ].max(0.0).sqrt(),
+            [p[4], p[5]],
+        );
+        let mask = vec![false; px.len()];
+        let mut prob = Problem {
+            pattern: self.pattern,
+            px: &px,
+            centre: (0.5 * (f.width as f64 - 1.0), 0.5 * (f.height as f64 - 1.0)),
+            scale: 0.5 * f.width.max(f.height) as f64,
+            tab: EdgeTable::default(),
+        };
+        let n = prob.normal(&p, noise, 1, &mask);
+        (n.chi2 - prior_chi2(&p)) / px.len().max(1) as f64
+    }
 }
 
 /// One pixel of the fit region.
@@ -121,7 +169,7 @@ impl Problem<'_> {
         let basis = [xx, yy, xx * xx, xx * yy, yy * yy];
         let g = 1.0 + (0..5).map(|k| p[GAIN0 + k] * basis[k]).sum::<f64>();
         // dM/du, dM/dv, dM/dsigma, M, and the level derivatives.
-        let (m, mu, mv, ms);
+        let (m, mu, mv, ms, mq);
         match self.pattern {
             PatternKind::Crosshair => {
                 let (wh, wv, bg, amp) = (p[4], p[5], p[6], p[7]);
@@ -136,6 +184,7 @@ impl Problem<'_> {
                 mv = amp * (1.0 - vv) * hv;
                 mu = amp * (1.0 - h) * vu;
                 ms = amp * ((1.0 - vv) * hs + (1.0 - h) * vs);
+                mq = amp * ((1.0 - vv) * (hp.dq - hm.dq) + (1.0 - h) * (vp.dq - vm.dq));
                 j[4] = g * amp * (1.0 - vv) * hw;
                 j[5] = g * amp * (1.0 - h) * vw;
                 j[6] = g;
@@ -156,6 +205,7 @@ impl Problem<'_> {
                 mu = eu.d1 * ku;
                 mv = ev.d1 * kv;
                 ms = sig * (eu.d2 * ku + ev.d2 * kv);
+                mq = eu.dq * ku + ev.dq * kv;
                 for k in 0..4 {
                     j[4 + k] = g * q[k];
                 }
@@ -166,6 +216,7 @@ impl Problem<'_> {
         j[CY] = g * (s * mu - c * mv);
         j[TH] = g * (-v * mu + u * mv);
         j[SG] = g * ms;
+        j[QQ] = g * mq;
         for k in 0..5 {
             j[GAIN0 + k] = basis[k] * m;
         }
@@ -174,7 +225,7 @@ impl Problem<'_> {
 
     /// Normal equations over every `stride`-th pixel with noise model `(a, b)`.
     fn normal(&mut self, p: &Vec13, noise: (f64, f64), stride: usize, mask: &[bool]) -> Normal {
-        self.tab.set(p[SG], p[TH]);
+        self.tab.set(p[SG], p[TH], p[QQ]);
         let mut a = [[0.0f64; NP]; NP];
         let mut bv = [0.0f64; NP];
         let mut chi2 = 0.0;
@@ -204,20 +255,18 @@ impl Problem<'_> {
                 am[(l, k)] = a[k][l];
             }
         }
-        // A weak prior (sigma 1) on the gain field keeps directions the bands cannot
-        // see (e.g. XY on an unrotated cross) at zero.
         let mut b = Vec13::from_column_slice(&bv);
         for k in GAIN0..NP {
-            am[(k, k)] += PRIOR;
-            b[k] -= p[k];
-            chi2 += p[k] * p[k];
+            am[(k, k)] += prior(k);
+            b[k] -= prior(k) * p[k];
         }
+        chi2 += prior_chi2(p);
         Normal { a: am, b, chi2 }
     }
 
     /// Residuals (DN) and model values over the unmasked pixels.
     fn residuals(&mut self, p: &Vec13) -> Vec<(f64, f64)> {
-        self.tab.set(p[SG], p[TH]);
+        self.tab.set(p[SG], p[TH], p[QQ]);
         let mut j = [0.0; NP];
         let sc = p[TH].sin_cos();
         self.px
@@ -232,14 +281,15 @@ impl Problem<'_> {
 
 /// Keep parameters physical: blur and widths positive and bounded.
 fn clamp(p: &mut Vec13, pattern: PatternKind) {
-    p[SG] = p[SG].clamp(0.15, 8.0);
+    p[SG] = p[SG].clamp(0.08, 8.0);
     if pattern == PatternKind::Crosshair {
         p[4] = p[4].clamp(0.3, 80.0);
         p[5] = p[5].clamp(0.3, 80.0);
     }
-    for k in GAIN0..NP {
+    for k in GAIN0..QQ {
         p[k] = p[k].clamp(-3.0, 3.0);
     }
+    p[QQ] = p[QQ].clamp(0.0, 36.0);
 }
 
 /// Levenberg-Marquardt from `p` until the centre moves less than `tol` px.
@@ -279,12 +329,14 @@ fn lm(
         evals += 1;
         if next.chi2.is_finite() && next.chi2 <= cur.chi2 {
             let moved = (np[CX] - p[CX]).abs().max((np[CY] - p[CY]).abs());
+            let drop = cur.chi2 - next.chi2;
             *p = np;
             cur = next;
             lambda = (lambda / 3.0).max(1e-9);
             // Gauss-Newton converges quadratically: what is left after a step of
-            // `tol` is of order tol^2.
-            if moved < tol {
+            // `tol` is of order tol^2. Or chi2 no longer falls (a noise-free frame
+            // the model does not describe exactly).
+            if moved < tol || (moved < 100.0 * tol && drop <= 1e-10 * cur.chi2) {
                 return (evals, true);
             }
         } else {
@@ -298,40 +350,118 @@ fn lm(
     (evals, false)
 }
 
-/// Noise model `var = a + b mu` from residuals, by least squares on `r^2`, with
-/// `a` at least `floor`.
+/// Noise model `var = a + b mu` from the residuals of a fit: a robust variance
+/// (1.4826 MAD) per bin of the model value, so that marks, dust or a misfit of a
+/// minority of pixels do not count, and a weighted straight-line fit; `a` at least
+/// `floor`.
 fn noise_model(res: &[(f64, f64)], mask: &[bool], floor: f64) -> (f64, f64) {
-    let (mut n, mut sm, sr, mut smm, mut smr) = (0.0, 0.0, 0.0f64, 0.0, 0.0);
-    let mut sr = sr;
-    for (i, &(r, mu)) in res.iter().enumerate() {
-        if mask[i] {
-            continue;
-        }
-        let (m, r2) = (mu.max(0.0), r * r);
-        n += 1.0;
-        sm += m;
-        sr += r2;
-        smm += m * m;
-        smr += m * r2;
-    }
-    if n < 10.0 {
+    const BINS: usize = 12;
+    let (lo, hi) = res
+        .iter()
+        .zip(mask)
+        .filter(|(_, &m)| !m)
+        .fold((f64::MAX, f64::MIN), |(a, z), (r, _)| {
+            (a.min(r.1), z.max(r.1))
+        });
+    if hi.is_nan() || hi <= lo {
         return (floor.max(1.0), 0.0);
     }
-    let det = n * smm - sm * sm;
-    let (mut a, mut b) = if det.abs() > 1e-9 * n * smm.max(1.0) {
-        ((sr * smm - sm * smr) / det, (n * smr - sm * sr) / det)
-    } else {
-        (sr / n, 0.0)
-    };
-    if b < 0.0 || a < floor {
-        // Read noise only, or a floor on it.
-        b = b.max(0.0);
-        a = ((sr - b * sm) / n).max(floor);
-        if a <= floor {
-            b = ((sr - floor * n) / sm.max(1e-9)).max(0.0);
+    let mut bins: Vec<Vec<f64>> = vec![Vec::new(); BINS];
+    for (&(r, mu), &m) in res.iter().zip(mask) {
+        if !m {
+            let b = (((mu - lo) / (hi - lo) * BINS as f64) as usize).min(BINS - 1);
+            bins[b].push(r.abs());
         }
     }
+    let mut pts = Vec::new();
+    for (k, v) in bins.iter_mut().enumerate() {
+        if v.len() < 50 {
+            continue;
+        }
+        let mid = v.len() / 2;
+        let mad = *v.select_nth_unstable_by(mid, f64::total_cmp).1;
+        let level = lo + (k as f64 + 0.5) / BINS as f64 * (hi - lo);
+        pts.push((level.max(0.0), (mad / 0.674_49).powi(2), v.len() as f64));
+    }
+    if pts.is_empty() {
+        return (floor.max(1.0), 0.0);
+    }
+    let (mut sw, mut sx, mut sy, mut sxx, mut sxy) = (0.0, 0.0, 0.0, 0.0, 0.0);
+    for &(x, y, w) in &pts {
+        sw += w;
+        sx += w * x;
+        sy += w * y;
+        sxx += w * x * x;
+        sxy += w * x * y;
+    }
+    let det = sw * sxx - sx * sx;
+    let (mut a, mut b) = if pts.len() >= 2 && det > 1e-9 * sw * sxx.max(1e-300) {
+        ((sy * sxx - sx * sxy) / det, (sw * sxy - sx * sy) / det)
+    } else {
+        (sy / sw, 0.0)
+    };
+    if b < 0.0 {
+        (a, b) = (sy / sw, 0.0);
+    }
+    if a < floor {
+        // Keep the fitted variance at the mean level.
+        let mean = sx / sw;
+        b = ((a + b * mean - floor) / mean.max(1e-9)).max(0.0);
+        a = floor;
+    }
     (a, b)
+}
+
+/// The outliers (indices into `px`) that form compact clusters: grouped on a grid
+/// of `cell` px (neighbouring cells join), a cluster whose extent is under `max` px
+/// in both directions is compact.
+fn compact_clusters(px: &[Px], outliers: &[usize], cell: f64, max: f64) -> Vec<usize> {
+    use std::collections::HashMap;
+    let key = |i: usize| {
+        (
+            (px[i].x / cell).floor() as i64,
+            (px[i].y / cell).floor() as i64,
+        )
+    };
+    let mut cells: HashMap<(i64, i64), Vec<usize>> = HashMap::new();
+    for &i in outliers {
+        cells.entry(key(i)).or_default().push(i);
+    }
+    let mut seen: HashMap<(i64, i64), bool> = HashMap::new();
+    let mut out = Vec::new();
+    let keys: Vec<(i64, i64)> = cells.keys().copied().collect();
+    for k in keys {
+        if seen.contains_key(&k) {
+            continue;
+        }
+        // Flood fill over the 8-neighbourhood of occupied cells.
+        let mut stack = vec![k];
+        let mut members = Vec::new();
+        seen.insert(k, true);
+        while let Some(c) = stack.pop() {
+            members.push(c);
+            for dy in -1..=1 {
+                for dx in -1..=1 {
+                    let n = (c.0 + dx, c.1 + dy);
+                    if cells.contains_key(&n) && !seen.contains_key(&n) {
+                        seen.insert(n, true);
+                        stack.push(n);
+                    }
+                }
+            }
+        }
+        let (x0, x1, y0, y1) = members.iter().fold(
+            (i64::MAX, i64::MIN, i64::MAX, i64::MIN),
+            |(a, b, c, d), m| (a.min(m.0), b.max(m.0), c.min(m.1), d.max(m.1)),
+        );
+        let extent = ((x1 - x0 + 1).max(y1 - y0 + 1)) as f64 * cell;
+        if extent <= max {
+            for m in &members {
+                out.extend_from_slice(&cells[m]);
+            }
+        }
+    }
+    out
 }
 
 /// The band of pixels around a line (half-width `half` across, `margin` px in from
@@ -425,9 +555,9 @@ fn in_band(f: &Frame, l: &LineEst, half: f64, margin: f64, x: f64, y: f64) -> bo
 }
 
 /// The fit region for a target with blur `sigma`.
-fn region(f: &Frame, det: &Detection, sigma: f64, widths: [f64; 2]) -> Vec<Px> {
+fn region(f: &Frame, det: &Detection, sigma: f64, radius: f64, widths: [f64; 2]) -> Vec<Px> {
     let mut px = Vec::new();
-    let reach = 4.0 * sigma + 2.5;
+    let reach = 4.0 * sigma + radius + 2.5;
     let halves = match det.pattern {
         PatternKind::Crosshair => [0.5 * widths[0] + reach, 0.5 * widths[1] + reach],
         // An edge's position correlates with the mean of its two levels (both
@@ -438,13 +568,22 @@ fn region(f: &Frame, det: &Detection, sigma: f64, widths: [f64; 2]) -> Vec<Px> {
     };
     let margin = reach + 6.0;
     let [h, v] = det.lines;
-    band(f, &h, halves[0], margin, |_, _| false, &mut px);
+    // The checker's corner: there the model's product of two edge images is exact
+    // for a Gaussian PSF but not for a pillbox or the pixel's square; a disc of
+    // pixels around it is left out (a few dozen of some 40 000, holding little of
+    // the position).
+    let corner = match det.pattern {
+        PatternKind::Checker => 2.0 * radius + 2.0 * sigma + 2.0,
+        PatternKind::Crosshair => 0.0,
+    };
+    let near_corner = |x: f64, y: f64| (x - det.x).hypot(y - det.y) < corner;
+    band(f, &h, halves[0], margin, near_corner, &mut px);
     band(
         f,
         &v,
         halves[1],
         margin,
-        |x, y| in_band(f, &h, halves[0], margin, x, y),
+        |x, y| near_corner(x, y) || in_band(f, &h, halves[0], margin, x, y),
         &mut px,
     );
     px
@@ -456,7 +595,8 @@ fn start(f: &Frame, det: &Detection) -> Vec13 {
     p[CX] = det.x;
     p[CY] = det.y;
     p[TH] = det.theta;
-    p[SG] = 1.0;
+    p[SG] = 0.8;
+    p[QQ] = 0.5;
     match det.pattern {
         PatternKind::Crosshair => {
             p[4] = det.lines[0].width.clamp(1.0, 60.0);
@@ -493,13 +633,13 @@ fn start(f: &Frame, det: &Detection) -> Vec13 {
 /// Fit the model to `f` from detection `det`.
 pub fn fit(f: &Frame, det: &Detection) -> GenericFit {
     let mut p = start(f, det);
-    let floor = if f.bits == 8 { 1.0 / 12.0 } else { 1e-3 };
+    let floor = 1.0 / 12.0;
     let mut noise = ((det.noise_dn * det.noise_dn).max(floor), 0.0);
     let centre = (0.5 * (f.width as f64 - 1.0), 0.5 * (f.height as f64 - 1.0));
     let scale = 0.5 * f.width.max(f.height) as f64;
     let mut evals = 0;
     // Phase 1: a wide band (blur unknown), a quarter of its pixels, uniform weights.
-    let px = region(f, det, 2.5, [p[4], p[5]]);
+    let px = region(f, det, 2.5, 0.0, [p[4], p[5]]);
     let mut converged;
     {
         let mask = vec![false; px.len()];
@@ -515,7 +655,7 @@ pub fn fit(f: &Frame, det: &Detection) -> GenericFit {
     }
     // Phase 2: the band for the blur found, every pixel, weighted by the noise
     // model, outliers masked.
-    let px = region(f, det, p[SG], [p[4], p[5]]);
+    let px = region(f, det, p[SG], p[QQ].max(0.0).sqrt(), [p[4], p[5]]);
     let mut mask = vec![false; px.len()];
     let mut prob = Problem {
         pattern: det.pattern,
@@ -524,12 +664,12 @@ pub fn fit(f: &Frame, det: &Detection) -> GenericFit {
         scale,
         tab: EdgeTable::default(),
     };
-    let res = prob.residuals(&p);
-    noise = noise_model(&res, &mask, floor);
-    let (e, c) = lm(&mut prob, &mut p, noise, 1, &mask, 1e-4, 30);
+    noise = noise_model(&prob.residuals(&p), &mask, floor);
+    let (e, c) = lm(&mut prob, &mut p, noise, 1, &mask, 1e-6, 30);
     evals += e;
     converged = c;
     let mut res = prob.residuals(&p);
+    noise = noise_model(&res, &mask, floor);
     let mut masked = 0;
     for _round in 0..2 {
         let outliers: Vec<usize> = res
@@ -538,15 +678,20 @@ pub fn fit(f: &Frame, det: &Detection) -> GenericFit {
             .filter(|(i, &(r, mu))| !mask[*i] && r * r > 25.0 * (noise.0 + noise.1 * mu.max(0.0)))
             .map(|(i, _)| i)
             .collect();
-        if outliers.is_empty() || outliers.len() * 20 > px.len() {
+        let blobs = compact_clusters(&px, &outliers, 8.0, 48.0);
+        if blobs.is_empty() {
             break;
         }
-        // Mask every pixel within 3 px of an outlier.
-        let marks: std::collections::HashSet<(i64, i64)> = outliers
+        // Mask every pixel within 3 px + 3 blur of a compact cluster's outliers (a
+        // mark, dust, a hot pixel, a second small object); outliers spread along
+        // the edges are the model missing the profile, and masking them would only
+        // make the fit lopsided.
+        let rad = (3.0 + 3.0 * p[SG] + p[QQ].max(0.0).sqrt()).ceil() as i64;
+        let marks: std::collections::HashSet<(i64, i64)> = blobs
             .iter()
             .flat_map(|&i| {
                 let (x, y) = (px[i].x as i64, px[i].y as i64);
-                (-3..=3).flat_map(move |dy| (-3..=3).map(move |dx| (x + dx, y + dy)))
+                (-rad..=rad).flat_map(move |dy| (-rad..=rad).map(move |dx| (x + dx, y + dy)))
             })
             .collect();
         for (i, q) in px.iter().enumerate() {
@@ -555,7 +700,13 @@ pub fn fit(f: &Frame, det: &Detection) -> GenericFit {
             }
         }
         masked = mask.iter().filter(|&&m| m).count();
-        let (e, c) = lm(&mut prob, &mut p, noise, 1, &mask, 1e-4, 30);
+        if masked * 10 > px.len() {
+            // Not a few marks: unmask and take the fit as it is.
+            mask.iter_mut().for_each(|m| *m = false);
+            masked = 0;
+            break;
+        }
+        let (e, c) = lm(&mut prob, &mut p, noise, 1, &mask, 1e-6, 30);
         evals += e;
         converged = c;
         res = prob.residuals(&p);
@@ -563,7 +714,7 @@ pub fn fit(f: &Frame, det: &Detection) -> GenericFit {
     noise = noise_model(&res, &mask, floor);
     let fin = prob.normal(&p, noise, 1, &mask);
     let used = px.len() - masked;
-    let chi2_px = (fin.chi2 - (GAIN0..NP).map(|k| p[k] * p[k]).sum::<f64>()) / used.max(1) as f64;
+    let chi2_px = (fin.chi2 - prior_chi2(&p)) / used.max(1) as f64;
     let rms = (res
         .iter()
         .zip(&mask)
@@ -575,7 +726,7 @@ pub fn fit(f: &Frame, det: &Detection) -> GenericFit {
     // The prior is not information from the frame: take it out of the bound.
     let mut fisher = fin.a;
     for k in GAIN0..NP {
-        fisher[(k, k)] -= PRIOR;
+        fisher[(k, k)] -= prior(k);
         fisher[(k, k)] += 1e-9 * fisher[(k, k)].abs() + 1e-12;
     }
     let cov = fisher.try_inverse();
@@ -593,6 +744,7 @@ pub fn fit(f: &Frame, det: &Detection) -> GenericFit {
         sigma_px: [crlb[0] * inflate, crlb[1] * inflate],
         crlb_px: crlb,
         blur_sigma_px: p[SG],
+        pillbox_radius_px: p[QQ].max(0.0).sqrt(),
         line_width_px: match pattern {
             PatternKind::Crosshair => [p[4], p[5]],
             PatternKind::Checker => [f64::NAN; 2],
@@ -609,5 +761,7 @@ pub fn fit(f: &Frame, det: &Detection) -> GenericFit {
         masked,
         iterations: evals,
         converged: converged && crlb[0].is_finite(),
+        params: std::array::from_fn(|k| p[k]),
+        detection: det.clone(),
     }
 }
