@@ -373,6 +373,21 @@ pub enum LocatorKind {
     /// The paper's method, then the model-fit refiner (Gauss-Newton on the camera
     /// model of what the display shows): at the Cramer-Rao bound, about 5 ms a frame.
     Fit,
+    /// The paper's method for a crosshair; for a checker, the paper's method and
+    /// then the model-fit refiner (the paper's checker method alone is off by up to
+    /// a stripe where the corner sits between stripes).
+    Auto,
+}
+
+impl LocatorKind {
+    /// Whether the model-fit refiner runs for `pattern`.
+    pub fn fits(self, pattern: PatternKind) -> bool {
+        match self {
+            Self::Crosshair => false,
+            Self::Fit => true,
+            Self::Auto => pattern == PatternKind::Checker,
+        }
+    }
 }
 
 /// `[vision]`: the locator.
@@ -389,7 +404,7 @@ impl Default for VisionSection {
     fn default() -> Self {
         Self {
             tau_ms: 100.0,
-            locator: LocatorKind::Crosshair,
+            locator: LocatorKind::Auto,
         }
     }
 }

@@ -144,3 +144,44 @@ fn realtime_clock_runs_the_same_launch_file() {
         "a realtime run cannot be faster than the clock: {wall} s"
     );
 }
+
+#[test]
+fn the_checker_target_converges_on_the_square_like_the_crosshair() {
+    let _serial = serial();
+    let mut errs = Vec::new();
+    for pattern in ["crosshair", "checker"] {
+        let dir = scratch(&format!("square-{pattern}"));
+        let text = launch_text(&[
+            (
+                "pattern = \"crosshair\"",
+                &format!("pattern = \"{pattern}\""),
+            ),
+            ("duration_s = 10.0", "duration_s = 3.0"),
+        ]);
+        let launch = write_launch(&dir, "square.toml", &text);
+        let out = dir.join("out");
+        let o = run(&[
+            "--launch",
+            launch.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+        ]);
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let s = summary(&out);
+        assert_eq!(s["measurements_rejected"], 0, "{pattern}");
+        let e = &s["tracking_error_um"];
+        errs.push((
+            e["radial"]["rms_um"].as_f64().unwrap(),
+            e["radial"]["max_um"].as_f64().unwrap(),
+        ));
+    }
+    let (cross, checker) = (errs[0], errs[1]);
+    // The default locator for a checker refines the paper's estimate with the model
+    // fit: the loop follows the square as closely as with the crosshair (0.35 um
+    // RMS, corners 1.7 um), where the paper's checker method alone is off by up to a
+    // stripe (100 um) whenever the corner sits between stripes.
+    assert!(
+        checker.0 < 1.5 * cross.0 + 0.1 && checker.1 < 1.5 * cross.1 + 0.5,
+        "checker {checker:?} against crosshair {cross:?} (RMS, max um)"
+    );
+}

@@ -78,6 +78,10 @@ impl LocatorWorker<'_> {
                 f.x_px = u;
                 f.y_px = v;
                 f.sigma_px = r.sigma_px;
+                // The fit's rotation, not the paper's: the stage position is
+                // computed with it, and the paper's checker method's angle can be
+                // degrees off where the corner sits between stripes.
+                f.theta_rad = r.pose.theta_rad;
             }
         }
         m.status = f.status;
@@ -182,7 +186,10 @@ pub fn run(ctx: &Ctx) -> Result<()> {
         tick_ns: l.tick_ns(),
         seq: 0,
         last_display: None,
-        fit: (l.vision.locator == LocatorKind::Fit)
+        fit: l
+            .vision
+            .locator
+            .fits(l.display.pattern)
             .then(|| (Scene::from_launch(l), Model::default())),
     };
     pixelstage_node::run(ctx, &mut w)
