@@ -14,7 +14,6 @@ use crate::locate::fit::{refine_multistart, Model};
 use crate::locate::{ImageView, TargetLocator};
 use crate::render::{Camera, Pose};
 use crate::scene::Scene;
-use pixelstage_interfaces::launch::LocatorKind;
 
 struct LocatorWorker<'a> {
     ctx: &'a Ctx,
