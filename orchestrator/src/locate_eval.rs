@@ -8,10 +8,10 @@ use std::time::Instant;
 
 use anyhow::{bail, Context, Result};
 use pixelstage_interfaces::launch::PatternKind;
+use pixelstage_vision::locate::accept;
 use pixelstage_vision::locate::detect::detect;
 use pixelstage_vision::locate::frame::Frame;
 use pixelstage_vision::locate::generic::fit;
-use pixelstage_vision::locate::locate_generic;
 use pixelstage_vision::synth::{self, Noise, Synth};
 
 /// The foreign frames shipped with the project.
@@ -112,12 +112,15 @@ pub fn score(
     let det = detect(frame, pattern);
     let detect_us = t0.elapsed().as_secs_f64() * 1e6;
     let mut fit_us = f64::NAN;
-    if let Ok(d) = &det {
-        let t1 = Instant::now();
-        let _ = fit(frame, d);
-        fit_us = t1.elapsed().as_secs_f64() * 1e6;
-    }
-    let r = locate_generic(frame, pattern);
+    let r = match det {
+        Ok(d) => {
+            let t1 = Instant::now();
+            let g = fit(frame, &d);
+            fit_us = t1.elapsed().as_secs_f64() * 1e6;
+            accept(&d, g)
+        }
+        Err(m) => Err((0, m.reason().to_string())),
+    };
     let wrap = |d: f64| (d + 45.0).rem_euclid(90.0) - 45.0;
     match r {
         Ok(g) => Scored {

@@ -56,7 +56,7 @@ fn every_foreign_frame_is_located_at_the_cramer_rao_bound() {
 fn frames_of_an_independent_renderer_are_located_at_its_bound() {
     // Seeds apart from the bench's (1000..): frames the bench never reported.
     for p in PATTERNS {
-        let frames = synth_frames(p, 12, 7000, 320, 240);
+        let frames = synth_frames(p, 12, 7000, 288, 216);
         let rows = score_synth(&frames);
         check(&format!("independent {p:?}"), &summarise(&rows, p), 1.2);
     }

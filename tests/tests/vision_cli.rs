@@ -186,3 +186,135 @@ fn frames_not_rendered_by_this_project_are_located() {
         assert_eq!(f["method"], "generic", "{f}");
     }
 }
+
+/// The foreign frames shipped with the project (another renderer's, with truth).
+fn foreign() -> std::path::PathBuf {
+    std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("data/frames-foreign")
+}
+
+#[test]
+fn the_foreign_frames_are_located_by_the_command_at_the_bound() {
+    let dir = foreign();
+    let truth: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("truth.json")).unwrap()).unwrap();
+    for (pattern, prefix) in [("crosshair", "cross_"), ("checker", "checker_")] {
+        let mut files: Vec<_> = std::fs::read_dir(&dir)
+            .unwrap()
+            .map(|e| e.unwrap().path())
+            .filter(|p| {
+                let n = p.file_name().unwrap().to_string_lossy().to_string();
+                n.starts_with(prefix) && n.ends_with(".png")
+            })
+            .collect();
+        files.sort();
+        assert_eq!(files.len(), 24);
+        // The default method, as a user runs it on frames of their own.
+        let o = pixelstage()
+            .args(["locate", "--pattern", pattern])
+            .args(&files)
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let lines = json_lines(&o.stdout);
+        let (mut e2, mut c2) = (0.0, 0.0);
+        for l in &lines {
+            assert_eq!(l["status"], "ok", "{l}");
+            // Not this project's display: the generic model is the one that fits.
+            assert_eq!(l["method"], "generic", "{l}");
+            let name = std::path::Path::new(l["file"].as_str().unwrap())
+                .file_name()
+                .unwrap()
+                .to_string_lossy()
+                .to_string();
+            let t = &truth["frames"][&name];
+            let ex = l["x_px"].as_f64().unwrap() - t["x_px"].as_f64().unwrap();
+            let ey = l["y_px"].as_f64().unwrap() - t["y_px"].as_f64().unwrap();
+            e2 += ex * ex + ey * ey;
+            c2 += t["crlb_px"]["radial"].as_f64().unwrap().powi(2);
+            // The frame's own bound, its sigma and residual are reported.
+            let own = l["crlb_px"]["radial"].as_f64().unwrap();
+            let tb = t["crlb_px"]["radial"].as_f64().unwrap();
+            assert!(
+                (0.9..1.2).contains(&(own / tb)),
+                "{name}: bound {own} vs {tb}"
+            );
+            assert!(l["sigma_px"][0].as_f64().unwrap() >= l["crlb_px"]["x"].as_f64().unwrap());
+            let chi2 = l["residual"]["chi2_per_px"].as_f64().unwrap();
+            assert!((0.8..1.3).contains(&chi2), "{name}: chi2 {chi2}");
+        }
+        let ratio = (e2 / c2).sqrt();
+        assert!(ratio <= 1.2, "{pattern}: RMS / CRLB {ratio:.3}");
+    }
+    // The display-aware fit cannot fit a frame that is not this display's: it says
+    // so rather than reporting another method.
+    let o = pixelstage()
+        .args(["locate", "--pattern", "crosshair", "--method", "display"])
+        .arg(dir.join("cross_00.png"))
+        .output()
+        .unwrap();
+    let l = &json_lines(&o.stdout)[0];
+    assert_eq!(l["method"], "display", "{l}");
+    assert_eq!(l["status"], "fit_failed", "{l}");
+    assert!(l["reason"].as_str().unwrap().len() > 10, "{l}");
+}
+
+/// A crosshair with 1-px linear edges, drawn directly: lines `w` px wide through
+/// (cx, cy), levels `bg` and `fg` (16-bit).
+fn drawn_crosshair16(w: u32, h: u32, cx: f64, cy: f64, lw: f64, bg: f64, fg: f64) -> Vec<u16> {
+    let ramp = |d: f64| (0.5 * lw + 0.5 - d.abs()).clamp(0.0, 1.0);
+    let mut px = Vec::with_capacity((w * h) as usize);
+    for y in 0..h {
+        let rv = ramp(y as f64 - cy);
+        for x in 0..w {
+            let a = ramp(x as f64 - cx);
+            let lit = a + rv - a * rv;
+            px.push((bg + (fg - bg) * lit).round().clamp(0.0, 65535.0) as u16);
+        }
+    }
+    px
+}
+
+#[test]
+fn huge_tiny_extreme_and_double_frames_get_a_status_each() {
+    let dir = scratch("cli-extremes");
+    // 1 x 1.
+    let tiny = dir.join("tiny.png");
+    image::GrayImage::from_pixel(1, 1, image::Luma([80]))
+        .save(&tiny)
+        .unwrap();
+    // 10000 x 10000, 16-bit, a crosshair from 0 to full scale (clipped).
+    let huge = dir.join("huge.png");
+    let (cx, cy) = (5123.3, 4876.6);
+    let px = drawn_crosshair16(10_000, 10_000, cx, cy, 9.0, 0.0, 65535.0);
+    image::ImageBuffer::<image::Luma<u16>, _>::from_raw(10_000, 10_000, px)
+        .unwrap()
+        .save(&huge)
+        .unwrap();
+    // Two equal crosshairs side by side.
+    let double = dir.join("double.png");
+    let a = drawn_crosshair16(400, 300, 120.4, 150.2, 5.0, 3000.0, 50000.0);
+    let b = drawn_crosshair16(400, 300, 290.7, 150.2, 5.0, 3000.0, 50000.0);
+    let both: Vec<u16> = a.iter().zip(&b).map(|(&p, &q)| p.max(q)).collect();
+    image::ImageBuffer::<image::Luma<u16>, _>::from_raw(400, 300, both)
+        .unwrap()
+        .save(&double)
+        .unwrap();
+    let o = pixelstage()
+        .args(["locate", "--method", "generic"])
+        .args([&tiny, &huge, &double])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let l = json_lines(&o.stdout);
+    assert_eq!(l[0]["status"], "not_found", "{}", l[0]);
+    assert!(
+        l[0]["reason"].as_str().unwrap().contains("1 x 1"),
+        "{}",
+        l[0]
+    );
+    assert_eq!(l[1]["status"], "ok", "{}", l[1]);
+    assert_eq!(l[1]["bits"], 16);
+    let e = (l[1]["x_px"].as_f64().unwrap() - cx).hypot(l[1]["y_px"].as_f64().unwrap() - cy);
+    assert!(e < 0.02, "10000 x 10000: error {e} px: {}", l[1]);
+    assert_eq!(l[2]["status"], "ambiguous", "{}", l[2]);
+}

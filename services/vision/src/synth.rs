@@ -366,19 +366,40 @@ pub fn crlb(s: &Synth, noise: Noise) -> [f64; 2] {
             _ => 1e-3 * v.abs().max(1e-2),
         })
         .collect();
-    let grads: Vec<Vec<f64>> = (0..n)
-        .map(|i| {
-            let mut hi = p.clone();
-            let mut lo = p.clone();
-            hi[i] += steps[i];
-            lo[i] -= steps[i];
-            let (a, b) = (s.with_params(&hi).ideal(), s.with_params(&lo).ideal());
-            a.iter()
-                .zip(&b)
-                .map(|(x, y)| (x - y) / (2.0 * steps[i]))
-                .collect()
-        })
-        .collect();
+    let grad = |i: usize| -> Vec<f64> {
+        let mut hi = p.clone();
+        let mut lo = p.clone();
+        hi[i] += steps[i];
+        lo[i] -= steps[i];
+        let (a, b) = (s.with_params(&hi).ideal(), s.with_params(&lo).ideal());
+        a.iter()
+            .zip(&b)
+            .map(|(x, y)| (x - y) / (2.0 * steps[i]))
+            .collect()
+    };
+    // The renders on every core.
+    let threads = std::thread::available_parallelism()
+        .map_or(1, |n| n.get())
+        .min(n);
+    let mut grads: Vec<Vec<f64>> = vec![Vec::new(); n];
+    std::thread::scope(|sc| {
+        let handles: Vec<_> = (0..threads)
+            .map(|t| {
+                let grad = &grad;
+                sc.spawn(move || {
+                    (t..n)
+                        .step_by(threads)
+                        .map(|i| (i, grad(i)))
+                        .collect::<Vec<_>>()
+                })
+            })
+            .collect();
+        for h in handles {
+            for (i, g) in h.join().expect("a render thread") {
+                grads[i] = g;
+            }
+        }
+    });
     let mut f = nalgebra::DMatrix::<f64>::zeros(n, n);
     let q = 1.0 / 12.0;
     let dots = s.dots;

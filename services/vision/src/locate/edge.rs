@@ -178,7 +178,7 @@ impl EdgeTable {
     }
 
     /// The edge at `t` (px along its normal, from the edge).
-    #[inline]
+    #[inline(always)]
     pub fn at(&self, t: f64) -> EdgeValue {
         let x = (t + self.reach) / H;
         if x.is_nan() || x <= 0.0 {

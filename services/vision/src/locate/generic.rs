@@ -226,11 +226,26 @@ impl Problem<'_> {
     /// Normal equations over every `stride`-th pixel with noise model `(a, b)`.
     fn normal(&mut self, p: &Vec13, noise: (f64, f64), stride: usize, mask: &[bool]) -> Normal {
         self.tab.set(p[SG], p[TH], p[QQ]);
+        // J^T W J in single precision over blocks of 256 pixels (whole padded rows:
+        // the loop vectorises), added up in double; J^T W r and chi2 in double.
+        const BLOCK: usize = 256;
         let mut a = [[0.0f64; NP]; NP];
+        let mut blk = [[0.0f32; 16]; NP];
+        let mut in_blk = 0;
         let mut bv = [0.0f64; NP];
         let mut chi2 = 0.0;
         let mut j = [0.0; NP];
+        let mut j32 = [0.0f32; 16];
         let sc = p[TH].sin_cos();
+        let avx = has_avx2_fma();
+        let flush = |blk: &mut [[f32; 16]; NP], a: &mut [[f64; NP]; NP]| {
+            for k in 0..NP {
+                for l in k..NP {
+                    a[k][l] += blk[k][l] as f64;
+                }
+                blk[k] = [0.0; 16];
+            }
+        };
         for (i, q) in self.px.iter().enumerate().step_by(stride) {
             if mask[i] {
                 continue;
@@ -240,14 +255,17 @@ impl Problem<'_> {
             let r = q.v - mu;
             chi2 += w * r * r;
             for k in 0..NP {
-                let wj = w * j[k];
-                bv[k] += wj * r;
-                let row = &mut a[k];
-                for l in k..NP {
-                    row[l] += wj * j[l];
-                }
+                bv[k] += w * j[k] * r;
+                j32[k] = j[k] as f32;
+            }
+            accumulate(&mut blk, &j32, w as f32, avx);
+            in_blk += 1;
+            if in_blk == BLOCK {
+                flush(&mut blk, &mut a);
+                in_blk = 0;
             }
         }
+        flush(&mut blk, &mut a);
         let mut am = Mat::zeros();
         for k in 0..NP {
             for l in k..NP {
@@ -277,6 +295,56 @@ impl Problem<'_> {
             })
             .collect()
     }
+}
+
+/// Whether this CPU has AVX2 and FMA (checked once).
+fn has_avx2_fma() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        static HAS: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+        *HAS.get_or_init(|| {
+            std::arch::is_x86_feature_detected!("avx2")
+                && std::arch::is_x86_feature_detected!("fma")
+        })
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
+}
+
+/// `blk += w j j^T` (whole padded rows).
+#[inline(always)]
+fn accumulate_rows(blk: &mut [[f32; 16]; NP], j: &[f32; 16], w: f32) {
+    for k in 0..NP {
+        let wj = w * j[k];
+        for (a, &b) in blk[k].iter_mut().zip(j) {
+            *a += wj * b;
+        }
+    }
+}
+
+/// [`accumulate_rows`] compiled for AVX2 and FMA.
+///
+/// # Safety
+/// The CPU must have AVX2 and FMA ([`has_avx2_fma`]).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn accumulate_avx2(blk: &mut [[f32; 16]; NP], j: &[f32; 16], w: f32) {
+    accumulate_rows(blk, j, w);
+}
+
+/// `blk += w j j^T`, with AVX2 and FMA where the CPU has them.
+#[inline(always)]
+fn accumulate(blk: &mut [[f32; 16]; NP], j: &[f32; 16], w: f32, avx: bool) {
+    #[cfg(target_arch = "x86_64")]
+    if avx {
+        // SAFETY: `avx` is has_avx2_fma(): the CPU has both.
+        unsafe { accumulate_avx2(blk, j, w) };
+        return;
+    }
+    let _ = avx;
+    accumulate_rows(blk, j, w);
 }
 
 /// Keep parameters physical: blur and widths positive and bounded.
@@ -348,6 +416,44 @@ fn lm(
         }
     }
     (evals, false)
+}
+
+/// [`noise_model`] refined: the plain mean of `r^2` against the model value (a
+/// least-squares line), over the pixels within 5 robust sigma. The robust scale of
+/// a quantised residual is biased where the noise is near 1 DN; the mean square is
+/// not.
+fn noise_model_refined(res: &[(f64, f64)], mask: &[bool], floor: f64) -> (f64, f64) {
+    let robust = noise_model(res, mask, floor);
+    let (mut n, mut sm, mut sr, mut smm, mut smr) = (0.0, 0.0, 0.0, 0.0, 0.0);
+    for (&(r, mu), &m) in res.iter().zip(mask) {
+        let (mu, r2) = (mu.max(0.0), r * r);
+        if m || r2 > 25.0 * (robust.0 + robust.1 * mu) {
+            continue;
+        }
+        n += 1.0;
+        sm += mu;
+        sr += r2;
+        smm += mu * mu;
+        smr += mu * r2;
+    }
+    if n < 50.0 {
+        return robust;
+    }
+    let det = n * smm - sm * sm;
+    let (mut a, mut b) = if robust.1 > 0.0 && det > 1e-9 * n * smm.max(1e-300) {
+        ((sr * smm - sm * smr) / det, (n * smr - sm * sr) / det)
+    } else {
+        (sr / n, 0.0)
+    };
+    if b < 0.0 {
+        (a, b) = (sr / n, 0.0);
+    }
+    if a < floor {
+        let mean = sm / n;
+        b = ((a + b * mean - floor) / mean.max(1e-9)).max(0.0);
+        a = floor;
+    }
+    (a, b)
 }
 
 /// Noise model `var = a + b mu` from the residuals of a fit: a robust variance
@@ -665,7 +771,7 @@ pub fn fit(f: &Frame, det: &Detection) -> GenericFit {
         tab: EdgeTable::default(),
     };
     noise = noise_model(&prob.residuals(&p), &mask, floor);
-    let (e, c) = lm(&mut prob, &mut p, noise, 1, &mask, 1e-6, 30);
+    let (e, c) = lm(&mut prob, &mut p, noise, 1, &mask, 1e-5, 30);
     evals += e;
     converged = c;
     let mut res = prob.residuals(&p);
@@ -706,12 +812,12 @@ pub fn fit(f: &Frame, det: &Detection) -> GenericFit {
             masked = 0;
             break;
         }
-        let (e, c) = lm(&mut prob, &mut p, noise, 1, &mask, 1e-6, 30);
+        let (e, c) = lm(&mut prob, &mut p, noise, 1, &mask, 1e-5, 30);
         evals += e;
         converged = c;
         res = prob.residuals(&p);
     }
-    noise = noise_model(&res, &mask, floor);
+    noise = noise_model_refined(&res, &mask, floor);
     let fin = prob.normal(&p, noise, 1, &mask);
     let used = px.len() - masked;
     let chi2_px = (fin.chi2 - prior_chi2(&p)) / used.max(1) as f64;

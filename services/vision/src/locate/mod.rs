@@ -28,7 +28,15 @@ pub fn locate_generic(
         };
         (s, m.reason().to_string())
     })?;
-    let g = generic::fit(f, &det);
+    accept(&det, generic::fit(f, &det))
+}
+
+/// A generic fit from detection `det` as [`locate_generic`] takes it: converged, and
+/// within 3 px of the detection.
+pub fn accept(
+    det: &detect::Detection,
+    g: generic::GenericFit,
+) -> Result<generic::GenericFit, (u32, String)> {
     let moved = (g.x - det.x).hypot(g.y - det.y);
     if !g.converged {
         return Err((
