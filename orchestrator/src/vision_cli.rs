@@ -211,7 +211,7 @@ fn display_fit(
 }
 
 /// Locate the target in one frame by `method`.
-fn locate_one(
+pub fn locate_one(
     l: &Launch,
     em: &Emission,
     method: Method,
