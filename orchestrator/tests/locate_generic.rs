@@ -290,16 +290,21 @@ fn nothing_faint_double_or_tiny_frames_get_their_status_and_reason() {
         assert_eq!(st, status::NOT_FOUND, "{p:?}: {why}");
         assert!(why.len() > 10);
     }
-    // A crosshair 1.5 DN above a 2 DN noise: too faint.
+    // A crosshair 5 DN above a 2 DN noise: seen, but under 3x the noise.
     let faint = Synth {
-        levels: [60.0, 61.5, 0.0, 0.0, 0.0],
+        levels: [60.0, 65.0, 0.0, 0.0, 0.0],
         ..clean(c, (0.0, 0.0), 0.0, false)
     };
     let (st, why) = locate_generic(&frame_of(&faint, noise), c).unwrap_err();
-    assert!(
-        st == status::LOW_CONTRAST || st == status::NOT_FOUND,
-        "{st}: {why}"
-    );
+    assert_eq!(st, status::LOW_CONTRAST, "{why}");
+    assert!(why.contains("contrast"), "{why}");
+    // 1.5 DN: below what the binned gradients can see, the frame looks empty.
+    let fainter = Synth {
+        levels: [60.0, 61.5, 0.0, 0.0, 0.0],
+        ..faint.clone()
+    };
+    let (st, why) = locate_generic(&frame_of(&fainter, noise), c).unwrap_err();
+    assert_eq!(st, status::NOT_FOUND, "{why}");
     // A checker asked for in a crosshair's frame: no X-junction there.
     let cross = Synth {
         levels: [20.0, 200.0, 0.0, 0.0, 0.0],

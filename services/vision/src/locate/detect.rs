@@ -77,10 +77,10 @@ pub struct Detection {
 }
 
 /// Pixel noise from the differences of horizontal neighbours (a robust 1.4826 MAD,
-/// over at most about 65 000 pairs), DN.
+/// over at most about 16 000 pairs), DN.
 pub fn noise_dn(f: &Frame) -> f64 {
-    let step = ((f.width * f.height) / 65_536).max(1);
-    let mut d: Vec<f32> = Vec::with_capacity(70_000);
+    let step = ((f.width * f.height) / 16_384).max(1);
+    let mut d: Vec<f32> = Vec::with_capacity(17_000);
     let mut i = 0;
     while i < f.width * f.height {
         let (x, y) = (i % f.width, i / f.width);
@@ -359,7 +359,7 @@ fn trace(
 ) -> Option<(LineEst, f64, f64)> {
     let n = (-d.1, d.0);
     let diag = ((f.width * f.width + f.height * f.height) as f64).sqrt();
-    let step = (diag / 160.0).max(2.0);
+    let step = (diag / 100.0).max(2.0);
     let ns = (diag / step) as isize + 1;
     let m = (2.0 * reach) as usize + 1;
     let mut prof = vec![0.0; m];
@@ -601,6 +601,14 @@ pub fn detect(f: &Frame, pattern: PatternKind) -> Result<Detection, Miss> {
         ));
     };
     let min_count = (b.w.min(b.h) / 2).max(8);
+    // Noise alone puts about 7 % of its gradient within 3 deg of its strongest
+    // direction; 15-25 % is a target too faint to trace.
+    if count >= min_count && (0.15..0.25).contains(&share) {
+        return Err(Miss::LowContrast(format!(
+            "a faint pair of perpendicular lines or edges ({:.0} % of the gradient within              3 deg of one direction): its contrast is too low against the noise",
+            100.0 * share
+        )));
+    }
     if count < min_count || share < 0.25 {
         return Err(Miss::NotFound(format!(
             "no pair of perpendicular lines or edges: {count} edge pixels in the \
@@ -652,7 +660,7 @@ pub fn detect(f: &Frame, pattern: PatternKind) -> Result<Detection, Miss> {
             let by = (c0 * rho[1] - rho[0] * c1) / det;
             (cx, cy) = (b.full(bx), b.full(by));
             // Polarity: the centre brighter or darker than the frame's median.
-            let mut all: Vec<f64> = b.v.iter().map(|&v| v as f64).collect();
+            let mut all: Vec<f64> = b.v.iter().step_by(3).map(|&v| v as f64).collect();
             let med = median(&mut all);
             let centre = f
                 .bilinear(
