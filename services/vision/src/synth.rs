@@ -65,6 +65,31 @@ pub struct Noise {
     pub bits: u8,
 }
 
+/// `src` (a `lines x len` grid with its `len` samples `step.0` apart and its
+/// lines `step.1` apart) convolved along its lines with the odd kernel `k`,
+/// clamped at the ends.
+fn convolve_axis(
+    src: &[f64],
+    len: usize,
+    lines: usize,
+    k: &[f64],
+    step: (usize, usize),
+) -> Vec<f64> {
+    let r = (k.len() / 2) as isize;
+    let mut out = vec![0.0; src.len()];
+    for line in 0..lines {
+        for i in 0..len {
+            let mut acc = 0.0;
+            for (t, kv) in k.iter().enumerate() {
+                let ii = (i as isize + t as isize - r).clamp(0, len as isize - 1) as usize;
+                acc += kv * src[line * step.1 + ii * step.0];
+            }
+            out[line * step.1 + i * step.0] = acc;
+        }
+    }
+    out
+}
+
 /// Area fraction of a square of side `h` centred at signed distance `d` from a
 /// line (normal at angle with |cos| = a, |sin| = b) on the positive side.
 fn coverage(d: f64, h: f64, a: f64, b: f64) -> f64 {
@@ -170,27 +195,9 @@ impl Synth {
                 .collect();
             let sum: f64 = k.iter().sum();
             k.iter_mut().for_each(|v| *v /= sum);
-            let mut tmp = vec![0.0; gw * gh];
-            for j in 0..gh {
-                for i in 0..gw {
-                    let mut acc = 0.0;
-                    for (t, kv) in k.iter().enumerate() {
-                        let ii = (i as isize + t as isize - r).clamp(0, gw as isize - 1) as usize;
-                        acc += kv * g[j * gw + ii];
-                    }
-                    tmp[j * gw + i] = acc;
-                }
-            }
-            for j in 0..gh {
-                for i in 0..gw {
-                    let mut acc = 0.0;
-                    for (t, kv) in k.iter().enumerate() {
-                        let jj = (j as isize + t as isize - r).clamp(0, gh as isize - 1) as usize;
-                        acc += kv * tmp[jj * gw + i];
-                    }
-                    g[j * gw + i] = acc;
-                }
-            }
+            // Along rows, then along columns.
+            let tmp = convolve_axis(&g, gw, gh, &k, (1, gw));
+            g = convolve_axis(&tmp, gh, gw, &k, (gw, 1));
         }
         if self.psf_radius > 0.0 {
             g = self.pillbox(&g, gw, gh);

@@ -424,36 +424,63 @@ fn lm(
 /// not.
 fn noise_model_refined(res: &[(f64, f64)], mask: &[bool], floor: f64) -> (f64, f64) {
     let robust = noise_model(res, mask, floor);
-    let (mut n, mut sm, mut sr, mut smm, mut smr) = (0.0, 0.0, 0.0, 0.0, 0.0);
+    let mut sums = LineSums::default();
     for (&(r, mu), &m) in res.iter().zip(mask) {
         let (mu, r2) = (mu.max(0.0), r * r);
         if m || r2 > 25.0 * (robust.0 + robust.1 * mu) {
             continue;
         }
-        n += 1.0;
-        sm += mu;
-        sr += r2;
-        smm += mu * mu;
-        smr += mu * r2;
+        sums.add(mu, r2, 1.0);
     }
-    if n < 50.0 {
+    if sums.w < 50.0 {
         return robust;
     }
-    let det = n * smm - sm * sm;
-    let (mut a, mut b) = if robust.1 > 0.0 && det > 1e-9 * n * smm.max(1e-300) {
-        ((sr * smm - sm * smr) / det, (n * smr - sm * sr) / det)
-    } else {
-        (sr / n, 0.0)
-    };
-    if b < 0.0 {
-        (a, b) = (sr / n, 0.0);
+    sums.variance_line(robust.1 > 0.0, floor)
+}
+
+/// Weighted sums for a least-squares straight line `y = a + b x`.
+#[derive(Debug, Default, Clone, Copy)]
+struct LineSums {
+    w: f64,
+    x: f64,
+    y: f64,
+    xx: f64,
+    xy: f64,
+}
+
+impl LineSums {
+    fn add(&mut self, x: f64, y: f64, w: f64) {
+        self.w += w;
+        self.x += w * x;
+        self.y += w * y;
+        self.xx += w * x * x;
+        self.xy += w * x * y;
     }
-    if a < floor {
-        let mean = sm / n;
-        b = ((a + b * mean - floor) / mean.max(1e-9)).max(0.0);
-        a = floor;
+
+    /// The noise line `var = a + b level` through the sums (`b` only where
+    /// `slope` and it is positive), with `a` at least `floor` (the fitted variance
+    /// at the mean level kept).
+    fn variance_line(&self, slope: bool, floor: f64) -> (f64, f64) {
+        let det = self.w * self.xx - self.x * self.x;
+        let flat = (self.y / self.w, 0.0);
+        let (mut a, mut b) = if slope && det > 1e-9 * self.w * self.xx.max(1e-300) {
+            (
+                (self.y * self.xx - self.x * self.xy) / det,
+                (self.w * self.xy - self.x * self.y) / det,
+            )
+        } else {
+            flat
+        };
+        if b < 0.0 {
+            (a, b) = flat;
+        }
+        if a < floor {
+            let mean = self.x / self.w;
+            b = ((a + b * mean - floor) / mean.max(1e-9)).max(0.0);
+            a = floor;
+        }
+        (a, b)
     }
-    (a, b)
 }
 
 /// Noise model `var = a + b mu` from the residuals of a fit: a robust variance
@@ -492,30 +519,11 @@ fn noise_model(res: &[(f64, f64)], mask: &[bool], floor: f64) -> (f64, f64) {
     if pts.is_empty() {
         return (floor.max(1.0), 0.0);
     }
-    let (mut sw, mut sx, mut sy, mut sxx, mut sxy) = (0.0, 0.0, 0.0, 0.0, 0.0);
+    let mut sums = LineSums::default();
     for &(x, y, w) in &pts {
-        sw += w;
-        sx += w * x;
-        sy += w * y;
-        sxx += w * x * x;
-        sxy += w * x * y;
+        sums.add(x, y, w);
     }
-    let det = sw * sxx - sx * sx;
-    let (mut a, mut b) = if pts.len() >= 2 && det > 1e-9 * sw * sxx.max(1e-300) {
-        ((sy * sxx - sx * sxy) / det, (sw * sxy - sx * sy) / det)
-    } else {
-        (sy / sw, 0.0)
-    };
-    if b < 0.0 {
-        (a, b) = (sy / sw, 0.0);
-    }
-    if a < floor {
-        // Keep the fitted variance at the mean level.
-        let mean = sx / sw;
-        b = ((a + b * mean - floor) / mean.max(1e-9)).max(0.0);
-        a = floor;
-    }
-    (a, b)
+    sums.variance_line(pts.len() >= 2, floor)
 }
 
 /// The outliers (indices into `px`) that form compact clusters: grouped on a grid
