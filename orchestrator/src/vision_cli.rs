@@ -220,19 +220,23 @@ pub fn locate_one(
 ) -> serde_json::Value {
     let pattern = l.display.pattern;
     // The paper's method and the display-aware fit read 8 bits (16-bit frames: the
-    // top 8).
-    let eight: Vec<u8> = (0..frame.height)
-        .flat_map(|y| (0..frame.width).map(move |x| (x, y)))
-        .map(|(x, y)| {
-            let v = frame.at(x, y);
-            if frame.bits == 8 {
-                v as u8
-            } else {
-                (v as u32 >> 8) as u8
-            }
-        })
-        .collect();
+    // top 8); the generic fit alone needs no copy.
     let needs_paper = matches!(method, Method::Paper | Method::Display | Method::Fit);
+    let eight: Vec<u8> = if needs_paper {
+        (0..frame.height)
+            .flat_map(|y| (0..frame.width).map(move |x| (x, y)))
+            .map(|(x, y)| {
+                let v = frame.at(x, y);
+                if frame.bits == 8 {
+                    v as u8
+                } else {
+                    (v as u32 >> 8) as u8
+                }
+            })
+            .collect()
+    } else {
+        Vec::new()
+    };
     let view = ImageView::new(&eight, frame.width, frame.height, frame.width);
     let paper = match (needs_paper, view) {
         (true, Some(v)) => Some(TargetLocator::from_launch(l).locate(&v)),

@@ -494,6 +494,24 @@ pub fn random_scene(
         },
         bits,
     };
+    // What both patterns share (no draws here: the draws below keep their order).
+    let common = Synth {
+        pattern,
+        width,
+        height,
+        cx,
+        cy,
+        theta: 0.0,
+        line_w: [0.0; 2],
+        half_len: None,
+        dots: None,
+        levels: [0.0; 5],
+        psf_sigma,
+        psf_radius,
+        gradient,
+        vignetting,
+        supersample: 4,
+    };
     let s = match pattern {
         PatternKind::Crosshair => {
             let dark_lines = u(0.0, 1.0) < 0.3;
@@ -502,21 +520,12 @@ pub fn random_scene(
             let lw = [u(2.0, 15.0), u(2.0, 15.0)];
             let with_dots = u(0.0, 1.0) < 0.5;
             Synth {
-                pattern,
-                width,
-                height,
-                cx,
-                cy,
                 theta: u(-12.0, 12.0).to_radians(),
                 line_w: lw,
                 half_len: finite.then(|| u(0.3, 0.45) * h),
                 dots: with_dots.then(|| (u(0.18, 0.24) * h, u(1.5, 3.5))),
                 levels: [levels[0] * scale, levels[1] * scale, 0.0, 0.0, 0.0],
-                psf_sigma,
-                psf_radius,
-                gradient,
-                vignetting,
-                supersample: 4,
+                ..common.clone()
             }
         }
         PatternKind::Checker => {
@@ -532,15 +541,8 @@ pub fn random_scene(
                 [b1, d1, d2, b2]
             };
             Synth {
-                pattern,
-                width,
-                height,
-                cx,
-                cy,
                 theta: u(-30.0, 30.0).to_radians(),
-                line_w: [0.0; 2],
                 half_len: finite.then(|| u(0.3, 0.45) * h),
-                dots: None,
                 levels: [
                     levels[0] * scale,
                     levels[1] * scale,
@@ -548,11 +550,7 @@ pub fn random_scene(
                     levels[3] * scale,
                     u(5.0, 15.0) * scale,
                 ],
-                psf_sigma,
-                psf_radius,
-                gradient,
-                vignetting,
-                supersample: 4,
+                ..common
             }
         }
     };

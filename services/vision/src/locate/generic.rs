@@ -578,16 +578,9 @@ fn compact_clusters(px: &[Px], outliers: &[usize], cell: f64, max: f64) -> Vec<u
     out
 }
 
-/// The band of pixels around a line (half-width `half` across, `margin` px in from
-/// ends that are in the frame), skipping pixels `skip` says are taken.
-fn band(
-    f: &Frame,
-    l: &LineEst,
-    half: f64,
-    margin: f64,
-    skip: impl Fn(f64, f64) -> bool,
-    out: &mut Vec<Px>,
-) {
+/// Where along `l` its band runs, px from `l.p`: `margin` in from ends inside the
+/// frame; past the frame where it runs off.
+fn along_range(f: &Frame, l: &LineEst, margin: f64) -> (f64, f64) {
     let diag = ((f.width * f.width + f.height * f.height) as f64).sqrt();
     let lo = if l.extent.0 <= -diag {
         -2.0 * diag
@@ -599,6 +592,20 @@ fn band(
     } else {
         l.extent.1 - margin
     };
+    (lo, hi)
+}
+
+/// The band of pixels around a line (half-width `half` across, `margin` px in from
+/// ends that are in the frame), skipping pixels `skip` says are taken.
+fn band(
+    f: &Frame,
+    l: &LineEst,
+    half: f64,
+    margin: f64,
+    skip: impl Fn(f64, f64) -> bool,
+    out: &mut Vec<Px>,
+) {
+    let (lo, hi) = along_range(f, l, margin);
     if hi <= lo {
         return;
     }
@@ -651,17 +658,7 @@ fn band(
 
 /// Whether (x, y) lies in the band of `l` (as [`band`] takes it).
 fn in_band(f: &Frame, l: &LineEst, half: f64, margin: f64, x: f64, y: f64) -> bool {
-    let diag = ((f.width * f.width + f.height * f.height) as f64).sqrt();
-    let lo = if l.extent.0 <= -diag {
-        -2.0 * diag
-    } else {
-        l.extent.0 + margin
-    };
-    let hi = if l.extent.1 >= diag {
-        2.0 * diag
-    } else {
-        l.extent.1 - margin
-    };
+    let (lo, hi) = along_range(f, l, margin);
     let (rx, ry) = (x - l.p.0, y - l.p.1);
     let along = rx * l.d.0 + ry * l.d.1;
     let across = -rx * l.d.1 + ry * l.d.0;
