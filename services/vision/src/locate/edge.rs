@@ -26,16 +26,6 @@ fn cdf(z: f64) -> f64 {
     0.5 * libm::erfc(-z * std::f64::consts::FRAC_1_SQRT_2)
 }
 
-#[inline]
-fn phi1(z: f64) -> f64 {
-    z * cdf(z) + pdf(z)
-}
-
-#[inline]
-fn phi2(z: f64) -> f64 {
-    0.5 * ((z * z + 1.0) * cdf(z) + z * pdf(z))
-}
-
 /// `S`, `S'`, `S''`, `S'''` at `t`, exactly.
 pub fn edge_exact(t: f64, sigma: f64, theta: f64) -> [f64; 4] {
     let a = theta.cos().abs().max(1e-9);
@@ -43,21 +33,25 @@ pub fn edge_exact(t: f64, sigma: f64, theta: f64) -> [f64; 4] {
     if b < 1e-3 {
         let s = (sigma * sigma + b * b / 12.0).sqrt();
         let (zp, zm) = ((t + 0.5 * a) / s, (t - 0.5 * a) / s);
+        let (cp, dp, cm, dm) = (cdf(zp), pdf(zp), cdf(zm), pdf(zm));
+        // Phi1(z) = z Phi(z) + phi(z).
         return [
-            s / a * (phi1(zp) - phi1(zm)),
-            (cdf(zp) - cdf(zm)) / a,
-            (pdf(zp) - pdf(zm)) / (a * s),
-            (-zp * pdf(zp) + zm * pdf(zm)) / (a * s * s),
+            s / a * ((zp * cp + dp) - (zm * cm + dm)),
+            (cp - cm) / a,
+            (dp - dm) / (a * s),
+            (-zp * dp + zm * dm) / (a * s * s),
         ];
     }
     let mut out = [0.0; 4];
     for (s1, s2) in [(1.0, 1.0), (1.0, -1.0), (-1.0, 1.0), (-1.0, -1.0)] {
         let sgn = s1 * s2;
         let z = (t + 0.5 * s1 * a + 0.5 * s2 * b) / sigma;
-        out[0] += sgn * phi2(z);
-        out[1] += sgn * phi1(z);
-        out[2] += sgn * cdf(z);
-        out[3] += sgn * pdf(z);
+        // Phi1 and Phi2 from one CDF and one density.
+        let (c, d) = (cdf(z), pdf(z));
+        out[0] += sgn * 0.5 * ((z * z + 1.0) * c + z * d);
+        out[1] += sgn * (z * c + d);
+        out[2] += sgn * c;
+        out[3] += sgn * d;
     }
     let ab = a * b;
     [
@@ -116,7 +110,26 @@ fn semicircle_cell(r: f64, a: f64, b: f64) -> (f64, f64) {
     (cdf(b) - cdf(a), m1(b) - m1(a))
 }
 
+/// Sigmas of the PSF's Gaussian part the table spans beyond the pixel and the
+/// pillbox: past them the step is 0 or 1 to 1e-9.
+const REACH_SIGMAS: f64 = 6.0;
+
 impl EdgeTable {
+    /// How far from the edge (px along its normal) the table for (sigma, theta, q)
+    /// reaches: beyond it S is exactly 0 or 1 and every derivative 0.
+    pub fn reach_for(sigma: f64, theta: f64, q: f64) -> f64 {
+        let q = q.max(0.0);
+        let r = q.sqrt();
+        let half_box = 0.5 * (theta.cos().abs() + theta.sin().abs());
+        let n = if r < SMALL_R {
+            let se = (sigma * sigma + 0.25 * q).sqrt();
+            ((half_box + REACH_SIGMAS * se) / H).ceil()
+        } else {
+            ((half_box + REACH_SIGMAS * sigma + r) / H).ceil()
+        };
+        n * H
+    }
+
     /// Rebuild for (sigma, theta) and a pillbox of squared radius `q` unless it is
     /// already that.
     pub fn set(&mut self, sigma: f64, theta: f64, q: f64) {
@@ -126,14 +139,13 @@ impl EdgeTable {
         }
         self.key = (sigma, theta, q);
         let r = q.sqrt();
-        let half_box = 0.5 * (theta.cos().abs() + theta.sin().abs());
+        self.reach = Self::reach_for(sigma, theta, q);
+        let n = (self.reach / H).round() as usize;
         self.nodes.clear();
         if r < SMALL_R {
             // The pillbox by its variance: sigma_e^2 = sigma^2 + q/4, and
             // dS/dq = dS/d(sigma_e^2) / 4 = S'' / 8.
             let se = (sigma * sigma + 0.25 * q).sqrt();
-            let n = ((half_box + 7.0 * se) / H).ceil() as usize;
-            self.reach = n as f64 * H;
             let reach = self.reach;
             self.nodes.extend((0..=2 * n).map(|i| {
                 let e = edge_exact(-reach + i as f64 * H, se, theta);
@@ -142,8 +154,6 @@ impl EdgeTable {
             return;
         }
         let j = (r / H).ceil() as usize;
-        let n = ((half_box + 7.0 * sigma + r) / H).ceil() as usize;
-        self.reach = n as f64 * H;
         // The Gaussian-and-pixel edge on the grid, j cells wider on each side.
         let nb = n + j;
         let reach_b = nb as f64 * H;

@@ -19,6 +19,13 @@
 //! Fisher information at the solution is the frame's Cramer-Rao bound. Pixels the
 //! model cannot explain (reference marks, dust, a second object) are masked and
 //! the fit repeated.
+//!
+//! Speed: pixels far from every edge (past the edge table's reach), where the model
+//! is one level times the gain field, are merged in cells of 8 x 8 px and taken by
+//! their mean, which loses nothing of the geometry; phase 2 starts on a quarter of
+//! the entries; the noise model is re-estimated from the residuals of each pass
+//! rather than by passes of its own; `J^T W J` is summed with AVX2 over blocks of
+//! entries.
 
 use nalgebra::{SMatrix, SVector};
 use pixelstage_interfaces::launch::PatternKind;
@@ -110,42 +117,83 @@ impl GenericFit {
     /// frame, comparable with another model's under the same noise.
     pub fn chi2_under(&self, f: &Frame, noise: (f64, f64)) -> f64 {
         let p = Vec13::from_column_slice(&self.params);
-        let px = region(
-            f,
-            &self.detection,
-            p[SG],
-            p[QQ].max(0.0).sqrt(),
-            [p[4], p[5]],
-        );
+        let px = fit_region(f, &self.detection, &p);
         let mask = vec![false; px.len()];
         let mut prob = Problem {
             pattern: self.pattern,
             px: &px,
-            centre: (0.5 * (f.width as f64 - 1.0), 0.5 * (f.height as f64 - 1.0)),
-            scale: 0.5 * f.width.max(f.height) as f64,
             tab: EdgeTable::default(),
         };
-        let n = prob.normal(&p, noise, 1, &mask);
+        let n = prob.normal(&p, noise, &mask, false);
         (n.chi2 - prior_chi2(&p)) / px.len().max(1) as f64
     }
 }
 
-/// One pixel of the fit region.
+/// One entry of the fit region: a pixel, or a block of pixels far from every edge
+/// (where the model is one level times the gain field) taken by their mean.
 #[derive(Debug, Clone, Copy)]
 struct Px {
+    /// Position, px (a block's centroid).
     x: f64,
+    /// See `x`.
     y: f64,
+    /// Value, DN (a block's mean).
     v: f64,
+    /// Pixels it holds.
+    n: f64,
+    /// The gain field's basis `X, Y, X^2, XY, Y^2` there (a block's mean, which
+    /// makes its mean model exact for the quadratic field).
+    basis: [f64; 5],
+}
+
+/// The frame's centre and inverse half-size: the gain field's coordinates.
+#[derive(Debug, Clone, Copy)]
+struct FieldFrame {
+    cx: f64,
+    cy: f64,
+    inv: f64,
+}
+
+impl FieldFrame {
+    fn of(f: &Frame) -> FieldFrame {
+        FieldFrame {
+            cx: 0.5 * (f.width as f64 - 1.0),
+            cy: 0.5 * (f.height as f64 - 1.0),
+            inv: 2.0 / f.width.max(f.height) as f64,
+        }
+    }
+
+    /// Pixel (x, y) of `f` as a fit entry.
+    #[inline]
+    fn pixel(&self, f: &Frame, x: usize, y: usize) -> Px {
+        let (xf, yf) = (x as f64, y as f64);
+        let xx = (xf - self.cx) * self.inv;
+        let yy = (yf - self.cy) * self.inv;
+        Px {
+            x: xf,
+            y: yf,
+            v: f.at(x, y),
+            n: 1.0,
+            basis: [xx, yy, xx * xx, xx * yy, yy * yy],
+        }
+    }
 }
 
 /// The fit problem.
 struct Problem<'a> {
     pattern: PatternKind,
     px: &'a [Px],
-    /// Frame centre and half-size for the gain field's coordinates.
-    centre: (f64, f64),
-    scale: f64,
     tab: EdgeTable,
+}
+
+impl<'a> Problem<'a> {
+    fn new(pattern: PatternKind, px: &'a [Px]) -> Self {
+        Problem {
+            pattern,
+            px,
+            tab: EdgeTable::default(),
+        }
+    }
 }
 
 /// Sum of the normal equations over a set of pixels.
@@ -153,7 +201,13 @@ struct Normal {
     a: Mat,
     b: Vec13,
     chi2: f64,
+    /// Per entry (when asked for): the residual scaled to one pixel's variance
+    /// (`(v - mu) sqrt(n)`, DN) and the model value.
+    res: Vec<(f64, f64)>,
 }
+
+/// Entries whose Jacobians are gathered before their products are summed.
+const BLOCK: usize = 256;
 
 impl Problem<'_> {
     /// Model value and Jacobian at pixel `q`; `sc` is (sin, cos) of theta.
@@ -164,10 +218,13 @@ impl Problem<'_> {
         let u = dx * c - dy * s;
         let v = dx * s + dy * c;
         let sig = p[SG];
-        let xx = (q.x - self.centre.0) / self.scale;
-        let yy = (q.y - self.centre.1) / self.scale;
-        let basis = [xx, yy, xx * xx, xx * yy, yy * yy];
-        let g = 1.0 + (0..5).map(|k| p[GAIN0 + k] * basis[k]).sum::<f64>();
+        let basis = &q.basis;
+        let g = 1.0
+            + p[GAIN0] * basis[0]
+            + p[GAIN0 + 1] * basis[1]
+            + p[GAIN0 + 2] * basis[2]
+            + p[GAIN0 + 3] * basis[3]
+            + p[GAIN0 + 4] * basis[4];
         // dM/du, dM/dv, dM/dsigma, M, and the level derivatives.
         let (m, mu, mv, ms, mq);
         match self.pattern {
@@ -223,49 +280,46 @@ impl Problem<'_> {
         g * m
     }
 
-    /// Normal equations over every `stride`-th pixel with noise model `(a, b)`.
-    fn normal(&mut self, p: &Vec13, noise: (f64, f64), stride: usize, mask: &[bool]) -> Normal {
+    /// Normal equations over the unmasked entries with noise model `(a, b)`; with
+    /// `want_res` the residuals of every entry too.
+    fn normal(&mut self, p: &Vec13, noise: (f64, f64), mask: &[bool], want_res: bool) -> Normal {
         self.tab.set(p[SG], p[TH], p[QQ]);
-        // J^T W J in single precision over blocks of 256 pixels (whole padded rows:
-        // the loop vectorises), added up in double; J^T W r and chi2 in double.
-        const BLOCK: usize = 256;
+        // J^T W J in single precision over blocks of entries (the Jacobians gathered
+        // by parameter, their products summed eight lanes at a time), added up in
+        // double; J^T W r and chi2 in double.
         let mut a = [[0.0f64; NP]; NP];
-        let mut blk = [[0.0f32; 16]; NP];
-        let mut in_blk = 0;
+        let mut jt = [[0.0f32; BLOCK]; NP];
+        let mut wt = [0.0f32; BLOCK];
+        let mut nb = 0;
         let mut bv = [0.0f64; NP];
         let mut chi2 = 0.0;
         let mut j = [0.0; NP];
-        let mut j32 = [0.0f32; 16];
         let sc = p[TH].sin_cos();
         let avx = has_avx2_fma();
-        let flush = |blk: &mut [[f32; 16]; NP], a: &mut [[f64; NP]; NP]| {
-            for k in 0..NP {
-                for l in k..NP {
-                    a[k][l] += blk[k][l] as f64;
-                }
-                blk[k] = [0.0; 16];
+        let mut res = Vec::with_capacity(if want_res { self.px.len() } else { 0 });
+        for (i, q) in self.px.iter().enumerate() {
+            let mu = self.model(p, sc, q, &mut j);
+            let r = q.v - mu;
+            if want_res {
+                res.push((r * q.n.sqrt(), mu));
             }
-        };
-        for (i, q) in self.px.iter().enumerate().step_by(stride) {
             if mask[i] {
                 continue;
             }
-            let mu = self.model(p, sc, q, &mut j);
-            let w = 1.0 / (noise.0 + noise.1 * mu.max(0.0));
-            let r = q.v - mu;
+            let w = q.n / (noise.0 + noise.1 * mu.max(0.0));
             chi2 += w * r * r;
             for k in 0..NP {
                 bv[k] += w * j[k] * r;
-                j32[k] = j[k] as f32;
+                jt[k][nb] = j[k] as f32;
             }
-            accumulate(&mut blk, &j32, w as f32, avx);
-            in_blk += 1;
-            if in_blk == BLOCK {
-                flush(&mut blk, &mut a);
-                in_blk = 0;
+            wt[nb] = w as f32;
+            nb += 1;
+            if nb == BLOCK {
+                gram(&jt, &mut wt, nb, &mut a, avx);
+                nb = 0;
             }
         }
-        flush(&mut blk, &mut a);
+        gram(&jt, &mut wt, nb, &mut a, avx);
         let mut am = Mat::zeros();
         for k in 0..NP {
             for l in k..NP {
@@ -279,22 +333,23 @@ impl Problem<'_> {
             b[k] -= prior(k) * p[k];
         }
         chi2 += prior_chi2(p);
-        Normal { a: am, b, chi2 }
+        Normal {
+            a: am,
+            b,
+            chi2,
+            res,
+        }
     }
+}
 
-    /// Residuals (DN) and model values over the unmasked pixels.
-    fn residuals(&mut self, p: &Vec13) -> Vec<(f64, f64)> {
-        self.tab.set(p[SG], p[TH], p[QQ]);
-        let mut j = [0.0; NP];
-        let sc = p[TH].sin_cos();
-        self.px
-            .iter()
-            .map(|q| {
-                let mu = self.model(p, sc, q, &mut j);
-                (q.v - mu, mu)
-            })
-            .collect()
-    }
+/// Weighted squared residual of `res` (as [`Normal::res`]) under `noise`, masked
+/// entries left out.
+fn chi2_of(res: &[(f64, f64)], mask: &[bool], noise: (f64, f64)) -> f64 {
+    res.iter()
+        .zip(mask)
+        .filter(|(_, &m)| !m)
+        .map(|(&(r, mu), _)| r * r / (noise.0 + noise.1 * mu.max(0.0)))
+        .sum()
 }
 
 /// Whether this CPU has AVX2 and FMA (checked once).
@@ -313,38 +368,113 @@ fn has_avx2_fma() -> bool {
     }
 }
 
-/// `blk += w j j^T` (whole padded rows).
+/// `a += J^T W J` over the first `n` entries of a block (`jt` by parameter, `wt`
+/// the weights; the tail of `wt` up to a multiple of eight is zeroed). `FMA` fuses
+/// the products (only where the CPU has it: otherwise `mul_add` is a library call).
 #[inline(always)]
-fn accumulate_rows(blk: &mut [[f32; 16]; NP], j: &[f32; 16], w: f32) {
+fn gram_body<const FMA: bool>(
+    jt: &[[f32; BLOCK]; NP],
+    wt: &mut [f32; BLOCK],
+    n: usize,
+    a: &mut [[f64; NP]; NP],
+) {
+    let len = n.div_ceil(8) * 8;
+    wt[n..len].fill(0.0);
+    let mut wj = [0.0f32; BLOCK];
     for k in 0..NP {
-        let wj = w * j[k];
-        for (a, &b) in blk[k].iter_mut().zip(j) {
-            *a += wj * b;
+        for ((o, &w), &x) in wj[..len].iter_mut().zip(&wt[..len]).zip(&jt[k][..len]) {
+            *o = w * x;
+        }
+        for l in k..NP {
+            let mut acc = [0.0f32; 8];
+            for (x, y) in wj[..len].chunks_exact(8).zip(jt[l][..len].chunks_exact(8)) {
+                for t in 0..8 {
+                    acc[t] = if FMA {
+                        x[t].mul_add(y[t], acc[t])
+                    } else {
+                        acc[t] + x[t] * y[t]
+                    };
+                }
+            }
+            a[k][l] += acc.iter().map(|&v| v as f64).sum::<f64>();
         }
     }
 }
 
-/// [`accumulate_rows`] compiled for AVX2 and FMA.
+/// [`gram_body`] with AVX2 and FMA intrinsics: four entries of a row of `a` at a
+/// time share the load of `w j_k`; the lanes are added in double per block.
 ///
 /// # Safety
 /// The CPU must have AVX2 and FMA ([`has_avx2_fma`]).
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
-unsafe fn accumulate_avx2(blk: &mut [[f32; 16]; NP], j: &[f32; 16], w: f32) {
-    accumulate_rows(blk, j, w);
+unsafe fn gram_avx2(
+    jt: &[[f32; BLOCK]; NP],
+    wt: &mut [f32; BLOCK],
+    n: usize,
+    a: &mut [[f64; NP]; NP],
+) {
+    use std::arch::x86_64::*;
+    let chunks = n.div_ceil(8);
+    wt[n..chunks * 8].fill(0.0);
+    // Eight lanes to one double: the two halves widened and added, then reduced.
+    let lanes = |v: __m256| -> f64 {
+        let lo = _mm256_cvtps_pd(_mm256_castps256_ps128(v));
+        let hi = _mm256_cvtps_pd(_mm256_extractf128_ps::<1>(v));
+        let s = _mm256_add_pd(lo, hi);
+        let h = _mm_add_pd(_mm256_castpd256_pd128(s), _mm256_extractf128_pd::<1>(s));
+        _mm_cvtsd_f64(_mm_add_sd(h, _mm_unpackhi_pd(h, h)))
+    };
+    let mut wj = [0.0f32; BLOCK];
+    let wp = wt.as_ptr();
+    for k in 0..NP {
+        let jk = jt[k].as_ptr();
+        for c in 0..chunks {
+            // SAFETY: c * 8 + 8 <= BLOCK (chunks <= BLOCK / 8).
+            let v = _mm256_mul_ps(
+                _mm256_loadu_ps(wp.add(8 * c)),
+                _mm256_loadu_ps(jk.add(8 * c)),
+            );
+            _mm256_storeu_ps(wj.as_mut_ptr().add(8 * c), v);
+        }
+        let mut l = k;
+        while l < NP {
+            let take = (NP - l).min(4);
+            let rows: [*const f32; 4] = std::array::from_fn(|t| jt[l + t.min(take - 1)].as_ptr());
+            let mut acc = [_mm256_setzero_ps(); 4];
+            for c in 0..chunks {
+                let x = _mm256_loadu_ps(wj.as_ptr().add(8 * c));
+                for t in 0..4 {
+                    acc[t] = _mm256_fmadd_ps(x, _mm256_loadu_ps(rows[t].add(8 * c)), acc[t]);
+                }
+            }
+            for t in 0..take {
+                a[k][l + t] += lanes(acc[t]);
+            }
+            l += take;
+        }
+    }
 }
 
-/// `blk += w j j^T`, with AVX2 and FMA where the CPU has them.
-#[inline(always)]
-fn accumulate(blk: &mut [[f32; 16]; NP], j: &[f32; 16], w: f32, avx: bool) {
+/// `a += J^T W J` over a block, with AVX2 and FMA where the CPU has them.
+fn gram(
+    jt: &[[f32; BLOCK]; NP],
+    wt: &mut [f32; BLOCK],
+    n: usize,
+    a: &mut [[f64; NP]; NP],
+    avx: bool,
+) {
+    if n == 0 {
+        return;
+    }
     #[cfg(target_arch = "x86_64")]
     if avx {
         // SAFETY: `avx` is has_avx2_fma(): the CPU has both.
-        unsafe { accumulate_avx2(blk, j, w) };
+        unsafe { gram_avx2(jt, wt, n, a) };
         return;
     }
     let _ = avx;
-    accumulate_rows(blk, j, w);
+    gram_body::<false>(jt, wt, n, a);
 }
 
 /// Keep parameters physical: blur and widths positive and bounded.
@@ -360,19 +490,37 @@ fn clamp(p: &mut Vec13, pattern: PatternKind) {
     p[QQ] = p[QQ].clamp(0.0, 36.0);
 }
 
-/// Levenberg-Marquardt from `p` until the centre moves less than `tol` px.
+/// Levenberg-Marquardt from `p` until the centre moves less than `tol` px. With
+/// `adapt` (the variance floor) the noise model is re-estimated from the residuals
+/// at each accepted point, so the weights converge with the fit (iteratively
+/// reweighted: the maximum-likelihood weights at the solution) at no extra pass,
+/// and `noise` is left at the model the returned normal equations were summed under.
+/// Returns the evaluations, whether it converged, and the normal equations at `p`.
 fn lm(
     prob: &mut Problem,
     p: &mut Vec13,
-    noise: (f64, f64),
-    stride: usize,
+    noise: &mut (f64, f64),
+    adapt: Option<f64>,
     mask: &[bool],
     tol: f64,
     max_evals: u32,
-) -> (u32, bool) {
+) -> (u32, bool, Normal) {
     let mut lambda = 1e-3;
-    let mut cur = prob.normal(p, noise, stride, mask);
+    let mut cur = prob.normal(p, *noise, mask, adapt.is_some());
     let mut evals = 1;
+    // The noise for the next step from the residuals at `p`; chi2 at `p` restated
+    // under it, so that the next point is compared under the same weights.
+    let reweigh = |cur: &mut Normal, noise: &mut (f64, f64), p: &Vec13| {
+        if let Some(floor) = adapt {
+            let nn = noise_model_refined(&cur.res, mask, floor);
+            if nn != *noise {
+                *noise = nn;
+                cur.chi2 = chi2_of(&cur.res, mask, nn) + prior_chi2(p);
+            }
+        }
+    };
+    let mut step_noise = *noise;
+    reweigh(&mut cur, &mut step_noise, p);
     while evals < max_evals {
         let mut m = cur.a;
         for k in 0..NP {
@@ -381,7 +529,7 @@ fn lm(
         let Some(chol) = m.cholesky() else {
             lambda *= 10.0;
             if lambda > 1e8 {
-                return (evals, false);
+                return (evals, false, cur);
             }
             continue;
         };
@@ -393,29 +541,31 @@ fn lm(
         d /= scale;
         let mut np = *p + d;
         clamp(&mut np, prob.pattern);
-        let next = prob.normal(&np, noise, stride, mask);
+        let next = prob.normal(&np, step_noise, mask, adapt.is_some());
         evals += 1;
         if next.chi2.is_finite() && next.chi2 <= cur.chi2 {
             let moved = (np[CX] - p[CX]).abs().max((np[CY] - p[CY]).abs());
             let drop = cur.chi2 - next.chi2;
             *p = np;
             cur = next;
+            *noise = step_noise;
             lambda = (lambda / 3.0).max(1e-9);
             // Gauss-Newton converges quadratically: what is left after a step of
             // `tol` is of order tol^2. Or chi2 no longer falls (a noise-free frame
             // the model does not describe exactly).
             if moved < tol || (moved < 100.0 * tol && drop <= 1e-10 * cur.chi2) {
-                return (evals, true);
+                return (evals, true, cur);
             }
+            reweigh(&mut cur, &mut step_noise, p);
         } else {
             lambda *= 4.0;
             if lambda > 1e8 {
                 // No step lowers chi2: at the minimum to the precision of the sums.
-                return (evals, true);
+                return (evals, true, cur);
             }
         }
     }
-    (evals, false)
+    (evals, false, cur)
 }
 
 /// [`noise_model`] refined: the plain mean of `r^2` against the model value (a
@@ -499,8 +649,12 @@ fn noise_model(res: &[(f64, f64)], mask: &[bool], floor: f64) -> (f64, f64) {
     if hi.is_nan() || hi <= lo {
         return (floor.max(1.0), 0.0);
     }
-    let mut bins: Vec<Vec<f64>> = vec![Vec::new(); BINS];
-    for (&(r, mu), &m) in res.iter().zip(mask) {
+    // The medians from some 4 000 to 8 000 entries, evenly spread.
+    let every = (res.len() / 4096).max(1);
+    let mut bins: Vec<Vec<f64>> = (0..BINS)
+        .map(|_| Vec::with_capacity(res.len() / every / 4))
+        .collect();
+    for (&(r, mu), &m) in res.iter().zip(mask).step_by(every) {
         if !m {
             let b = (((mu - lo) / (hi - lo) * BINS as f64) as usize).min(BINS - 1);
             bins[b].push(r.abs());
@@ -596,15 +750,19 @@ fn along_range(f: &Frame, l: &LineEst, margin: f64) -> (f64, f64) {
 }
 
 /// The band of pixels around a line (half-width `half` across, `margin` px in from
-/// ends that are in the frame), skipping pixels `skip` says are taken.
+/// ends that are in the frame), skipping pixels `skip` says are taken; of those,
+/// every `every`-th.
 fn band(
     f: &Frame,
     l: &LineEst,
     half: f64,
     margin: f64,
     skip: impl Fn(f64, f64) -> bool,
+    every: usize,
     out: &mut Vec<Px>,
 ) {
+    let mut seen = 0usize;
+    let field = FieldFrame::of(f);
     let (lo, hi) = along_range(f, l, margin);
     if hi <= lo {
         return;
@@ -647,27 +805,37 @@ fn band(
             if along < lo || along > hi || across.abs() > half || skip(x, y) {
                 continue;
             }
-            out.push(Px {
-                x,
-                y,
-                v: f.at(x as usize, y as usize),
-            });
+            seen += 1;
+            if seen.is_multiple_of(every) {
+                out.push(field.pixel(f, x as usize, y as usize));
+            }
         }
     }
 }
 
-/// Whether (x, y) lies in the band of `l` (as [`band`] takes it).
-fn in_band(f: &Frame, l: &LineEst, half: f64, margin: f64, x: f64, y: f64) -> bool {
+/// Whether (x, y) lies in the band of `l` (as [`band`] takes it): a test built
+/// once per band.
+fn in_band(f: &Frame, l: &LineEst, half: f64, margin: f64) -> impl Fn(f64, f64) -> bool {
     let (lo, hi) = along_range(f, l, margin);
-    let (rx, ry) = (x - l.p.0, y - l.p.1);
-    let along = rx * l.d.0 + ry * l.d.1;
-    let across = -rx * l.d.1 + ry * l.d.0;
-    along >= lo && along <= hi && across.abs() <= half
+    let (p, d) = (l.p, l.d);
+    move |x, y| {
+        let (rx, ry) = (x - p.0, y - p.1);
+        let along = rx * d.0 + ry * d.1;
+        let across = -rx * d.1 + ry * d.0;
+        along >= lo && along <= hi && across.abs() <= half
+    }
 }
 
-/// The fit region for a target with blur `sigma`.
-fn region(f: &Frame, det: &Detection, sigma: f64, radius: f64, widths: [f64; 2]) -> Vec<Px> {
-    let mut px = Vec::new();
+/// The fit region for a target with blur `sigma` (every `every`-th pixel of it).
+fn region(
+    f: &Frame,
+    det: &Detection,
+    sigma: f64,
+    radius: f64,
+    widths: [f64; 2],
+    every: usize,
+) -> Vec<Px> {
+    let mut px = Vec::with_capacity(4096);
     let reach = 4.0 * sigma + radius + 2.5;
     let halves = match det.pattern {
         PatternKind::Crosshair => [0.5 * widths[0] + reach, 0.5 * widths[1] + reach],
@@ -687,17 +855,95 @@ fn region(f: &Frame, det: &Detection, sigma: f64, radius: f64, widths: [f64; 2])
         PatternKind::Checker => 2.0 * radius + 2.0 * sigma + 2.0,
         PatternKind::Crosshair => 0.0,
     };
-    let near_corner = |x: f64, y: f64| (x - det.x).hypot(y - det.y) < corner;
-    band(f, &h, halves[0], margin, near_corner, &mut px);
+    let near_corner = |x: f64, y: f64| (x - det.x).powi(2) + (y - det.y).powi(2) < corner * corner;
+    band(f, &h, halves[0], margin, near_corner, every, &mut px);
+    let in_h = in_band(f, &h, halves[0], margin);
     band(
         f,
         &v,
         halves[1],
         margin,
-        |x, y| near_corner(x, y) || in_band(f, &h, halves[0], margin, x, y),
+        |x, y| near_corner(x, y) || in_h(x, y),
+        every,
         &mut px,
     );
     px
+}
+
+/// Fewest entries a quarter of the region may hold for phase 2 to start on it.
+const MIN_QUARTER: usize = 2000;
+
+/// The side of the square cells far pixels are merged in, px.
+const CELL: f64 = 8.0;
+
+/// `px` with the pixels far from every edge of the model at `p` (beyond the edge
+/// table's reach plus a margin for the parameters still to move) merged, per cell of
+/// [`CELL`] px and region, into one entry each: there the model is one level times
+/// the gain field, so a block's mean carries what its pixels say of the levels and
+/// the field, and nothing of the geometry is lost.
+fn aggregate(f: &Frame, px: Vec<Px>, p: &Vec13, pattern: PatternKind) -> Vec<Px> {
+    let reach = EdgeTable::reach_for(p[SG], p[TH], p[QQ]);
+    let far = reach + 1.0 + 0.5 * p[SG] + 0.5 * p[QQ].max(0.0).sqrt();
+    let (s, c) = p[TH].sin_cos();
+    let mut out = Vec::with_capacity(px.len());
+    // Sums per (cell, region): n, x, y, v, basis, in the order the cells are first
+    // met; `index` maps a cell and one of 16 regions to its sums.
+    let gx = f.width.div_ceil(CELL as usize);
+    let gy = f.height.div_ceil(CELL as usize);
+    let mut index = vec![u32::MAX; gx * gy * 16];
+    let mut blocks: Vec<[f64; 9]> = Vec::new();
+    for q in px {
+        let (dx, dy) = (q.x - p[CX], q.y - p[CY]);
+        let u = dx * c - dy * s;
+        let v = dx * s + dy * c;
+        let side = u8::from(u > 0.0) | (u8::from(v > 0.0) << 1);
+        let (region, is_far) = match pattern {
+            PatternKind::Crosshair => {
+                let (hw, vw) = (0.5 * p[4], 0.5 * p[5]);
+                let inside = (u8::from(v.abs() < hw) << 2) | (u8::from(u.abs() < vw) << 3);
+                (
+                    side | inside,
+                    (v.abs() - hw).abs() > far && (u.abs() - vw).abs() > far,
+                )
+            }
+            PatternKind::Checker => (side, u.abs() > far && v.abs() > far),
+        };
+        if !is_far {
+            out.push(q);
+            continue;
+        }
+        let cell = (q.y / CELL) as usize * gx + (q.x / CELL) as usize;
+        let slot = &mut index[cell * 16 + region as usize];
+        if *slot == u32::MAX {
+            *slot = blocks.len() as u32;
+            blocks.push([0.0; 9]);
+        }
+        let at = *slot as usize;
+        for (acc, x) in blocks[at]
+            .iter_mut()
+            .zip([1.0, q.x, q.y, q.v].into_iter().chain(q.basis))
+        {
+            *acc += x;
+        }
+    }
+    out.extend(blocks.into_iter().map(|b| {
+        let n = b[0];
+        Px {
+            x: b[1] / n,
+            y: b[2] / n,
+            v: b[3] / n,
+            n,
+            basis: std::array::from_fn(|k| b[4 + k] / n),
+        }
+    }));
+    out
+}
+
+/// The region fitted for the model at `p`: the bands for its blur, far pixels
+/// merged.
+fn fit_region(f: &Frame, det: &Detection, p: &Vec13) -> Vec<Px> {
+    let px = region(f, det, p[SG], p[QQ].max(0.0).sqrt(), [p[4], p[5]], 1);
+    aggregate(f, px, p, det.pattern)
 }
 
 /// Starting parameters from a detection.
@@ -746,50 +992,67 @@ pub fn fit(f: &Frame, det: &Detection) -> GenericFit {
     let mut p = start(f, det);
     let floor = 1.0 / 12.0;
     let mut noise = ((det.noise_dn * det.noise_dn).max(floor), 0.0);
-    let centre = (0.5 * (f.width as f64 - 1.0), 0.5 * (f.height as f64 - 1.0));
-    let scale = 0.5 * f.width.max(f.height) as f64;
     let mut evals = 0;
-    // Phase 1: a wide band (blur unknown), a quarter of its pixels, uniform weights.
-    let px = region(f, det, 2.5, 0.0, [p[4], p[5]]);
-    let mut converged;
+    // Phase 1: a wide band (blur unknown), an eighth of its pixels, uniform weights.
     {
+        let px = region(f, det, 2.5, 0.0, [p[4], p[5]], 8);
         let mask = vec![false; px.len()];
         let mut prob = Problem {
             pattern: det.pattern,
             px: &px,
-            centre,
-            scale,
             tab: EdgeTable::default(),
         };
-        let (e, _) = lm(&mut prob, &mut p, noise, 4, &mask, 1e-2, 40);
+        let (e, _, _) = lm(&mut prob, &mut p, &mut noise, None, &mask, 1e-2, 40);
         evals += e;
     }
-    // Phase 2: the band for the blur found, every pixel, weighted by the noise
-    // model, outliers masked.
-    let px = region(f, det, p[SG], p[QQ].max(0.0).sqrt(), [p[4], p[5]]);
+    // Phase 2: the band for the blur found, every pixel (far ones merged), weighted
+    // by the noise model re-estimated as the fit goes, outliers masked. It starts
+    // with a quarter of the entries (to within their own scatter of the optimum),
+    // then goes on with all of them, which leaves one or two steps to take.
+    let mut px = fit_region(f, det, &p);
     let mut mask = vec![false; px.len()];
-    let mut prob = Problem {
-        pattern: det.pattern,
-        px: &px,
-        centre,
-        scale,
-        tab: EdgeTable::default(),
+    let refine = |px: &[Px], p: &mut Vec13, noise: &mut (f64, f64), mask: &[bool], tol| {
+        lm(
+            &mut Problem::new(det.pattern, px),
+            p,
+            noise,
+            Some(floor),
+            mask,
+            tol,
+            30,
+        )
     };
-    noise = noise_model(&prob.residuals(&p), &mask, floor);
-    let (e, c) = lm(&mut prob, &mut p, noise, 1, &mask, 1e-5, 30);
+    if px.len() >= 4 * MIN_QUARTER {
+        let quarter: Vec<Px> = px.iter().step_by(4).copied().collect();
+        let qmask = vec![false; quarter.len()];
+        let (mut qp, mut qnoise) = (p, noise);
+        let (e, c, _) = refine(&quarter, &mut qp, &mut qnoise, &qmask, 1e-3);
+        evals += e;
+        if c {
+            (p, noise) = (qp, qnoise);
+        }
+    }
+    let (e, mut converged, mut fin) = refine(&px, &mut p, &mut noise, &mask, 1e-4);
     evals += e;
-    converged = c;
-    let mut res = prob.residuals(&p);
-    noise = noise_model(&res, &mask, floor);
-    let mut masked = 0;
-    for _round in 0..2 {
-        let outliers: Vec<usize> = res
+    let outliers_of = |fin: &Normal, mask: &[bool], noise: (f64, f64)| -> Vec<usize> {
+        fin.res
             .iter()
             .enumerate()
             .filter(|(i, &(r, mu))| !mask[*i] && r * r > 25.0 * (noise.0 + noise.1 * mu.max(0.0)))
             .map(|(i, _)| i)
-            .collect();
-        let blobs = compact_clusters(&px, &outliers, 8.0, 48.0);
+            .collect()
+    };
+    for _round in 0..2 {
+        let mut blobs = compact_clusters(&px, &outliers_of(&fin, &mask, noise), 8.0, 48.0);
+        if blobs.iter().any(|&i| px[i].n > 1.0) {
+            // Marks among the merged pixels: from here on pixel by pixel, so that
+            // what is masked is the marks' own area.
+            px = region(f, det, p[SG], p[QQ].max(0.0).sqrt(), [p[4], p[5]], 1);
+            mask = vec![false; px.len()];
+            fin = Problem::new(det.pattern, &px).normal(&p, noise, &mask, true);
+            evals += 1;
+            blobs = compact_clusters(&px, &outliers_of(&fin, &mask, noise), 8.0, 48.0);
+        }
         if blobs.is_empty() {
             break;
         }
@@ -810,29 +1073,49 @@ pub fn fit(f: &Frame, det: &Detection) -> GenericFit {
                 mask[i] = true;
             }
         }
-        masked = mask.iter().filter(|&&m| m).count();
-        if masked * 10 > px.len() {
+        let masked_px: f64 = px
+            .iter()
+            .zip(&mask)
+            .filter(|(_, &m)| m)
+            .map(|(q, _)| q.n)
+            .sum();
+        if masked_px * 10.0 > px.iter().map(|q| q.n).sum::<f64>() {
             // Not a few marks: unmask and take the fit as it is.
             mask.iter_mut().for_each(|m| *m = false);
-            masked = 0;
             break;
         }
-        let (e, c) = lm(&mut prob, &mut p, noise, 1, &mask, 1e-5, 30);
+        let (e, c, n) = refine(&px, &mut p, &mut noise, &mask, 1e-4);
         evals += e;
         converged = c;
-        res = prob.residuals(&p);
+        fin = n;
     }
-    noise = noise_model_refined(&res, &mask, floor);
-    let fin = prob.normal(&p, noise, 1, &mask);
-    let used = px.len() - masked;
-    let chi2_px = (fin.chi2 - prior_chi2(&p)) / used.max(1) as f64;
-    let rms = (res
+    // The bound under the noise model of the final residuals: summed again only
+    // if that differs from the one the last normal equations used.
+    let final_noise = noise_model_refined(&fin.res, &mask, floor);
+    let level = px.iter().map(|q| q.v).sum::<f64>() / px.len().max(1) as f64;
+    let var = |n: (f64, f64)| n.0 + n.1 * level.max(0.0);
+    if (var(final_noise) / var(noise) - 1.0).abs() > 0.02 {
+        fin = Problem::new(det.pattern, &px).normal(&p, final_noise, &mask, true);
+        evals += 1;
+    }
+    noise = final_noise;
+    let entries = mask.iter().filter(|&&m| !m).count();
+    let used: f64 = px
+        .iter()
+        .zip(&mask)
+        .filter(|(_, &m)| !m)
+        .map(|(q, _)| q.n)
+        .sum();
+    let masked = (px.iter().map(|q| q.n).sum::<f64>() - used).round() as usize;
+    let chi2_px = chi2_of(&fin.res, &mask, noise) / entries.max(1) as f64;
+    let rms = (fin
+        .res
         .iter()
         .zip(&mask)
         .filter(|(_, &m)| !m)
         .map(|(r, _)| r.0 * r.0)
         .sum::<f64>()
-        / used.max(1) as f64)
+        / entries.max(1) as f64)
         .sqrt();
     // The prior is not information from the frame: take it out of the bound.
     let mut fisher = fin.a;
@@ -868,7 +1151,7 @@ pub fn fit(f: &Frame, det: &Detection) -> GenericFit {
         noise,
         chi2_per_px: chi2_px,
         rms_dn: rms,
-        pixels: used,
+        pixels: used.round() as usize,
         masked,
         iterations: evals,
         converged: converged && crlb[0].is_finite(),
