@@ -82,6 +82,10 @@ pub struct EdgeTable {
     /// Per node: S and its first three derivatives, dS/dq and its t-derivative.
     nodes: Vec<[f64; 6]>,
     base: Vec<[f64; 4]>,
+    /// Per interval, the cubic Hermite interpolant of (S, S', S'', dS/dq) in the
+    /// fraction `f` of the interval, as powers: `coef[i][p][k]` multiplies `f^p` in
+    /// output `k` (the four outputs side by side, one vector operation each).
+    coef: Vec<[[f64; 4]; 4]>,
 }
 
 /// S, dS/dt and d2S/dt2 at one point.
@@ -138,6 +142,27 @@ impl EdgeTable {
             return;
         }
         self.key = (sigma, theta, q);
+        self.fill_nodes(sigma, theta, q);
+        // Hermite on [0, 1] with end values y0, y1 and slopes m0, m1 (per unit f):
+        // y0 + m0 f + (3 (y1 - y0) - 2 m0 - m1) f^2 + (2 (y0 - y1) + m0 + m1) f^3.
+        const OUT: [(usize, usize); 4] = [(0, 1), (1, 2), (2, 3), (4, 5)];
+        self.coef.clear();
+        self.coef.extend(self.nodes.windows(2).map(|w| {
+            let (a, b) = (&w[0], &w[1]);
+            let mut c = [[0.0; 4]; 4];
+            for (k, &(v, d)) in OUT.iter().enumerate() {
+                let (y0, y1, m0, m1) = (a[v], b[v], H * a[d], H * b[d]);
+                c[0][k] = y0;
+                c[1][k] = m0;
+                c[2][k] = 3.0 * (y1 - y0) - 2.0 * m0 - m1;
+                c[3][k] = 2.0 * (y0 - y1) + m0 + m1;
+            }
+            c
+        }));
+    }
+
+    /// The nodes for (sigma, theta, q).
+    fn fill_nodes(&mut self, sigma: f64, theta: f64, q: f64) {
         let r = q.sqrt();
         self.reach = Self::reach_for(sigma, theta, q);
         let n = (self.reach / H).round() as usize;
@@ -195,25 +220,23 @@ impl EdgeTable {
             return EdgeValue::default();
         }
         let i = x as usize;
-        if i + 1 >= self.nodes.len() {
+        if i >= self.coef.len() {
             return EdgeValue {
                 s: 1.0,
                 ..EdgeValue::default()
             };
         }
         let f = x - i as f64;
-        let (p, q) = (&self.nodes[i], &self.nodes[i + 1]);
-        let f2 = f * f;
-        let f3 = f2 * f;
-        let h00 = 2.0 * f3 - 3.0 * f2 + 1.0;
-        let h10 = (f3 - 2.0 * f2 + f) * H;
-        let h01 = -2.0 * f3 + 3.0 * f2;
-        let h11 = (f3 - f2) * H;
+        let c = &self.coef[i];
+        let mut o = [0.0; 4];
+        for k in 0..4 {
+            o[k] = c[0][k] + f * (c[1][k] + f * (c[2][k] + f * c[3][k]));
+        }
         EdgeValue {
-            s: h00 * p[0] + h10 * p[1] + h01 * q[0] + h11 * q[1],
-            d1: h00 * p[1] + h10 * p[2] + h01 * q[1] + h11 * q[2],
-            d2: h00 * p[2] + h10 * p[3] + h01 * q[2] + h11 * q[3],
-            dq: h00 * p[4] + h10 * p[5] + h01 * q[4] + h11 * q[5],
+            s: o[0],
+            d1: o[1],
+            d2: o[2],
+            dq: o[3],
         }
     }
 }

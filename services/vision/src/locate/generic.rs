@@ -284,6 +284,33 @@ impl Problem<'_> {
     /// `want_res` the residuals of every entry too.
     fn normal(&mut self, p: &Vec13, noise: (f64, f64), mask: &[bool], want_res: bool) -> Normal {
         self.tab.set(p[SG], p[TH], p[QQ]);
+        #[cfg(target_arch = "x86_64")]
+        if has_avx2_fma() {
+            // SAFETY: the CPU has AVX2 and FMA.
+            return unsafe { self.normal_avx2(p, noise, mask, want_res) };
+        }
+        self.normal_body(p, noise, mask, want_res)
+    }
+
+    /// [`Self::normal_body`] compiled for AVX2 and FMA.
+    ///
+    /// # Safety
+    /// The CPU must have AVX2 and FMA ([`has_avx2_fma`]).
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn normal_avx2(
+        &self,
+        p: &Vec13,
+        noise: (f64, f64),
+        mask: &[bool],
+        want_res: bool,
+    ) -> Normal {
+        self.normal_body(p, noise, mask, want_res)
+    }
+
+    /// [`Self::normal`] with the edge table set.
+    #[inline(always)]
+    fn normal_body(&self, p: &Vec13, noise: (f64, f64), mask: &[bool], want_res: bool) -> Normal {
         // J^T W J in single precision over blocks of entries (the Jacobians gathered
         // by parameter, their products summed eight lanes at a time), added up in
         // double; J^T W r and chi2 in double.
