@@ -60,6 +60,35 @@ fn modified_smith_predictor_adopts_identified_models_and_removes_the_overshoot()
 }
 
 #[test]
+fn identified_models_drive_the_feed_forward_on_a_plant_that_is_not_the_model() {
+    // The default square with the plant 1.27 times the controllers' model. The PI's
+    // feed-forward inverts the nominal model and lags by about 90 um on every side;
+    // the modified Smith predictor's identified models now reach the feed-forward
+    // too, which leaves the transient before the first models and well under a
+    // micrometre after.
+    let dir = scratch("ff-msp");
+    let mut figures = Vec::new();
+    for c in ["pi", "msp"] {
+        let text = launch_text(&[
+            ("plant_gain = 1.0 ", "plant_gain = 1.27 "),
+            ("controller = \"pi\"", &format!("controller = \"{c}\"")),
+        ]);
+        let s = run_text(&dir, c, &text);
+        let e = &s["tracking_error_um"];
+        figures.push((
+            e["radial"]["rms_um"].as_f64().unwrap(),
+            e["radial_last_second"]["rms_um"].as_f64().unwrap(),
+            s["models_adopted"].as_u64().unwrap(),
+        ));
+    }
+    let (pi, msp) = (figures[0], figures[1]);
+    assert!(pi.0 > 50.0, "PI on the mismatched plant: {pi:?}");
+    assert!(msp.2 >= 4, "models adopted: {msp:?}");
+    assert!(msp.0 < pi.0 / 4.0, "MSP {msp:?} against PI {pi:?}");
+    assert!(msp.1 < 2.0, "MSP's last second: {msp:?}");
+}
+
+#[test]
 fn compare_feedback_shows_vision_feedback_removing_machine_errors() {
     let dir = scratch("compare");
     let out = dir.join("out");

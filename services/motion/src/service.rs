@@ -9,7 +9,7 @@ use pixelstage_interfaces::msg::{Measurement, PlantModel, Setpoint, StageTruth, 
 use pixelstage_interfaces::names::Channel;
 use pixelstage_node::{Ctx, Inbox, Now, Outcome, Worker};
 
-use crate::servo::{Desired, ServoLoop};
+use crate::servo::{Desired, ModelRefusal, ServoLoop};
 
 struct Motion<'a> {
     ctx: &'a Ctx,
@@ -45,7 +45,16 @@ impl Worker for Motion<'_> {
         })?;
         let took = servo.measurements > before;
         self.models.drain(now, |m| {
-            servo.adopt_model(m.axis as usize, m.b, m.a, m.stamp.seq);
+            match servo.adopt_model(m.axis as usize, m.b, m.a, m.stamp.seq) {
+                Ok(()) | Err(ModelRefusal::NotUsed) => {}
+                Err(why) => tracing::warn!(
+                    axis = m.axis,
+                    version = m.stamp.seq,
+                    b = ?m.b,
+                    a = ?m.a,
+                    "identified model refused, the last good one kept: {why}"
+                ),
+            }
         })?;
         if let Some(sp) = self.setpoints.latest(now)? {
             self.setpoint = Some(sp);

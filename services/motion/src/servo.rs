@@ -25,12 +25,104 @@ pub struct Axis {
     pub plant: Box<dyn AxisPlant>,
     /// The feedback controller (error in mm, output in V).
     pub pi: Pi,
-    /// Feed-forward model (None: no feed-forward).
-    pub ff: Option<MotorModel>,
+    /// Feed-forward (None: no feed-forward).
+    pub ff: Option<Feedforward>,
     /// The Smith predictor's model, driven by the applied drive commands; it also
     /// carries the loop through a watchdog's prediction phase.
     pub model: SmithModel,
 }
+
+/// How long a new model's feed-forward takes to replace the old one's, s.
+pub const FF_BLEND_S: f64 = 0.25;
+
+/// Velocity and acceleration feed-forward, `u = cv v + ca a` (V per mm/s and per
+/// mm/s^2): the inverse of a [`MotorModel`] without its jerk term. A new model's
+/// gains are blended in linearly over [`FF_BLEND_S`] from wherever the gains are at
+/// that tick, so adopting a model puts no step in the drive command.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Feedforward {
+    from: [f64; 2],
+    to: [f64; 2],
+    since: u64,
+    blend_ticks: u64,
+}
+
+impl Feedforward {
+    /// The feed-forward of `m`, at rest (no blend), blending over `blend_ticks`.
+    pub fn new(m: &MotorModel, blend_ticks: u64) -> Self {
+        let g = Self::gains_of(m);
+        Self {
+            from: g,
+            to: g,
+            since: 0,
+            blend_ticks: blend_ticks.max(1),
+        }
+    }
+
+    fn gains_of(m: &MotorModel) -> [f64; 2] {
+        [
+            1.0 / m.kv_mm_s_per_v,
+            (m.tau_mech_s + m.tau_elec_s) / m.kv_mm_s_per_v,
+        ]
+    }
+
+    /// The gains (cv, ca) in force at `tick`.
+    pub fn gains(&self, tick: u64) -> [f64; 2] {
+        let done = tick.saturating_sub(self.since);
+        if done >= self.blend_ticks {
+            return self.to;
+        }
+        let a = done as f64 / self.blend_ticks as f64;
+        [
+            self.from[0] + a * (self.to[0] - self.from[0]),
+            self.from[1] + a * (self.to[1] - self.from[1]),
+        ]
+    }
+
+    /// Move to the gains of `m`, starting from those in force at `tick`.
+    pub fn retarget(&mut self, m: &MotorModel, tick: u64) {
+        self.from = self.gains(tick);
+        self.to = Self::gains_of(m);
+        self.since = tick;
+    }
+
+    /// The drive for velocity `v` (mm/s) and acceleration `a` (mm/s^2) at `tick`.
+    pub fn drive_v(&self, tick: u64, v_mm_s: f64, a_mm_s2: f64) -> f64 {
+        let g = self.gains(tick);
+        g[0] * v_mm_s + g[1] * a_mm_s2
+    }
+}
+
+/// Why an identified model was not adopted.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ModelRefusal {
+    /// The controller does not use identified models (not `msp`), or no such axis.
+    NotUsed,
+    /// A coefficient is NaN or infinite.
+    NotFinite,
+    /// The steady gain is zero or negative.
+    NoGain,
+    /// A pole other than the integrator's is on or outside the unit circle, or
+    /// complex.
+    Unstable,
+    /// The velocity gain is more than [`KV_RANGE`] times off the nominal model's.
+    GainOutOfRange,
+}
+
+impl std::fmt::Display for ModelRefusal {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Self::NotUsed => "the controller does not use identified models",
+            Self::NotFinite => "a coefficient is not finite",
+            Self::NoGain => "the steady gain is not positive",
+            Self::Unstable => "a pole is complex or not inside the unit circle",
+            Self::GainOutOfRange => "the velocity gain is implausibly far from the nominal one",
+        })
+    }
+}
+
+/// An identified velocity gain is accepted within this factor of the nominal one.
+pub const KV_RANGE: f64 = 4.0;
 
 /// The watchdog's state.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -194,8 +286,10 @@ impl ServoLoop {
         };
         // The feed-forward always inverts the corrected model: the printed one has no
         // steady velocity gain.
+        let blend_ticks = (FF_BLEND_S / tick_s).round() as u64;
         let ff = if m.feedforward {
             MotorModel::from_tf(&Tf3::eq12_corrected(), tick_s)
+                .map(|m| Feedforward::new(&m, blend_ticks))
         } else {
             None
         };
@@ -413,7 +507,7 @@ impl ServoLoop {
             };
             let ff = match (self.watch, axis.ff) {
                 (Watch::Holding, _) | (_, None) => 0.0,
-                (_, Some(m)) => m.feedforward_v(vel[i] * 1e-3, acc[i] * 1e-3),
+                (_, Some(f)) => f.drive_v(tick, vel[i] * 1e-3, acc[i] * 1e-3),
             };
             let u = axis.pi.update(err * 1e-3, self.tick_s, ff);
             let applied = self.bridge.map_or(u, |b| b.apply(u));
@@ -426,27 +520,70 @@ impl ServoLoop {
         out
     }
 
-    /// Adopt identified coefficients `(b, a)` for the predictor of axis `i` (the
-    /// modified Smith predictor); ignored unless the controller is `msp`, or if the
-    /// model is not a stable integrating one (its poles other than z = 1 inside the
-    /// unit circle, a positive gain).
-    pub fn adopt_model(&mut self, i: usize, b: [f64; 3], a: [f64; 3], version: u64) -> bool {
+    /// Adopt identified coefficients `(b, a)` for axis `i` (the modified Smith
+    /// predictor): its predictor (which also carries the watchdog's prediction) and,
+    /// when its poles are a motor's two real time constants, its feed-forward,
+    /// blended in over [`FF_BLEND_S`]. Refused (and counted in `rejected_models`)
+    /// unless the controller is `msp` and the model a stable integrating one:
+    /// finite, a positive gain within [`KV_RANGE`] of the nominal, its other poles
+    /// inside the unit circle. A refused model changes nothing.
+    pub fn adopt_model(
+        &mut self,
+        i: usize,
+        b: [f64; 3],
+        a: [f64; 3],
+        version: u64,
+    ) -> Result<(), ModelRefusal> {
         if self.controller != ControllerKind::Msp || i > 1 {
-            return false;
+            return Err(ModelRefusal::NotUsed);
+        }
+        let motor = match Self::plausible(b, a, self.tick_s) {
+            Ok(m) => m,
+            Err(r) => {
+                self.rejected_models += 1;
+                return Err(r);
+            }
+        };
+        let axis = &mut self.axes[i];
+        axis.model.set_coefficients(b, a, version);
+        if let (Some(ff), Some(m)) = (axis.ff.as_mut(), motor) {
+            ff.retarget(&m, self.now_tick);
+        }
+        self.models_adopted += 1;
+        Ok(())
+    }
+
+    /// Whether an identified `(b, a)` is plausible, and the motor it describes when
+    /// its poles are those of two real time constants (then it drives the
+    /// feed-forward too).
+    fn plausible(
+        b: [f64; 3],
+        a: [f64; 3],
+        tick_s: f64,
+    ) -> Result<Option<MotorModel>, ModelRefusal> {
+        if !b.iter().chain(&a).all(|v| v.is_finite()) {
+            return Err(ModelRefusal::NotFinite);
         }
         let candidate = Tf3::new(b, a);
-        let plausible = b.iter().chain(&a).all(|v| v.is_finite())
-            && candidate.num_at_one() > 0.0
-            && candidate
-                .motor_poles()
-                .is_some_and(|(p1, p2)| p1.abs() < 1.0 && p2.abs() < 1.0);
-        if !plausible {
-            self.rejected_models += 1;
-            return false;
+        if candidate.num_at_one() <= 0.0 {
+            return Err(ModelRefusal::NoGain);
         }
-        self.axes[i].model.set_coefficients(b, a, version);
-        self.models_adopted += 1;
-        true
+        let Some((p1, p2)) = candidate
+            .motor_poles()
+            .filter(|(p1, p2)| p1.abs() < 1.0 && p2.abs() < 1.0)
+        else {
+            return Err(ModelRefusal::Unstable);
+        };
+        // The steady velocity gain against the nominal model's.
+        let kv = candidate.num_at_one() / ((1.0 - p1) * (1.0 - p2));
+        let nominal = Tf3::eq12_corrected();
+        let kv0 = nominal.motor_poles().map_or(kv, |(q1, q2)| {
+            nominal.num_at_one() / ((1.0 - q1) * (1.0 - q2))
+        });
+        if !(kv0 / KV_RANGE..=kv0 * KV_RANGE).contains(&kv) {
+            return Err(ModelRefusal::GainOutOfRange);
+        }
+        Ok(MotorModel::from_tf(&candidate, tick_s))
     }
 
     /// The loop was not run for `ticks` ticks (realtime mode, woken late): the plant
@@ -527,6 +664,85 @@ mod tests {
 
     fn launch() -> Launch {
         Launch::parse(Launch::DEFAULT_TEXT, "sim.toml").unwrap()
+    }
+
+    fn msp_loop() -> ServoLoop {
+        let mut l = launch();
+        l.motion.controller = ControllerKind::Msp;
+        ServoLoop::from_launch(&l)
+    }
+
+    #[test]
+    fn an_adopted_model_moves_the_feed_forward_without_a_step() {
+        let mut s = msp_loop();
+        let nominal = Tf3::eq12_corrected();
+        let before = s.axes[0].ff.unwrap();
+        // The plant is 1.27 times the model: its identified numerator is.
+        let b = nominal.b.map(|v| v * 1.27);
+        s.now_tick = 1000;
+        assert_eq!(s.adopt_model(0, b, nominal.a, 1), Ok(()));
+        let ff = s.axes[0].ff.unwrap();
+        let (g0, g1) = (before.gains(0), ff.gains(u64::MAX));
+        // The new velocity gain is the old over 1.27; the other axis is untouched.
+        assert!(
+            (g1[0] * 1.27 / g0[0] - 1.0).abs() < 1e-9,
+            "{g0:?} -> {g1:?}"
+        );
+        assert_eq!(s.axes[1].ff.unwrap().gains(5000), g0);
+        // At 1 mm/s, no tick's feed-forward differs from the last by more than the
+        // change spread evenly over the blend, and the blend ends at the new gain.
+        let blend = (FF_BLEND_S / 1e-3).round() as u64;
+        let step = (g0[0] - g1[0]).abs() / blend as f64;
+        let drive = |k: u64| ff.drive_v(k, 1.0, 0.0);
+        assert_eq!(drive(999), g0[0]);
+        for k in 1000..1000 + blend + 10 {
+            assert!(
+                (drive(k + 1) - drive(k)).abs() <= step * (1.0 + 1e-9),
+                "tick {k}"
+            );
+        }
+        assert_eq!(drive(1000 + blend), g1[0]);
+        // A second model mid-blend starts from where the gains are: still no step.
+        s.now_tick = 1000 + blend / 2;
+        let mid = s.axes[0].ff.unwrap().drive_v(s.now_tick, 1.0, 0.0);
+        assert_eq!(s.adopt_model(0, nominal.b, nominal.a, 2), Ok(()));
+        let again = s.axes[0].ff.unwrap().drive_v(s.now_tick, 1.0, 0.0);
+        assert_eq!(mid, again);
+        assert_eq!(s.models_adopted, 2);
+    }
+
+    #[test]
+    fn implausible_models_are_refused_with_their_reason_and_change_nothing() {
+        let nominal = Tf3::eq12_corrected();
+        let (b, a) = (nominal.b, nominal.a);
+        let mut nan = b;
+        nan[1] = f64::NAN;
+        // A pole at z = 1.05 beside the integrator: (z - 1)(z - 1.05)(z - 0.5).
+        let unstable_a = [-2.55, 2.075, -0.525];
+        let cases: [([f64; 3], [f64; 3], ModelRefusal); 5] = [
+            (nan, a, ModelRefusal::NotFinite),
+            ([0.0; 3], a, ModelRefusal::NoGain),
+            (b.map(|v| -v), a, ModelRefusal::NoGain),
+            (b, unstable_a, ModelRefusal::Unstable),
+            (b.map(|v| v * 10.0), a, ModelRefusal::GainOutOfRange),
+        ];
+        for (b, a, why) in cases {
+            let mut s = msp_loop();
+            let (ff, out) = (s.axes[0].ff, s.axes[0].model.output());
+            assert_eq!(s.adopt_model(0, b, a, 1), Err(why), "{b:?} {a:?}");
+            assert_eq!((s.models_adopted, s.rejected_models), (0, 1));
+            assert_eq!(s.axes[0].ff, ff);
+            assert_eq!(s.axes[0].model.version, 0);
+            assert_eq!(s.axes[0].model.output(), out);
+        }
+        // Only the modified Smith predictor takes models, and not for a third axis.
+        let mut pi = ServoLoop::from_launch(&launch());
+        assert_eq!(pi.adopt_model(0, b, a, 1), Err(ModelRefusal::NotUsed));
+        assert_eq!(
+            msp_loop().adopt_model(2, b, a, 1),
+            Err(ModelRefusal::NotUsed)
+        );
+        assert_eq!(pi.rejected_models, 0);
     }
 
     #[test]
@@ -746,7 +962,7 @@ mod tests {
             }
             s.coast(3);
             let b = Tf3::eq12_corrected().b;
-            s.adopt_model(0, b, Tf3::eq12_corrected().a, 1);
+            let _ = s.adopt_model(0, b, Tf3::eq12_corrected().a, 1);
             let after = pixelstage_node::alloc_count::count();
             assert_eq!(after - before, 0, "{controller:?}: allocations in the loop");
         }

@@ -53,6 +53,25 @@ pub fn run(args: &[&str]) -> Output {
         .expect("start pixelstage")
 }
 
+/// Run the launch file `text` (written as `dir/name.toml`, output in `dir/name`) to
+/// completion and return its summary.
+pub fn run_text(dir: &Path, name: &str, text: &str) -> serde_json::Value {
+    let launch = write_launch(dir, &format!("{name}.toml"), text);
+    let out = dir.join(name);
+    let o = run(&[
+        "--launch",
+        launch.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(
+        o.status.success(),
+        "{name}: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    summary(&out)
+}
+
 /// Parse `summary.json` of a run.
 pub fn summary(out: &Path) -> serde_json::Value {
     let text = std::fs::read_to_string(out.join("summary.json")).expect("summary.json");
