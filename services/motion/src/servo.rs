@@ -107,6 +107,9 @@ pub enum ModelRefusal {
     Unstable,
     /// The velocity gain is more than [`KV_RANGE`] times off the nominal model's.
     GainOutOfRange,
+    /// The mechanical time constant is more than [`TAU_RANGE`] times off the
+    /// nominal model's (an identification drifting away, as friction can make it).
+    TimeConstantOutOfRange,
 }
 
 impl std::fmt::Display for ModelRefusal {
@@ -117,12 +120,19 @@ impl std::fmt::Display for ModelRefusal {
             Self::NoGain => "the steady gain is not positive",
             Self::Unstable => "a pole is complex or not inside the unit circle",
             Self::GainOutOfRange => "the velocity gain is implausibly far from the nominal one",
+            Self::TimeConstantOutOfRange => {
+                "the mechanical time constant is implausibly far from the nominal one"
+            }
         })
     }
 }
 
 /// An identified velocity gain is accepted within this factor of the nominal one.
 pub const KV_RANGE: f64 = 4.0;
+
+/// An identified mechanical time constant is accepted within this factor of the
+/// nominal one.
+pub const TAU_RANGE: f64 = 4.0;
 
 /// The watchdog's state.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -526,7 +536,8 @@ impl ServoLoop {
     /// blended in over [`FF_BLEND_S`]. Refused (and counted in `rejected_models`)
     /// unless the controller is `msp` and the model a stable integrating one:
     /// finite, a positive gain within [`KV_RANGE`] of the nominal, its other poles
-    /// inside the unit circle. A refused model changes nothing.
+    /// inside the unit circle, its mechanical time constant within [`TAU_RANGE`]
+    /// of the nominal. A refused model changes nothing.
     pub fn adopt_model(
         &mut self,
         i: usize,
@@ -583,7 +594,14 @@ impl ServoLoop {
         if !(kv0 / KV_RANGE..=kv0 * KV_RANGE).contains(&kv) {
             return Err(ModelRefusal::GainOutOfRange);
         }
-        Ok(MotorModel::from_tf(&candidate, tick_s))
+        let motor = MotorModel::from_tf(&candidate, tick_s);
+        if let (Some(m), Some(m0)) = (motor, MotorModel::from_tf(&nominal, tick_s)) {
+            let t0 = m0.tau_mech_s;
+            if !(t0 / TAU_RANGE..=t0 * TAU_RANGE).contains(&m.tau_mech_s) {
+                return Err(ModelRefusal::TimeConstantOutOfRange);
+            }
+        }
+        Ok(motor)
     }
 
     /// The loop was not run for `ticks` ticks (realtime mode, woken late): the plant
@@ -719,12 +737,20 @@ mod tests {
         nan[1] = f64::NAN;
         // A pole at z = 1.05 beside the integrator: (z - 1)(z - 1.05)(z - 0.5).
         let unstable_a = [-2.55, 2.075, -0.525];
-        let cases: [([f64; 3], [f64; 3], ModelRefusal); 5] = [
+        // A mechanical pole at z = 0.999 (a 1 s time constant; nominal 23 ms):
+        // (z - 1)(z - 0.999)(z - 0.5).
+        let slow_a = [-2.499, 1.9985, -0.4995];
+        let cases: [([f64; 3], [f64; 3], ModelRefusal); 6] = [
             (nan, a, ModelRefusal::NotFinite),
             ([0.0; 3], a, ModelRefusal::NoGain),
             (b.map(|v| -v), a, ModelRefusal::NoGain),
             (b, unstable_a, ModelRefusal::Unstable),
             (b.map(|v| v * 10.0), a, ModelRefusal::GainOutOfRange),
+            (
+                b.map(|v| v * 0.04),
+                slow_a,
+                ModelRefusal::TimeConstantOutOfRange,
+            ),
         ];
         for (b, a, why) in cases {
             let mut s = msp_loop();

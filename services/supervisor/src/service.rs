@@ -54,6 +54,13 @@ impl Identification {
         let mut sent = false;
         for (i, d) in due.iter().enumerate() {
             if let Some((m, t_ns)) = d {
+                tracing::debug!(
+                    axis = i,
+                    version = self.axes[i].version,
+                    kv_mm_s_per_v = m.velocity_gain(),
+                    tau_m_s = m.mechanical_time_constant().unwrap_or(f64::NAN),
+                    "plant model published"
+                );
                 ipc::send(
                     &self.models,
                     PlantModel {

@@ -1,0 +1,224 @@
+//! Robustness of the control on plants that are not the controllers' model: the
+//! default square, a 2 mm circle and the G-code part (deploy/gcode-part.toml) under
+//! plant gains 0.7-1.4 and the DC motor with friction, at tau = 100 and 300 ms, for
+//! the PI, the Smith predictor and the modified Smith predictor (online
+//! identification feeding its predictor and its feed-forward), each with the
+//! paper's Table 2 gains for its delay. Through the full system (all processes,
+//! vision in the loop, lockstep).
+//!
+//! Per case: the radial tracking error |command - true| over the whole run and
+//! after 5 s (once the identification has settled), RMS and max; a case is
+//! unstable if its error ever exceeds 1 mm; the share of ticks with the drive at its
+//! 12 V limit is shown where there are any.
+//!
+//! Run: `cargo bench -p pixelstage --bench robustness` (about 6 minutes; table,
+//! results.json and robustness.png in target/bench-robustness/).
+
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use pixelstage::report::{plot_series, Series, PALETTE};
+
+/// The paper's Table 2 gains (kp, ti_min) for a controller and delay.
+fn table2(controller: &str, tau_ms: u32) -> (f64, f64) {
+    match (controller, tau_ms) {
+        ("pi", 100) => (4.2, 0.5),
+        ("pi", _) => (2.0, 0.5),
+        (_, 100) => (16.0, 0.5),
+        (_, _) => (14.0, 0.6),
+    }
+}
+
+/// Set `key = value` in a launch file: the first line that starts with `key =`
+/// gets the new value (its comment dropped); the key must be there.
+fn set(text: &str, key: &str, value: &str) -> String {
+    let prefix = format!("{key} =");
+    let mut done = false;
+    let out: Vec<String> = text
+        .lines()
+        .map(|l| {
+            if !done && l.starts_with(&prefix) {
+                done = true;
+                format!("{key} = {value}")
+            } else {
+                l.to_string()
+            }
+        })
+        .collect();
+    assert!(done, "launch key {key} not found");
+    out.join("\n") + "\n"
+}
+
+/// Whole-run and settled (t >= `settle_s`) RMS and max of |cmd - true|, um, and the
+/// share of ticks with a drive command at its limit (`limit_v`).
+fn errors(trace: &Path, settle_s: f64, limit_v: f64) -> [f64; 5] {
+    let text = std::fs::read_to_string(trace).expect("trace.csv");
+    let (mut all, mut late) = ((0.0, 0.0f64, 0usize), (0.0, 0.0f64, 0usize));
+    let mut saturated = 0usize;
+    for line in text.lines().skip(1) {
+        let f: Vec<f64> = line
+            .split(',')
+            .take(11)
+            .map(|v| v.parse().unwrap_or(f64::NAN))
+            .collect();
+        let e = (f[1] - f[3]).hypot(f[2] - f[4]);
+        if !e.is_finite() {
+            continue;
+        }
+        if f[9].abs().max(f[10].abs()) >= limit_v - 1e-6 {
+            saturated += 1;
+        }
+        for (acc, take) in [(&mut all, true), (&mut late, f[0] >= settle_s)] {
+            if take {
+                acc.0 += e * e;
+                acc.1 = acc.1.max(e);
+                acc.2 += 1;
+            }
+        }
+    }
+    let rms = |a: (f64, f64, usize)| (a.0 / a.2.max(1) as f64).sqrt();
+    [
+        rms(all),
+        all.1,
+        rms(late),
+        late.1,
+        saturated as f64 / all.2.max(1) as f64,
+    ]
+}
+
+fn main() {
+    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..");
+    let dir = root.join("target/bench-robustness");
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).expect("output folder");
+    let square = std::fs::read_to_string(root.join("deploy/sim.toml")).expect("sim.toml");
+    let part = std::fs::read_to_string(root.join("deploy/gcode-part.toml"))
+        .expect("gcode-part.toml")
+        .replacen(
+            "file = \"parts/bracket.nc\"",
+            &format!(
+                "file = {:?}",
+                root.join("deploy/parts/bracket.nc").display().to_string()
+            ),
+            1,
+        );
+    let paths: [(&str, String); 3] = [
+        ("square", square.clone()),
+        ("circle", set(&square, "kind", "\"circle\"")),
+        ("part", part),
+    ];
+    let gains = [0.7, 0.8, 0.9, 1.0, 1.1, 1.27, 1.4];
+    let mut plants: Vec<(String, (&str, String))> = gains
+        .iter()
+        .map(|g| (format!("gain {g}"), ("plant_gain", g.to_string())))
+        .collect();
+    plants.push(("dc motor".into(), ("plant", "\"dcmotor\"".into())));
+    let controllers = ["pi", "smith", "msp"];
+    let exe = env!("CARGO_BIN_EXE_pixelstage");
+    let mut table = String::from(
+        "| path | tau | plant | pi RMS / max | smith RMS / max | msp RMS / max | msp after 5 s |\n|---|---|---|---|---|---|---|\n",
+    );
+    let mut results = Vec::new();
+    let mut points: Vec<Vec<(f64, f64)>> = vec![Vec::new(); controllers.len()];
+    let mut case = 0;
+    let total = paths.len() * 2 * plants.len();
+    for (path, base) in &paths {
+        for tau in [100u32, 300] {
+            for (plant, (pkey, pval)) in &plants {
+                case += 1;
+                let mut row = serde_json::Map::new();
+                let mut cells = Vec::new();
+                let mut msp_late = [f64::NAN; 2];
+                for (ci, c) in controllers.iter().enumerate() {
+                    let (kp, ti) = table2(c, tau);
+                    let mut text = set(base, pkey, pval);
+                    for (k, v) in [
+                        ("controller", format!("\"{c}\"")),
+                        ("pi_form", "\"labview\"".into()),
+                        ("kp", kp.to_string()),
+                        ("ti_min", ti.to_string()),
+                        ("tau_ms", format!("{tau}.0")),
+                    ] {
+                        text = set(&text, k, &v);
+                    }
+                    let tag = format!("{path}-{tau}-{}-{c}", plant.replace(' ', ""));
+                    let launch = dir.join(format!("{tag}.toml"));
+                    std::fs::write(&launch, &text).expect("launch");
+                    let out = dir.join(&tag);
+                    let o = Command::new(exe)
+                        .args(["run", "--quiet", "--launch"])
+                        .arg(&launch)
+                        .arg("--out")
+                        .arg(&out)
+                        .output()
+                        .expect("start pixelstage");
+                    assert!(
+                        o.status.success(),
+                        "{tag}: {}",
+                        String::from_utf8_lossy(&o.stderr)
+                    );
+                    let e = errors(&out.join("trace.csv"), 5.0, 12.0);
+                    let stable = e[1] < 1000.0;
+                    // A share of ticks at the drive limit marks a move the plant
+                    // cannot follow (a weak plant on the part's final rapid).
+                    let sat = if e[4] > 0.0 {
+                        format!(" (sat. {:.1} %)", 100.0 * e[4])
+                    } else {
+                        String::new()
+                    };
+                    cells.push(if stable {
+                        format!("{:.2} / {:.1}{sat}", e[0], e[1])
+                    } else {
+                        format!("unstable ({:.0})", e[1])
+                    });
+                    if *c == "msp" {
+                        msp_late = [e[2], e[3]];
+                    }
+                    points[ci].push((case as f64, e[0].max(1e-3).log10()));
+                    row.insert(
+                        c.to_string(),
+                        serde_json::json!({"kp": kp, "ti_min": ti, "rms_um": e[0], "max_um": e[1],
+                            "settled_rms_um": e[2], "settled_max_um": e[3], "stable": stable,
+                            "drive_saturated_share": e[4]}),
+                    );
+                }
+                let line = format!(
+                    "| {path} | {tau} ms | {plant} | {} | {} | {} | {:.2} / {:.1} |",
+                    cells[0], cells[1], cells[2], msp_late[0], msp_late[1]
+                );
+                println!("[{case:>2}/{total}] {line}");
+                let _ = writeln!(table, "{line}");
+                results.push(
+                    serde_json::json!({"path": path, "tau_ms": tau, "plant": plant,
+                    "results": row}),
+                );
+            }
+        }
+    }
+    let series: Vec<Series> = controllers
+        .iter()
+        .enumerate()
+        .map(|(i, c)| Series {
+            label: c,
+            points: points[i].clone(),
+            color: PALETTE[i],
+            markers: true,
+        })
+        .collect();
+    plot_series(
+        &dir.join("robustness.png"),
+        "tracking error per case (paths x tau x plants, see table.md)",
+        "case",
+        "log10 RMS error, um",
+        &series,
+    )
+    .expect("plot");
+    std::fs::write(dir.join("table.md"), &table).expect("table");
+    std::fs::write(
+        dir.join("results.json"),
+        serde_json::to_string_pretty(&results).expect("json"),
+    )
+    .expect("results");
+    println!("written: {}", dir.display());
+}
