@@ -11,7 +11,6 @@
 //! target/bench-planning/results.json).
 
 use std::path::{Path, PathBuf};
-use std::process::Command;
 
 /// RMS and max of |desired - true| from a run's trace, with the desired path taken
 /// from the plain run's commands (the same path, sampled the same way).
@@ -73,15 +72,13 @@ fn compare(
         let launch = launch_dir.join(format!(".bench-{name}.toml"));
         std::fs::write(&launch, t).expect("write launch");
         let out = out_dir.join(&name);
-        let o = Command::new(env!("CARGO_BIN_EXE_pixelstage"))
-            .args(["run", "--quiet", "--launch"])
-            .arg(&launch)
-            .arg("--out")
-            .arg(&out)
-            .output()
-            .expect("start pixelstage");
+        pixelstage::report::run_launch_or_fail(
+            env!("CARGO_BIN_EXE_pixelstage"),
+            &launch,
+            &out,
+            &name,
+        );
         let _ = std::fs::remove_file(&launch);
-        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
         let trace = out.join("trace.csv");
         if planner == "plain" {
             desired = commands(&trace);

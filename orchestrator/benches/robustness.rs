@@ -16,9 +16,8 @@
 
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
-use std::process::Command;
 
-use pixelstage::report::{plot_series, Series, PALETTE};
+use pixelstage::report::{plot_series, run_launch_or_fail, Series, PALETTE};
 
 /// The paper's Table 2 gains (kp, ti_min) for a controller and delay.
 fn table2(controller: &str, tau_ms: u32) -> (f64, f64) {
@@ -146,18 +145,7 @@ fn main() {
                     let launch = dir.join(format!("{tag}.toml"));
                     std::fs::write(&launch, &text).expect("launch");
                     let out = dir.join(&tag);
-                    let o = Command::new(exe)
-                        .args(["run", "--quiet", "--launch"])
-                        .arg(&launch)
-                        .arg("--out")
-                        .arg(&out)
-                        .output()
-                        .expect("start pixelstage");
-                    assert!(
-                        o.status.success(),
-                        "{tag}: {}",
-                        String::from_utf8_lossy(&o.stderr)
-                    );
+                    run_launch_or_fail(exe, &launch, &out, &tag);
                     let e = errors(&out.join("trace.csv"), 5.0, 12.0);
                     let stable = e[1] < 1000.0;
                     // A share of ticks at the drive limit marks a move the plant

@@ -221,3 +221,20 @@ pub fn plot_series(
     root.present().map_err(|e| anyhow!("{e}"))?;
     Ok(())
 }
+
+/// Run `exe run --quiet --launch LAUNCH --out OUT` (a benchmark's run of the whole
+/// system) and fail with its stderr, named by `tag`, if it does not succeed.
+pub fn run_launch_or_fail(exe: &str, launch: &Path, out: &Path, tag: &str) {
+    let o = std::process::Command::new(exe)
+        .args(["run", "--quiet", "--launch"])
+        .arg(launch)
+        .arg("--out")
+        .arg(out)
+        .output()
+        .unwrap_or_else(|e| panic!("{tag}: cannot start {exe}: {e}"));
+    assert!(
+        o.status.success(),
+        "{tag}: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+}
