@@ -11,6 +11,9 @@
 //! unstable if its error ever exceeds 1 mm; the share of ticks with the drive at its
 //! 12 V limit is shown where there are any.
 //!
+//! First the gain and phase margins of each Table 2 setting at both delays
+//! (`pixelstage_motion::margins`).
+//!
 //! Run: `cargo bench -p pixelstage --bench robustness` (about 6 minutes; table,
 //! results.json and robustness.png in target/bench-robustness/).
 
@@ -86,11 +89,42 @@ fn errors(trace: &Path, settle_s: f64, limit_v: f64) -> [f64; 5] {
     ]
 }
 
+/// Gain and phase margins of the Table 2 settings: the PI with its measurement tau
+/// plus half a 20 ms frame late, the Smith predictor's loop delay-free (its
+/// characteristic equation with a perfect model), and its delay margin.
+fn margins_table() -> String {
+    use pixelstage_motion::margins::margins;
+    use pixelstage_motion::plant::Tf3;
+    let p = Tf3::eq12_corrected();
+    let mut t = String::from(
+        "| setting | kp, ti | delay in the loop | gain margin | phase margin | crossover | delay margin |\n|---|---|---|---|---|---|---|\n",
+    );
+    for tau in [100u32, 300] {
+        for c in ["pi", "smith"] {
+            let (kp, ti) = table2(c, tau);
+            let d = if c == "pi" { tau + 10 } else { 0 };
+            let m = margins(&p, kp, kp / (60.0 * ti), 1e-3, d);
+            let _ = writeln!(
+                t,
+                "| {c} at {tau} ms | {kp} V/mm, {ti} min | {d} ms | {:.1} dB | {:.1} deg | {:.2} rad/s | {:.0} ms |",
+                m.gain_margin_db,
+                m.phase_margin_deg,
+                m.crossover_rad_s,
+                1e3 * m.delay_margin_s
+            );
+        }
+    }
+    t
+}
+
 fn main() {
     let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..");
     let dir = root.join("target/bench-robustness");
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).expect("output folder");
+    let margins = margins_table();
+    println!("margins of the Table 2 settings (Eq. 12 corrected):\n{margins}");
+    std::fs::write(dir.join("margins.md"), &margins).expect("margins");
     let square = std::fs::read_to_string(root.join("deploy/sim.toml")).expect("sim.toml");
     let part = std::fs::read_to_string(root.join("deploy/gcode-part.toml"))
         .expect("gcode-part.toml")

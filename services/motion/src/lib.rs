@@ -5,6 +5,7 @@
 
 pub mod controller;
 pub mod dcmotor;
+pub mod margins;
 pub mod plant;
 pub mod service;
 pub mod servo;
