@@ -3,7 +3,9 @@
 //! plant gains 0.7-1.4 and the DC motor with friction, at tau = 100 and 300 ms, for
 //! the PI, the Smith predictor and the modified Smith predictor (online
 //! identification feeding its predictor and its feed-forward), each with the
-//! paper's Table 2 gains for its delay. Through the full system (all processes,
+//! paper's Table 2 gains for its delay, and the PI tuned for the delay
+//! (`margins::tune_pi`: the largest gain with 45 deg / 6 dB of margin, the integral's
+//! zero at a fifth of the crossover). Through the full system (all processes,
 //! vision in the loop, lockstep).
 //!
 //! Per case: the radial tracking error |command - true| over the whole run and
@@ -30,6 +32,16 @@ fn table2(controller: &str, tau_ms: u32) -> (f64, f64) {
         (_, 100) => (16.0, 0.5),
         (_, _) => (14.0, 0.6),
     }
+}
+
+/// The tuned PI for a delay (kp, ki per s): the largest gain keeping 45 deg of phase
+/// margin and 6 dB of gain margin with the integral's zero at a fifth of the
+/// crossover, the measurement tau plus half a 20 ms frame late.
+fn tuned(tau_ms: u32) -> (f64, f64) {
+    let p = pixelstage_motion::plant::Tf3::eq12_corrected();
+    let (kp, ki, _) = pixelstage_motion::margins::tune_pi(&p, 1e-3, tau_ms + 10, 45.0, 6.0, 0.2)
+        .expect("a PI meets the margins");
+    (kp, ki)
 }
 
 /// Set `key = value` in a launch file: the first line that starts with `key =`
@@ -100,13 +112,19 @@ fn margins_table() -> String {
         "| setting | kp, ti | delay in the loop | gain margin | phase margin | crossover | delay margin |\n|---|---|---|---|---|---|---|\n",
     );
     for tau in [100u32, 300] {
-        for c in ["pi", "smith"] {
-            let (kp, ti) = table2(c, tau);
-            let d = if c == "pi" { tau + 10 } else { 0 };
-            let m = margins(&p, kp, kp / (60.0 * ti), 1e-3, d);
+        for c in ["pi", "pi-tuned", "smith"] {
+            let (kp, ki, gains) = if c == "pi-tuned" {
+                let (kp, ki) = tuned(tau);
+                (kp, ki, format!("{kp:.2} V/mm, ki {ki:.2} V/mm s"))
+            } else {
+                let (kp, ti) = table2(c, tau);
+                (kp, kp / (60.0 * ti), format!("{kp} V/mm, {ti} min"))
+            };
+            let d = if c == "smith" { 0 } else { tau + 10 };
+            let m = margins(&p, kp, ki, 1e-3, d);
             let _ = writeln!(
                 t,
-                "| {c} at {tau} ms | {kp} V/mm, {ti} min | {d} ms | {:.1} dB | {:.1} deg | {:.2} rad/s | {:.0} ms |",
+                "| {c} at {tau} ms | {gains} | {d} ms | {:.1} dB | {:.1} deg | {:.2} rad/s | {:.0} ms |",
                 m.gain_margin_db,
                 m.phase_margin_deg,
                 m.crossover_rad_s,
@@ -147,10 +165,10 @@ fn main() {
         .map(|g| (format!("gain {g}"), ("plant_gain", g.to_string())))
         .collect();
     plants.push(("dc motor".into(), ("plant", "\"dcmotor\"".into())));
-    let controllers = ["pi", "smith", "msp"];
+    let controllers = ["pi", "pi-tuned", "smith", "msp"];
     let exe = env!("CARGO_BIN_EXE_pixelstage");
     let mut table = String::from(
-        "| path | tau | plant | pi RMS / max | smith RMS / max | msp RMS / max | msp after 5 s |\n|---|---|---|---|---|---|---|\n",
+        "| path | tau | plant | pi RMS / max | pi tuned | smith | msp | msp after 5 s |\n|---|---|---|---|---|---|---|---|\n",
     );
     let mut results = Vec::new();
     let mut points: Vec<Vec<(f64, f64)>> = vec![Vec::new(); controllers.len()];
@@ -166,13 +184,25 @@ fn main() {
                 for (ci, c) in controllers.iter().enumerate() {
                     let (kp, ti) = table2(c, tau);
                     let mut text = set(base, pkey, pval);
-                    for (k, v) in [
-                        ("controller", format!("\"{c}\"")),
-                        ("pi_form", "\"labview\"".into()),
-                        ("kp", kp.to_string()),
-                        ("ti_min", ti.to_string()),
-                        ("tau_ms", format!("{tau}.0")),
-                    ] {
+                    let gains: [(&str, String); 5] = if *c == "pi-tuned" {
+                        let (kp, ki) = tuned(tau);
+                        [
+                            ("controller", "\"pi\"".into()),
+                            ("pi_form", "\"parallel\"".into()),
+                            ("kp", kp.to_string()),
+                            ("ki_per_s", ki.to_string()),
+                            ("tau_ms", format!("{tau}.0")),
+                        ]
+                    } else {
+                        [
+                            ("controller", format!("\"{c}\"")),
+                            ("pi_form", "\"labview\"".into()),
+                            ("kp", kp.to_string()),
+                            ("ti_min", ti.to_string()),
+                            ("tau_ms", format!("{tau}.0")),
+                        ]
+                    };
+                    for (k, v) in gains {
                         text = set(&text, k, &v);
                     }
                     let tag = format!("{path}-{tau}-{}-{c}", plant.replace(' ', ""));
@@ -206,8 +236,8 @@ fn main() {
                     );
                 }
                 let line = format!(
-                    "| {path} | {tau} ms | {plant} | {} | {} | {} | {:.2} / {:.1} |",
-                    cells[0], cells[1], cells[2], msp_late[0], msp_late[1]
+                    "| {path} | {tau} ms | {plant} | {} | {} | {} | {} | {:.2} / {:.1} |",
+                    cells[0], cells[1], cells[2], cells[3], msp_late[0], msp_late[1]
                 );
                 println!("[{case:>2}/{total}] {line}");
                 let _ = writeln!(table, "{line}");

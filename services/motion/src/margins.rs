@@ -87,6 +87,38 @@ pub fn margins(plant: &Tf3, kp: f64, ki: f64, tick_s: f64, delay_ticks: u32) -> 
     out
 }
 
+/// A PI tuned for a delay: the largest proportional gain (on a grid of 0.05 V/mm up
+/// to 100) whose loop keeps `pm_deg` of phase margin and `gm_db` of gain margin with
+/// the PI's zero at `zero_ratio` times the proportional loop's crossover (the
+/// integral then costs about `atan(zero_ratio)` of phase). Returns (kp, ki, the
+/// margins), or None if no gain qualifies.
+pub fn tune_pi(
+    plant: &Tf3,
+    tick_s: f64,
+    delay_ticks: u32,
+    pm_deg: f64,
+    gm_db: f64,
+    zero_ratio: f64,
+) -> Option<(f64, f64, Margins)> {
+    let mut best = None;
+    for k in 1..=2000 {
+        let kp = 0.05 * k as f64;
+        let p_only = margins(plant, kp, 0.0, tick_s, delay_ticks);
+        if !p_only.crossover_rad_s.is_finite() {
+            continue;
+        }
+        let ki = kp * zero_ratio * p_only.crossover_rad_s;
+        let m = margins(plant, kp, ki, tick_s, delay_ticks);
+        if m.phase_margin_deg >= pm_deg && m.gain_margin_db >= gm_db {
+            best = Some((kp, ki, m));
+        } else if best.is_some() {
+            // Margins fall with the gain: the first failure after a pass ends it.
+            break;
+        }
+    }
+    best
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -121,6 +153,27 @@ mod tests {
             d.gain_margin_db.is_finite() && d.gain_margin_db > 0.0,
             "{d:?}"
         );
+    }
+
+    #[test]
+    fn a_tuned_pi_sits_on_its_margins() {
+        let p = Tf3::eq12_corrected();
+        for d in [110, 310] {
+            let (kp, ki, m) = tune_pi(&p, 1e-3, d, 45.0, 6.0, 0.2).expect("a gain qualifies");
+            assert!(
+                m.phase_margin_deg >= 45.0 && m.gain_margin_db >= 6.0,
+                "{m:?}"
+            );
+            // One grid step more and a margin is gone.
+            let kp2 = kp + 0.05;
+            let wc = margins(&p, kp2, 0.0, 1e-3, d).crossover_rad_s;
+            let m2 = margins(&p, kp2, kp2 * 0.2 * wc, 1e-3, d);
+            assert!(
+                m2.phase_margin_deg < 45.0 || m2.gain_margin_db < 6.0,
+                "{m2:?}"
+            );
+            assert!(ki > 0.0 && kp > 1.0, "{kp} {ki}");
+        }
     }
 
     #[test]
