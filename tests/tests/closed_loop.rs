@@ -158,16 +158,7 @@ fn the_checker_target_converges_on_the_square_like_the_crosshair() {
             ),
             ("duration_s = 10.0", "duration_s = 3.0"),
         ]);
-        let launch = write_launch(&dir, "square.toml", &text);
-        let out = dir.join("out");
-        let o = run(&[
-            "--launch",
-            launch.to_str().unwrap(),
-            "--out",
-            out.to_str().unwrap(),
-        ]);
-        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-        let s = summary(&out);
+        let s = run_text(&dir, "square", &text);
         assert_eq!(s["measurements_rejected"], 0, "{pattern}");
         let e = &s["tracking_error_um"];
         errs.push((
