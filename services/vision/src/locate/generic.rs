@@ -396,10 +396,9 @@ fn has_avx2_fma() -> bool {
 }
 
 /// `a += J^T W J` over the first `n` entries of a block (`jt` by parameter, `wt`
-/// the weights; the tail of `wt` up to a multiple of eight is zeroed). `FMA` fuses
-/// the products (only where the CPU has it: otherwise `mul_add` is a library call).
-#[inline(always)]
-fn gram_body<const FMA: bool>(
+/// the weights; the tail of `wt` up to a multiple of eight is zeroed), portably:
+/// the path for CPUs without AVX2 and FMA.
+fn gram_portable(
     jt: &[[f32; BLOCK]; NP],
     wt: &mut [f32; BLOCK],
     n: usize,
@@ -416,11 +415,7 @@ fn gram_body<const FMA: bool>(
             let mut acc = [0.0f32; 8];
             for (x, y) in wj[..len].chunks_exact(8).zip(jt[l][..len].chunks_exact(8)) {
                 for t in 0..8 {
-                    acc[t] = if FMA {
-                        x[t].mul_add(y[t], acc[t])
-                    } else {
-                        acc[t] + x[t] * y[t]
-                    };
+                    acc[t] += x[t] * y[t];
                 }
             }
             a[k][l] += acc.iter().map(|&v| v as f64).sum::<f64>();
@@ -428,7 +423,7 @@ fn gram_body<const FMA: bool>(
     }
 }
 
-/// [`gram_body`] with AVX2 and FMA intrinsics: four entries of a row of `a` at a
+/// [`gram_portable`] with AVX2 and FMA intrinsics: four entries of a row of `a` at a
 /// time share the load of `w j_k`; the lanes are added in double per block.
 ///
 /// # Safety
@@ -501,7 +496,7 @@ fn gram(
         return;
     }
     let _ = avx;
-    gram_body::<false>(jt, wt, n, a);
+    gram_portable(jt, wt, n, a);
 }
 
 /// Keep parameters physical: blur and widths positive and bounded.
@@ -1184,5 +1179,49 @@ pub fn fit(f: &Frame, det: &Detection) -> GenericFit {
         converged: converged && crlb[0].is_finite(),
         params: std::array::from_fn(|k| p[k]),
         detection: det.clone(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_avx2_and_the_portable_sums_of_a_block_agree() {
+        // A partial block (not a multiple of eight) of deterministic Jacobians.
+        let n = 203;
+        let mut jt = [[0.0f32; BLOCK]; NP];
+        let mut wt = [0.0f32; BLOCK];
+        for i in 0..n {
+            wt[i] = 0.5 + (i % 7) as f32 * 0.25;
+            for (k, row) in jt.iter_mut().enumerate() {
+                row[i] = ((i * 31 + k * 17) % 23) as f32 / 11.0 - 1.0;
+            }
+        }
+        let mut portable = [[0.0f64; NP]; NP];
+        gram_portable(&jt, &mut wt.clone(), n, &mut portable);
+        // By hand in double for the reference.
+        for k in 0..NP {
+            for l in k..NP {
+                let exact: f64 = (0..n)
+                    .map(|i| wt[i] as f64 * jt[k][i] as f64 * jt[l][i] as f64)
+                    .sum();
+                assert!((portable[k][l] - exact).abs() < 1e-4 * (1.0 + exact.abs()));
+            }
+        }
+        if has_avx2_fma() {
+            let mut avx = [[0.0f64; NP]; NP];
+            // SAFETY: checked just above.
+            #[cfg(target_arch = "x86_64")]
+            unsafe {
+                gram_avx2(&jt, &mut wt.clone(), n, &mut avx)
+            };
+            for k in 0..NP {
+                for l in k..NP {
+                    let d = (avx[k][l] - portable[k][l]).abs();
+                    assert!(d < 1e-4 * (1.0 + portable[k][l].abs()), "{k} {l}: {d}");
+                }
+            }
+        }
     }
 }
