@@ -537,6 +537,17 @@ pub struct MotionSection {
     /// Watchdog: how long the loop runs on its predictor without a measurement before
     /// it holds position on the encoders, ms.
     pub watchdog_predict_ms: f64,
+    /// Bandwidth of the disturbance observer on the encoders, Hz (0: off): it
+    /// estimates what the plant needs beyond the nominal model (a gain or inertia
+    /// error, friction, a load) as an input disturbance and cancels it, so that the
+    /// controllers see the nominal plant. Not with `msp`, which identifies the plant
+    /// instead.
+    pub dob_hz: f64,
+    /// Simulation: the moving mass (the axes' inertia) is multiplied by
+    /// `inertia_factor` at this time, s (0: never).
+    pub inertia_step_s: f64,
+    /// Simulation: the factor of `inertia_step_s`.
+    pub inertia_factor: f64,
 }
 
 impl Default for MotionSection {
@@ -558,6 +569,9 @@ impl Default for MotionSection {
             watchdog_age_ms: 0.0,
             watchdog_max_err_um: 2000.0,
             watchdog_predict_ms: 200.0,
+            dob_hz: 0.0,
+            inertia_step_s: 0.0,
+            inertia_factor: 2.0,
         }
     }
 }
@@ -783,6 +797,22 @@ impl Checker<'_> {
             Ok(())
         } else {
             Err(self.fail(section, key, v, "must be a finite number > 0"))
+        }
+    }
+
+    /// `v` must lie in `range` (NaN does not), else `message`.
+    fn within(
+        &self,
+        section: &str,
+        key: &str,
+        v: f64,
+        range: std::ops::RangeInclusive<f64>,
+        message: &str,
+    ) -> Result<(), LaunchError> {
+        if range.contains(&v) {
+            Ok(())
+        } else {
+            Err(self.fail(section, key, v, message))
         }
     }
 
@@ -1073,6 +1103,35 @@ impl Launch {
         c.non_negative("motion", "watchdog_age_ms", m.watchdog_age_ms)?;
         c.positive("motion", "watchdog_max_err_um", m.watchdog_max_err_um)?;
         c.non_negative("motion", "watchdog_predict_ms", m.watchdog_predict_ms)?;
+        c.within(
+            "motion",
+            "dob_hz",
+            m.dob_hz,
+            0.0..=100.0,
+            "must be 0 (off) to 100 Hz",
+        )?;
+        if m.dob_hz > 0.0 && m.controller == ControllerKind::Msp {
+            return Err(c.fail(
+                "motion",
+                "dob_hz",
+                m.dob_hz,
+                "the disturbance observer is for pi, smith and dual; msp identifies the plant instead",
+            ));
+        }
+        c.within(
+            "motion",
+            "inertia_step_s",
+            m.inertia_step_s,
+            0.0..=1e6,
+            "must be 0 (never) to 1e6 s",
+        )?;
+        c.within(
+            "motion",
+            "inertia_factor",
+            m.inertia_factor,
+            0.1..=10.0,
+            "must be 0.1 to 10",
+        )?;
         let st = &self.stage;
         for (k, v) in [
             ("squareness_urad", st.squareness_urad),
@@ -1224,6 +1283,52 @@ mod tests {
             e.starts_with(&format!("f.toml:{line}: vision.tau_ms = 100.5")),
             "{e}"
         );
+    }
+
+    #[test]
+    fn observer_and_mass_change_fields_are_bounded_and_named() {
+        for (from, to, field) in [
+            ("dob_hz = 40.0 ", "dob_hz = -1.0 ", "motion.dob_hz = -1"),
+            (
+                "dob_hz = 40.0 ",
+                "dob_hz = 1e9 ",
+                "motion.dob_hz = 1000000000",
+            ),
+            ("dob_hz = 40.0 ", "dob_hz = nan ", "motion.dob_hz = NaN"),
+            (
+                "inertia_step_s = 0.0 ",
+                "inertia_step_s = inf ",
+                "motion.inertia_step_s = inf",
+            ),
+            (
+                "inertia_factor = 2.0 ",
+                "inertia_factor = 0.0 ",
+                "motion.inertia_factor = 0",
+            ),
+            (
+                "inertia_factor = 2.0 ",
+                "inertia_factor = 1e300 ",
+                "motion.inertia_factor = 1",
+            ),
+        ] {
+            assert!(Launch::DEFAULT_TEXT.contains(from), "{from}");
+            let text = Launch::DEFAULT_TEXT.replacen(from, to, 1);
+            let e = Launch::parse(&text, "f.toml").unwrap_err().to_string();
+            let line = text
+                .lines()
+                .position(|l| l.starts_with(to.trim_end()))
+                .unwrap()
+                + 1;
+            assert!(e.starts_with(&format!("f.toml:{line}: {field}")), "{e}");
+        }
+        // The default has the observer at 40 Hz; with the modified Smith predictor
+        // it is refused, and a file without the key has it off.
+        let l = Launch::parse(Launch::DEFAULT_TEXT, "f.toml").unwrap();
+        assert_eq!(l.motion.dob_hz, 40.0);
+        assert_eq!(MotionSection::default().dob_hz, 0.0);
+        let msp = Launch::DEFAULT_TEXT.replacen("controller = \"pi\"", "controller = \"msp\"", 1);
+        let e = Launch::parse(&msp, "f.toml").unwrap_err().to_string();
+        assert!(e.contains("motion.dob_hz") && e.contains("msp"), "{e}");
     }
 
     #[test]

@@ -65,13 +65,15 @@ fn identified_models_drive_the_feed_forward_on_a_plant_that_is_not_the_model() {
     // feed-forward inverts the nominal model and lags by about 90 um on every side;
     // the modified Smith predictor's identified models now reach the feed-forward
     // too, which leaves the transient before the first models and well under a
-    // micrometre after.
+    // micrometre after. (Without the default's disturbance observer, which makes
+    // the plant the model instead.)
     let dir = scratch("ff-msp");
     let mut figures = Vec::new();
     for c in ["pi", "msp"] {
         let text = launch_text(&[
             ("plant_gain = 1.0 ", "plant_gain = 1.27 "),
             ("controller = \"pi\"", &format!("controller = \"{c}\"")),
+            ("dob_hz = 40.0 ", "dob_hz = 0.0 "),
         ]);
         let s = run_text(&dir, c, &text);
         let e = &s["tracking_error_um"];
@@ -86,6 +88,77 @@ fn identified_models_drive_the_feed_forward_on_a_plant_that_is_not_the_model() {
     assert!(msp.2 >= 4, "models adopted: {msp:?}");
     assert!(msp.0 < pi.0 / 4.0, "MSP {msp:?} against PI {pi:?}");
     assert!(msp.1 < 2.0, "MSP's last second: {msp:?}");
+}
+
+#[test]
+fn the_disturbance_observer_tracks_plants_unlike_the_model_like_the_model_itself() {
+    // Through the full system (real processes, vision in the loop): the default
+    // square with the paper's PI and the default's 40 Hz disturbance observer, on
+    // the plant 1.27 times the model, on the DC motor with friction, and with the
+    // moving mass doubled at 5 s. Each tracks within a micrometre RMS over the
+    // whole run (the PI alone: some 90, 17 and 7 um).
+    let dir = scratch("dob");
+    for (name, plant) in [
+        ("gain", ("plant_gain = 1.0 ", "plant_gain = 1.27 ")),
+        ("dcmotor", ("plant = \"corrected\"", "plant = \"dcmotor\"")),
+        ("mass", ("inertia_step_s = 0.0 ", "inertia_step_s = 5.0 ")),
+    ] {
+        let text = launch_text(&[plant]);
+        let s = run_text(&dir, name, &text);
+        let e = &s["tracking_error_um"]["radial"];
+        let (rms, max) = (e["rms_um"].as_f64().unwrap(), e["max_um"].as_f64().unwrap());
+        assert!(rms < 1.0 && max < 3.0, "{name}: RMS {rms} um, max {max} um");
+    }
+    // The observer with the modified Smith predictor (which identifies the plant
+    // instead) is refused with the field named.
+    let text = launch_text(&[("controller = \"pi\"", "controller = \"msp\"")]);
+    let bad = dir.join("dob-msp.toml");
+    std::fs::write(&bad, text).unwrap();
+    let o = pixelstage()
+        .args(["run", "--launch"])
+        .arg(&bad)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !o.status.success() && err.contains("motion.dob_hz"),
+        "{err}"
+    );
+}
+
+#[test]
+fn the_model_planner_plans_again_on_the_identified_plant() {
+    // The modified Smith predictor with the model planner on the plant 1.27 times
+    // the model: the supervisor makes the plan again as the identified models
+    // move (logged at info), and the run converges as with the plain path.
+    let dir = scratch("msp-model");
+    let text = launch_text(&[
+        ("plant_gain = 1.0 ", "plant_gain = 1.27 "),
+        ("controller = \"pi\"", "controller = \"msp\""),
+        ("dob_hz = 40.0 ", "dob_hz = 0.0 "),
+        ("planner = \"plain\"", "planner = \"model\""),
+    ]);
+    let launch = write_launch(&dir, "msp-model.toml", &text);
+    let out = dir.join("out");
+    let o = pixelstage()
+        .env("RUST_LOG", "info")
+        .args(["run", "--quiet", "--launch"])
+        .arg(&launch)
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let log = std::fs::read_to_string(out.join("logs/supervisor.log")).unwrap();
+    let replans = log
+        .matches("planned again on the identified plants")
+        .count();
+    assert!(replans >= 2, "{replans} plans made again:\n{log}");
+    let s = summary(&out);
+    let last = s["tracking_error_um"]["radial_last_second"]["rms_um"]
+        .as_f64()
+        .unwrap();
+    assert!(last < 2.0, "last second RMS {last} um");
 }
 
 #[test]

@@ -597,6 +597,16 @@ impl AxisPlant for DcMotor {
     fn velocity_mm_s(&self) -> f64 {
         self.omega_rad_s * self.mm_per_rad
     }
+
+    /// The rotor plus load inertia `J` scaled; current, speed and angle carry on.
+    fn scale_inertia(&mut self, factor: f64, _dt_s: f64) -> bool {
+        if !(factor.is_finite() && factor > 0.0) {
+            return false;
+        }
+        self.params.j_kg_m2 *= factor;
+        self.inv_j = 1.0 / self.params.j_kg_m2;
+        true
+    }
 }
 
 /// A PWM H-bridge like the NI 9505: saturates at the supply voltage and realises the

@@ -32,6 +32,10 @@ pub trait AxisPlant: Send + std::fmt::Debug {
     fn position_mm(&self) -> f64;
     /// Axis velocity now, mm/s.
     fn velocity_mm_s(&self) -> f64;
+    /// Multiply the moving mass (the inertia the drive accelerates) by `factor`
+    /// from now on, the motion continuing from its present state (a load picked
+    /// up). `dt_s` is the tick. False if this plant cannot (it has no mass).
+    fn scale_inertia(&mut self, factor: f64, dt_s: f64) -> bool;
 }
 
 /// Numerator of Eq. 12 (coefficients of z^2, z, 1).
@@ -79,6 +83,31 @@ impl Tf3 {
         debug_assert!((a2 + r * c0).abs() < 1e-9);
         // (z - 1)(z^2 + c1 z + c0)
         Self::new(EQ12_NUM, [c1 - 1.0, c0 - c1, -c0])
+    }
+
+    /// The zero-order-hold sampling at `ts_s` of `kv / (s (t1 s + 1)(t2 s + 1))`
+    /// (mm/s per V, s), at rest: its poles are 1, `exp(-ts/t1)`, `exp(-ts/t2)`, its
+    /// numerator from the first three samples of the pulse response. `t1 != t2`
+    /// (equal ones are separated by a part in 1e6).
+    pub fn motor(kv: f64, t1: f64, t2: f64, ts_s: f64) -> Self {
+        let t2 = if (t1 - t2).abs() < 1e-6 * t1.abs() {
+            t2 * (1.0 - 1e-6)
+        } else {
+            t2
+        };
+        // The step response: kv (t - t1 - t2 + t1^2/(t1 - t2) e^(-t/t1)
+        // - t2^2/(t1 - t2) e^(-t/t2)).
+        let step = |t: f64| {
+            kv * (t - t1 - t2 + (t1 * t1 * (-t / t1).exp() - t2 * t2 * (-t / t2).exp()) / (t1 - t2))
+        };
+        let h: [f64; 3] = std::array::from_fn(|k| {
+            let k = k as f64 + 1.0;
+            step(k * ts_s) - step((k - 1.0) * ts_s)
+        });
+        let (q1, q2) = ((-ts_s / t1).exp(), (-ts_s / t2).exp());
+        let a = [-(1.0 + q1 + q2), q1 + q2 + q1 * q2, -q1 * q2];
+        let b = [h[0], h[1] + a[0] * h[0], h[2] + a[0] * h[1] + a[1] * h[0]];
+        Self::new(b, a)
     }
 
     /// A(1) = 1 + a0 + a1 + a2: zero for an exact integrator.
@@ -140,6 +169,25 @@ impl AxisPlant for Tf3 {
     fn velocity_mm_s(&self) -> f64 {
         (self.y[0] - self.y[1]) / 1e-3
     }
+
+    /// The mechanical time constant scaled by `factor` (it is `J R / (Kt Ke)` for a
+    /// motor whose electrical one is much shorter), the velocity gain and the
+    /// electrical time constant kept, resampled by [`Tf3::motor`]; the input and
+    /// output history carries over, so position and velocity are continuous.
+    /// False (and unchanged) unless the plant is an integrator with two real
+    /// time constants.
+    fn scale_inertia(&mut self, factor: f64, dt_s: f64) -> bool {
+        let Some(m) = MotorModel::from_tf(self, dt_s) else {
+            return false;
+        };
+        if !(factor.is_finite() && factor > 0.0) {
+            return false;
+        }
+        let g = Tf3::motor(m.kv_mm_s_per_v, m.tau_mech_s * factor, m.tau_elec_s, dt_s);
+        self.b = g.b;
+        self.a = g.a;
+        true
+    }
 }
 
 /// The real root of z^3 + a0 z^2 + a1 z + a2 with the largest magnitude near 1
@@ -200,6 +248,58 @@ mod tests {
 
     fn eval(a: [f64; 3], z: f64) -> f64 {
         ((z + a[0]) * z + a[1]) * z + a[2]
+    }
+
+    #[test]
+    fn a_sampled_motor_is_eq12_and_a_heavier_one_is_slower_from_the_same_state() {
+        let g0 = Tf3::eq12_corrected();
+        let m = MotorModel::from_tf(&g0, 1e-3).unwrap();
+        let g = Tf3::motor(m.kv_mm_s_per_v, m.tau_mech_s, m.tau_elec_s, 1e-3);
+        for k in 0..3 {
+            assert!(
+                (g.a[k] - g0.a[k]).abs() < 1e-9,
+                "a{k}: {} vs {}",
+                g.a[k],
+                g0.a[k]
+            );
+        }
+        // Eq. 12's printed numerator is the sampled motor's to a few percent.
+        for k in 0..3 {
+            assert!(
+                (g.b[k] / g0.b[k] - 1.0).abs() < 0.05,
+                "b{k}: {} vs {}",
+                g.b[k],
+                g0.b[k]
+            );
+        }
+        assert!((g.num_at_one() / g0.num_at_one() - 1.0).abs() < 1e-3);
+        // Twice the mass mid-motion: position and velocity continue, the velocity
+        // gain is kept, and the response to a step of drive is slower.
+        let (mut light, mut heavy) = (g0.clone(), g0.clone());
+        for _ in 0..200 {
+            light.step(1.0);
+            heavy.step(1.0);
+        }
+        assert!(heavy.scale_inertia(2.0, 1e-3));
+        let heavy_tau = MotorModel::from_tf(&heavy, 1e-3).unwrap().tau_mech_s;
+        assert!((heavy_tau / m.tau_mech_s - 2.0).abs() < 1e-6, "{heavy_tau}");
+        let (v0, p0) = (light.velocity_mm_s(), light.output());
+        light.step(3.0);
+        heavy.step(3.0);
+        assert!((heavy.output() - p0).abs() < 2.0 * (v0 * 1e-3).abs() + 1e-9);
+        for _ in 0..30 {
+            light.step(3.0);
+            heavy.step(3.0);
+        }
+        assert!(heavy.velocity_mm_s() < light.velocity_mm_s());
+        for _ in 0..2000 {
+            light.step(3.0);
+            heavy.step(3.0);
+        }
+        let (vl, vh) = (light.velocity_mm_s(), heavy.velocity_mm_s());
+        assert!((vh / vl - 1.0).abs() < 1e-3, "steady {vh} vs {vl}");
+        // A plant without a mass cannot.
+        assert!(!Tf3::eq12_printed().scale_inertia(2.0, 1e-3));
     }
 
     #[test]

@@ -27,9 +27,121 @@ pub struct Axis {
     pub pi: Pi,
     /// Feed-forward (None: no feed-forward).
     pub ff: Option<Feedforward>,
-    /// The Smith predictor's model, driven by the applied drive commands; it also
-    /// carries the loop through a watchdog's prediction phase.
+    /// The Smith predictor's model, driven by the applied drive commands (plus
+    /// the disturbance observer's cancellation, with which the plant is the model);
+    /// it also carries the loop through a watchdog's prediction phase.
     pub model: SmithModel,
+    /// The disturbance observer on this axis's encoder (None: off).
+    pub dob: Option<Dob>,
+}
+
+/// A disturbance observer on one axis's encoder: with the nominal model
+/// `A(q) y = B(q) (u + d)`, each tick's encoder reading and the drive applied
+/// before it give `B(q) d` exactly; divided by `B(1)` (the disturbance varies
+/// little over the model's three-tick numerator, whose zero outside the unit
+/// circle rules out dividing by `B(q)` itself), low-passed by
+/// `Q = (4 T s + 1) / (T s + 1)^4` and carried forward over its lag, it is the
+/// input disturbance the drive then cancels. `Q`'s relative degree of three
+/// matches `A(q)`'s growth above the motor's corners (the encoder's quantisation
+/// reaches the drive about a hundred times weaker than with a second-order `Q`),
+/// and `1 - Q = O(s^2)` leaves no steady error under a ramp of disturbance. A plant gain or
+/// inertia unlike the model, friction and loads all appear as such a disturbance,
+/// so the loop around it sees the nominal plant below the observer's bandwidth.
+/// Encoder noise `n` reaches the position only as `Q n` (the observer's low-pass
+/// of it), and the drive as `Q B(1)^-1 A(q) n`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Dob {
+    b: [f64; 3],
+    a: [f64; 3],
+    b_one: f64,
+    /// y[k], y[k-1], y[k-2], y[k-3], mm.
+    y: [f64; 4],
+    /// Drive applied over ticks k-1, k-2, k-3, V.
+    u: [f64; 3],
+    /// Readings taken since the history was last (re)started.
+    filled: u8,
+    alpha: f64,
+    stage: [f64; STAGES],
+    /// The filtered estimate's change over the last tick, V.
+    slope: f64,
+    /// How many ticks the raw estimate lags the disturbance it cancels: one from
+    /// reading it after the tick it acted in, and the numerator's mean delay.
+    lag_ticks: f64,
+    limit_v: f64,
+}
+
+/// First-order low-pass stages of the observer's filter.
+const STAGES: usize = 4;
+
+impl Dob {
+    /// An observer of the nominal plant `model` with each of its four low-pass
+    /// stages at `hz`, its estimate bounded by `limit_v`.
+    pub fn new(model: &Tf3, hz: f64, tick_s: f64, limit_v: f64) -> Self {
+        Self {
+            b: model.b,
+            a: model.a,
+            b_one: model.num_at_one(),
+            y: [0.0; 4],
+            u: [0.0; 3],
+            filled: 0,
+            alpha: 1.0 - (-2.0 * std::f64::consts::PI * hz * tick_s).exp(),
+            stage: [0.0; STAGES],
+            slope: 0.0,
+            lag_ticks: 1.0 + (model.b[1] + 2.0 * model.b[2]) / model.num_at_one(),
+            limit_v: limit_v.abs(),
+        }
+    }
+
+    /// Take this tick's encoder reading (mm; the drive of the tick before it given
+    /// by [`Self::applied`]) and return the disturbance estimate, V (held while the
+    /// history refills).
+    pub fn update(&mut self, y_mm: f64) -> f64 {
+        self.y = [y_mm, self.y[0], self.y[1], self.y[2]];
+        if self.filled < 4 {
+            self.filled += 1;
+            return self.estimate();
+        }
+        let [y0, y1, y2, y3] = self.y;
+        let [u1, u2, u3] = self.u;
+        let e = y0 + self.a[0] * y1 + self.a[1] * y2 + self.a[2] * y3
+            - (self.b[0] * u1 + self.b[1] * u2 + self.b[2] * u3);
+        let raw = e / self.b_one;
+        if !raw.is_finite() {
+            return self.estimate();
+        }
+        let lim = self.limit_v;
+        let before = self.filtered();
+        let mut input = raw;
+        for st in &mut self.stage {
+            *st = (*st + self.alpha * (input - *st)).clamp(-lim, lim);
+            input = *st;
+        }
+        self.slope = self.filtered() - before;
+        self.estimate()
+    }
+
+    /// `Q = (4 T s + 1) / (T s + 1)^4` of the raw estimate: with `H = 1/(T s + 1)`
+    /// and `T s H = 1 - H`, `Q = 4 H^3 - 3 H^4`, four times the third stage less
+    /// three times the fourth.
+    fn filtered(&self) -> f64 {
+        4.0 * self.stage[2] - 3.0 * self.stage[3]
+    }
+
+    /// The drive applied over this tick, V.
+    pub fn applied(&mut self, u_v: f64) {
+        self.u = [u_v, self.u[0], self.u[1]];
+    }
+
+    /// Ticks went by unobserved: the history starts again (the estimate is kept).
+    pub fn restart_history(&mut self) {
+        self.filled = 0;
+    }
+
+    /// The disturbance estimate now, V: the filtered one carried forward over the
+    /// raw one's lag.
+    pub fn estimate(&self) -> f64 {
+        (self.filtered() + self.lag_ticks * self.slope).clamp(-self.limit_v, self.limit_v)
+    }
 }
 
 /// How long a new model's feed-forward takes to replace the old one's, s.
@@ -267,6 +379,8 @@ pub struct ServoLoop {
     /// Measurements dropped as from an older generation.
     pub stale_generation: u64,
     last_u: [f64; 2],
+    /// The tick at which the moving mass changes, and by what factor.
+    inertia_step: Option<(u64, f64)>,
     max_age_ticks: u64,
     max_err_um: f64,
     predict_ticks: u64,
@@ -314,6 +428,8 @@ impl ServoLoop {
             pi: pi(),
             ff,
             model: SmithModel::new(Tf3::eq12_corrected(), len),
+            dob: (m.dob_hz > 0.0)
+                .then(|| Dob::new(&Tf3::eq12_corrected(), m.dob_hz, tick_s, m.drive_limit_v)),
         };
         let max_age_ticks = if m.watchdog_age_ms > 0.0 {
             (m.watchdog_age_ms * 1e6 / l.tick_ns() as f64).round() as u64
@@ -353,6 +469,8 @@ impl ServoLoop {
             meas_generation: 0,
             stale_generation: 0,
             last_u: [0.0; 2],
+            inertia_step: (m.inertia_step_s > 0.0)
+                .then(|| ((m.inertia_step_s / tick_s).round() as u64, m.inertia_factor)),
             max_age_ticks,
             max_err_um: m.watchdog_max_err_um,
             predict_ticks: (m.watchdog_predict_ms * 1e6 / l.tick_ns() as f64).round() as u64,
@@ -453,6 +571,14 @@ impl ServoLoop {
     /// plants over the next tick.
     pub fn tick(&mut self, tick: u64, d: &Desired) -> TickOut {
         self.now_tick = tick;
+        if let Some((at, factor)) = self.inertia_step {
+            if tick >= at {
+                for axis in &mut self.axes {
+                    axis.plant.scale_inertia(factor, self.tick_s);
+                }
+                self.inertia_step = None;
+            }
+        }
         let cmd = [d.x_um, d.y_um];
         let len = self.history.len();
         self.history[(tick as usize) % len] = cmd;
@@ -519,13 +645,22 @@ impl ServoLoop {
                 (Watch::Holding, _) | (_, None) => 0.0,
                 (_, Some(f)) => f.drive_v(tick, vel[i] * 1e-3, acc[i] * 1e-3),
             };
-            let u = axis.pi.update(err * 1e-3, self.tick_s, ff);
-            let applied = self.bridge.map_or(u, |b| b.apply(u));
+            // The observer's cancellation joins the feed-forward inside the PI's
+            // limit, so that its integral does not wind up when the drive
+            // saturates.
+            let dist = axis.dob.as_mut().map_or(0.0, |o| o.update(enc[i] * 1e-3));
+            let drive = axis.pi.update(err * 1e-3, self.tick_s, ff - dist);
+            let applied = self.bridge.map_or(drive, |b| b.apply(drive));
             out.ctrl_err[i] = err;
             out.u[i] = applied;
             self.last_u[i] = applied;
+            if let Some(o) = axis.dob.as_mut() {
+                o.applied(applied);
+            }
             axis.plant.step(applied * self.plant_gain, self.tick_s);
-            axis.model.step(applied);
+            // What the nominal plant receives: the drive and the disturbance the
+            // observer cancels.
+            axis.model.step(applied + dist);
         }
         out
     }
@@ -608,9 +743,13 @@ impl ServoLoop {
     /// moves on under the drive commands held from the last tick, as a real one would.
     pub fn coast(&mut self, ticks: u64) {
         for (axis, &u) in self.axes.iter_mut().zip(&self.last_u) {
+            let dist = axis.dob.as_mut().map_or(0.0, |o| {
+                o.restart_history();
+                o.estimate()
+            });
             for _ in 0..ticks {
                 axis.plant.step(u * self.plant_gain, self.tick_s);
-                axis.model.step(u);
+                axis.model.step(u + dist);
             }
         }
         self.missed_ticks += ticks;
@@ -650,6 +789,16 @@ mod tests {
     /// Hold the desired position `d` from t = 0 for `secs`; the sensor (the true
     /// world position, delayed by tau, every frame) goes silent from `silent_from`.
     fn run_to(l: &Launch, d: Desired, secs: f64, silent_from: u64) -> Vec<TickOut> {
+        run_path(l, |_| d, secs, silent_from)
+    }
+
+    /// [`run_to`] along the desired motion `path(tick)`.
+    fn run_path(
+        l: &Launch,
+        path: impl Fn(u64) -> Desired,
+        secs: f64,
+        silent_from: u64,
+    ) -> Vec<TickOut> {
         let mut s = ServoLoop::from_launch(l);
         let tau = l.tau_ticks();
         let frame = l.frame_ticks();
@@ -661,7 +810,7 @@ mod tests {
                 let (_, m) = pending.pop_front().unwrap();
                 s.accept(&m, k);
             }
-            let o = s.tick(k, &d);
+            let o = s.tick(k, &path(k));
             if k % frame == 0 && k < silent_from {
                 let m = Measurement {
                     stamp: Stamp {
@@ -687,7 +836,175 @@ mod tests {
     fn msp_loop() -> ServoLoop {
         let mut l = launch();
         l.motion.controller = ControllerKind::Msp;
+        l.motion.dob_hz = 0.0;
         ServoLoop::from_launch(&l)
+    }
+
+    /// The largest radial error |command - truth| over ticks `from..` of a 1 mm/s
+    /// ramp along x, and of a 0.5 Hz sine of 0.5 mm along y (feed-forward on), um.
+    fn path_error(l: &Launch, secs: f64, from: u64) -> f64 {
+        scaled_path_error(l, secs, from, 1.0)
+    }
+
+    /// [`path_error`] with the path's size and speeds scaled by `s`.
+    fn scaled_path_error(l: &Launch, secs: f64, from: u64, s: f64) -> f64 {
+        let w = std::f64::consts::PI;
+        let path = |k: u64| {
+            let t = k as f64 * 1e-3;
+            Desired {
+                x_um: s * 1000.0 * t,
+                vx_um_s: s * 1000.0,
+                y_um: s * 500.0 * (w * t).sin(),
+                vy_um_s: s * 500.0 * w * (w * t).cos(),
+                ay_um_s2: -s * 500.0 * w * w * (w * t).sin(),
+                ..Desired::default()
+            }
+        };
+        run_path(l, path, secs, u64::MAX)
+            .iter()
+            .skip(from as usize)
+            .map(|o| (o.cmd[0] - o.truth[0]).hypot(o.cmd[1] - o.truth[1]))
+            .fold(0.0, f64::max)
+    }
+
+    #[test]
+    fn the_disturbance_observer_makes_plants_unlike_the_model_track_like_it() {
+        type Edit = fn(&mut Launch);
+        let cases: [(&str, Edit); 5] = [
+            ("nominal", |_| {}),
+            ("gain 0.7", |l| l.motion.plant_gain = 0.7),
+            ("gain 1.4", |l| l.motion.plant_gain = 1.4),
+            ("dc motor with friction", |l| {
+                l.motion.plant = PlantKind::Dcmotor
+            }),
+            ("mass doubled at 1.5 s", |l| l.motion.inertia_step_s = 1.5),
+        ];
+        // Like the nominal plant: within half a micrometre of its error, and a
+        // fifth or less of the error without the observer.
+        let mut nominal = f64::NAN;
+        for (name, set) in cases {
+            let mut l = launch();
+            set(&mut l);
+            l.motion.dob_hz = 0.0;
+            let without = path_error(&l, 3.0, 2000);
+            l.motion.dob_hz = 40.0;
+            let with = path_error(&l, 3.0, 2000);
+            eprintln!("{name}: {without:.3} um without the observer, {with:.3} um with it");
+            if name == "nominal" {
+                nominal = without;
+                assert!(with < without + 0.1, "{with} vs {without} um");
+                continue;
+            }
+            assert!(with < nominal + 0.5, "{name}: {with} um, nominal {nominal}");
+            assert!(with < 0.2 * without, "{name}: {with} vs {without} um");
+        }
+    }
+
+    #[test]
+    fn the_observer_keeps_the_loop_stable_far_beyond_the_plants_of_the_bench() {
+        // The 40 Hz observer with the paper's PI on the sine-and-ramp path at a
+        // fifth of its size (so that a weak plant's drive stays off its limit):
+        // plant gains from a quarter to five times the model's and moving masses
+        // from a quarter to four times (the bench spans 0.7-1.4 and 2) track
+        // within 1.5 um (the nominal plant: 0.3 um; a quarter of its gain, the
+        // slowest to cancel: 1.3 um). At six times the mass the inner loop rings.
+        let run = |gain: f64, mass: f64| {
+            let mut l = launch();
+            l.motion.dob_hz = 40.0;
+            l.motion.plant_gain = gain;
+            l.motion.inertia_step_s = 1e-3;
+            l.motion.inertia_factor = mass;
+            scaled_path_error(&l, 3.0, 2000, 0.2)
+        };
+        for (g, m) in [
+            (0.25, 1.0),
+            (0.5, 1.0),
+            (2.0, 1.0),
+            (3.0, 1.0),
+            (5.0, 1.0),
+            (1.0, 0.25),
+            (1.0, 0.5),
+            (1.0, 2.0),
+            (1.0, 4.0),
+        ] {
+            let e = run(g, m);
+            assert!(e < 1.5, "gain {g}, mass x{m}: {e} um");
+        }
+    }
+
+    #[test]
+    fn the_default_removes_a_constant_velocity_error_within_a_fraction_of_a_second() {
+        // A ramp to 1 mm/s (20 mm/s^2, the default path's acceleration, for 50 ms)
+        // on the plant 0.7 times the model (the default launch file: the paper's PI
+        // and the 40 Hz observer): the error is under a micrometre for good within
+        // 0.3 s. Without the observer the PI's integral (0.5 min) leaves a lag of
+        // about 0.2 mm for the whole run.
+        let ramp = |k: u64| {
+            let t = k as f64 * 1e-3;
+            let (acc, t1) = (20_000.0, 0.05);
+            if t < t1 {
+                Desired {
+                    x_um: 0.5 * acc * t * t,
+                    vx_um_s: acc * t,
+                    ax_um_s2: acc,
+                    ..Desired::default()
+                }
+            } else {
+                Desired {
+                    x_um: 0.5 * acc * t1 * t1 + acc * t1 * (t - t1),
+                    vx_um_s: acc * t1,
+                    ..Desired::default()
+                }
+            }
+        };
+        let settle = |dob: f64| {
+            let mut l = launch();
+            assert_eq!(l.motion.dob_hz, 40.0, "the default");
+            l.motion.dob_hz = dob;
+            l.motion.plant_gain = 0.7;
+            let out = run_path(&l, ramp, 3.0, u64::MAX);
+            let err = |o: &TickOut| (o.cmd[0] - o.truth[0]).hypot(o.cmd[1] - o.truth[1]);
+            let last_over = out.iter().rposition(|o| err(o) >= 1.0);
+            (
+                last_over.map_or(0.0, |k| (k + 1) as f64 * 1e-3),
+                err(out.last().unwrap()),
+            )
+        };
+        let (with, end) = settle(40.0);
+        assert!(
+            with < 0.3 && end < 1.0,
+            "settled after {with} s, {end} um at the end"
+        );
+        let (_, lag) = settle(0.0);
+        assert!(lag > 100.0, "without the observer: {lag} um at the end");
+    }
+
+    #[test]
+    fn the_observer_sees_a_known_input_disturbance_and_survives_bad_readings() {
+        // The nominal plant with 0.5 V added to its input: the estimate converges to
+        // it; a NaN reading leaves the estimate as it was.
+        let g = Tf3::eq12_corrected();
+        let mut plant = g.clone();
+        let mut o = Dob::new(&g, 20.0, 1e-3, 12.0);
+        for k in 0..400 {
+            let est = o.update(plant.output());
+            let u = 0.3 * (k as f64 * 0.01).sin();
+            o.applied(u);
+            plant.step(u + 0.5);
+            if k > 300 {
+                assert!((est - 0.5).abs() < 1e-3, "tick {k}: {est}");
+            }
+        }
+        let before = o.estimate();
+        o.update(f64::NAN);
+        assert_eq!(o.estimate(), before);
+        // Bounded by the drive limit whatever the readings say.
+        let mut o = Dob::new(&g, 20.0, 1e-3, 12.0);
+        for k in 0..100 {
+            o.update(k as f64 * 1e3);
+            o.applied(0.0);
+        }
+        assert!(o.estimate().abs() <= 12.0);
     }
 
     #[test]

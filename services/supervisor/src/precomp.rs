@@ -8,12 +8,14 @@
 //! smoothing over three grid points. The display still shows the desired path; the
 //! servo loop gets the corrected setpoint. The prediction is of the loop's own
 //! deterministic error (its lag at accelerations, the feed-forward's missing jerk
-//! term), which plain display leaves.
+//! term), which plain display leaves. With the modified Smith predictor the plan
+//! is made again on the identified plants as their models move ([`ModelPlanner`]).
 
 use std::collections::VecDeque;
 
 use pixelstage_interfaces::launch::{Launch, PlantKind};
 use pixelstage_interfaces::msg::{status, Measurement, Setpoint, Stamp};
+use pixelstage_motion::plant::Tf3;
 use pixelstage_motion::servo::{Desired, ServoLoop};
 
 use crate::path::{State, Trajectory};
@@ -34,9 +36,21 @@ pub struct Precompensated {
 /// Learning gain of each iteration.
 const GAIN: f64 = 0.8;
 
+/// An identified plant per axis, `(b, a)` of its [`Tf3`] (None: the nominal one).
+pub type AxisModels = [Option<([f64; 3], [f64; 3])>; 2];
+
 impl Precompensated {
-    /// Plan the corrected setpoint of `path` for run `l` with `iterations` passes.
+    /// Plan the corrected setpoint of `path` for run `l` with `iterations` passes,
+    /// on the nominal plant.
     pub fn plan(l: &Launch, path: &Trajectory, iterations: usize) -> Self {
+        Self::plan_on(l, path, iterations, &[None, None])
+    }
+
+    /// [`Self::plan`] on identified plants: an axis with a model `(b, a)` that the
+    /// run's servo loop would adopt (the modified Smith predictor's plausibility
+    /// checks) is simulated with that model as its plant, and as its predictor's
+    /// and feed-forward's model, as the real loop has it once adopted.
+    pub fn plan_on(l: &Launch, path: &Trajectory, iterations: usize, models: &AxisModels) -> Self {
         let period = l.display_ticks().max(1);
         let h = period as f64 * l.tick_ns() as f64 * 1e-9;
         let span = (path.duration_s() + 1.0).min(l.run.duration_s);
@@ -50,7 +64,7 @@ impl Precompensated {
             rms_um: Vec::new(),
         };
         for it in 0..=iterations {
-            let y = me.simulate(&model, n);
+            let y = me.simulate(&model, n, models);
             let e: Vec<[f64; 2]> = me
                 .desired
                 .iter()
@@ -104,14 +118,22 @@ impl Precompensated {
         }
     }
 
-    /// The simulated stage positions at the grid points under the current setpoint.
-    fn simulate(&self, l: &Launch, n: usize) -> Vec<[f64; 2]> {
+    /// The simulated stage positions at the grid points under the current setpoint,
+    /// the axes with an adoptable model in `models` on it.
+    fn simulate(&self, l: &Launch, n: usize, models: &AxisModels) -> Vec<[f64; 2]> {
         let tick_ns = l.tick_ns();
         let period = l.display_ticks().max(1);
         let frame = l.frame_ticks().max(1);
         let tau_ns = l.tau_ticks() * tick_ns;
         let exposure_ns = (l.camera.exposure_us * 1e3) as u64;
         let mut servo = ServoLoop::from_launch(l);
+        for (i, m) in models.iter().enumerate() {
+            if let Some((b, a)) = *m {
+                if servo.adopt_model(i, b, a, 0).is_ok() {
+                    servo.axes[i].plant = Box::new(Tf3::new(b, a));
+                }
+            }
+        }
         let mut pending: VecDeque<(u64, Measurement)> = VecDeque::new();
         let mut out = Vec::with_capacity(n);
         let mut sp = Setpoint::default();
@@ -188,11 +210,117 @@ impl Precompensated {
     }
 }
 
-/// The run as the planner's model sees it: the nominal plant, no machine errors.
+/// How far (relative) an identified velocity gain or mechanical time constant
+/// must be from the one the plan was made on for the plan to be made again.
+pub const REPLAN_CHANGE: f64 = 0.02;
+
+/// Least time between two plans made during the run, s.
+pub const REPLAN_EVERY_S: f64 = 1.0;
+
+/// How long a new plan's correction takes to replace the old one's, s (shorter
+/// than [`REPLAN_EVERY_S`], so that blends do not overlap).
+pub const REPLAN_BLEND_S: f64 = 0.5;
+
+/// The model planner of a run: the plan made before it on the nominal plant, made
+/// again on the identified plants when the modified Smith predictor's models move
+/// far enough from those it was made on ([`REPLAN_CHANGE`], at most every
+/// [`REPLAN_EVERY_S`]); a new plan's correction is blended in linearly over
+/// [`REPLAN_BLEND_S`] from the old one's, so the setpoint has no step.
+#[derive(Debug, Clone)]
+pub struct ModelPlanner {
+    plan: Precompensated,
+    previous: Option<(Precompensated, f64)>,
+    iterations: usize,
+    /// The models the plan was made on, and their (velocity gain, mechanical
+    /// time constant).
+    planned: (AxisModels, [Option<(f64, f64)>; 2]),
+    /// The newest identified models.
+    latest: (AxisModels, [Option<(f64, f64)>; 2]),
+    last_t: f64,
+    /// Plans made during the run, on identified plants.
+    pub replans: u32,
+}
+
+impl ModelPlanner {
+    /// The plan of `path` for run `l` on the nominal plant.
+    pub fn new(l: &Launch, path: &Trajectory, iterations: usize) -> Self {
+        Self {
+            plan: Precompensated::plan(l, path, iterations),
+            previous: None,
+            iterations,
+            planned: ([None; 2], [None; 2]),
+            latest: ([None; 2], [None; 2]),
+            last_t: f64::NEG_INFINITY,
+            replans: 0,
+        }
+    }
+
+    /// The simulated RMS error per iteration of the plan in force, um.
+    pub fn rms_um(&self) -> &[f64] {
+        &self.plan.rms_um
+    }
+
+    /// An identified model of `axis`: `(b, a)`, its velocity gain (mm/s/V) and
+    /// mechanical time constant (s). Ignored unless both are finite and positive.
+    pub fn offer(&mut self, axis: usize, b: [f64; 3], a: [f64; 3], kv: f64, tau_m: f64) {
+        let ok = |v: f64| v.is_finite() && v > 0.0;
+        if axis < 2 && ok(kv) && ok(tau_m) {
+            self.latest.0[axis] = Some((b, a));
+            self.latest.1[axis] = Some((kv, tau_m));
+        }
+    }
+
+    /// At time `t` s: make the plan again on the newest models if they moved far
+    /// enough from those of the plan in force and the last plan is old enough.
+    /// True if it did.
+    pub fn update(&mut self, t: f64, l: &Launch, path: &Trajectory) -> bool {
+        if t - self.last_t < REPLAN_EVERY_S {
+            return false;
+        }
+        let off = |x: f64, x0: f64| (x / x0 - 1.0).abs() > REPLAN_CHANGE;
+        let changed = (0..2).any(|i| match (self.latest.1[i], self.planned.1[i]) {
+            (Some(_), None) => true,
+            (Some((k, tm)), Some((k0, t0))) => off(k, k0) || off(tm, t0),
+            _ => false,
+        });
+        if !changed {
+            return false;
+        }
+        let plan = Precompensated::plan_on(l, path, self.iterations, &self.latest.0);
+        self.previous = Some((std::mem::replace(&mut self.plan, plan), t));
+        self.planned = self.latest;
+        self.last_t = t;
+        self.replans += 1;
+        true
+    }
+
+    /// The setpoint at `t` s: the plan in force, blended from the one it replaced.
+    pub fn sample(&self, t: f64, path: &Trajectory) -> State {
+        let s = self.plan.sample(t, path);
+        match &self.previous {
+            Some((old, t0)) if t < t0 + REPLAN_BLEND_S => {
+                let w = ((t - t0) / REPLAN_BLEND_S).clamp(0.0, 1.0);
+                let o = old.sample(t, path);
+                let mix =
+                    |a: [f64; 2], b: [f64; 2]| [a[0] + w * (b[0] - a[0]), a[1] + w * (b[1] - a[1])];
+                State {
+                    pos: mix(o.pos, s.pos),
+                    vel: mix(o.vel, s.vel),
+                    acc: s.acc,
+                }
+            }
+            _ => s,
+        }
+    }
+}
+
+/// The run as the planner's model sees it: the nominal plant, no change of mass,
+/// no machine errors.
 fn nominal(l: &Launch) -> Launch {
     let mut m = l.clone();
     m.motion.plant = PlantKind::Corrected;
     m.motion.plant_gain = 1.0;
+    m.motion.inertia_step_s = 0.0;
     m.stage = Default::default();
     m
 }
@@ -200,6 +328,59 @@ fn nominal(l: &Launch) -> Launch {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_plan_made_again_on_the_identified_plant_follows_it_and_blends_in() {
+        // The square on a plant 1.27 times the model with the modified Smith
+        // predictor: the nominal plan simulated on the real plant leaves the lag
+        // the loop has before it adopts a model; made again on the identified
+        // (here: the true) plant, the simulated error is the nominal plan's on
+        // the nominal plant. The switch blends, without a step in the setpoint.
+        let mut l = Launch::parse(Launch::DEFAULT_TEXT, "sim.toml").unwrap();
+        l.motion.controller = pixelstage_interfaces::launch::ControllerKind::Msp;
+        l.motion.dob_hz = 0.0;
+        let path = crate::trajectory(&l).unwrap();
+        let g = Tf3::eq12_corrected();
+        let real = Tf3::new(g.b.map(|b| 1.27 * b), g.a);
+        let models: AxisModels = [Some((real.b, real.a)), Some((real.b, real.a))];
+        let on_real = Precompensated::plan_on(&l, &path, 6, &models);
+        let nominal = Precompensated::plan(&l, &path, 6);
+        let last = |p: &Precompensated| *p.rms_um.last().unwrap();
+        assert!(
+            last(&on_real) < 2.0 * last(&nominal) + 0.01,
+            "{:?} vs {:?}",
+            on_real.rms_um,
+            nominal.rms_um
+        );
+        // An implausible model (no gain) is not planned on: the nominal plan.
+        let bad: AxisModels = [Some(([0.0; 3], g.a)), None];
+        let p = Precompensated::plan_on(&l, &path, 6, &bad);
+        assert_eq!(p.pos, nominal.pos);
+
+        let mm = pixelstage_motion::plant::MotorModel::from_tf(&real, 1e-3).unwrap();
+        let m = (mm.kv_mm_s_per_v, mm.tau_mech_s);
+        let mut mp = ModelPlanner::new(&l, &path, 6);
+        assert!(!mp.update(1.0, &l, &path), "nothing identified yet");
+        mp.offer(0, real.b, real.a, m.0, m.1);
+        mp.offer(1, real.b, real.a, m.0, m.1);
+        let before = mp.sample(2.0, &path);
+        assert!(mp.update(2.0, &l, &path));
+        assert_eq!(mp.replans, 1);
+        let at = mp.sample(2.0, &path);
+        assert!(
+            (at.pos[0] - before.pos[0]).abs() < 1e-9 && (at.pos[1] - before.pos[1]).abs() < 1e-9
+        );
+        // Within the next second, and for a change under 2 %, no plan again.
+        mp.offer(0, real.b, real.a, m.0 * 1.01, m.1);
+        assert!(!mp.update(2.5, &l, &path));
+        assert!(!mp.update(3.5, &l, &path));
+        mp.offer(0, real.b, real.a, m.0 * 1.05, m.1);
+        assert!(mp.update(3.6, &l, &path));
+        // Bad figures are not taken.
+        mp.offer(1, real.b, real.a, f64::NAN, m.1);
+        mp.offer(5, real.b, real.a, m.0, m.1);
+        assert!(!mp.update(10.0, &l, &path));
+    }
 
     #[test]
     fn learning_reduces_the_simulated_error_of_the_square() {

@@ -37,8 +37,9 @@ struct Identification {
 }
 
 impl Identification {
-    /// Feed the telemetry released to `now`; publish the models that are due.
-    fn run(&mut self, ctx: &Ctx, now: &Now) -> Result<bool> {
+    /// Feed the telemetry released to `now`; publish the models that are due, and
+    /// return them.
+    fn run(&mut self, ctx: &Ctx, now: &Now) -> Result<Vec<PlantModel>> {
         let mut due: [Option<(crate::sysid::ArxModel, u64)>; 2] = [None, None];
         let axes = &mut self.axes;
         self.telemetry.drain(now, |t| {
@@ -51,7 +52,7 @@ impl Identification {
                 }
             }
         })?;
-        let mut sent = false;
+        let mut sent = Vec::new();
         for (i, d) in due.iter().enumerate() {
             if let Some((m, t_ns)) = d {
                 tracing::debug!(
@@ -61,18 +62,16 @@ impl Identification {
                     tau_m_s = m.mechanical_time_constant().unwrap_or(f64::NAN),
                     "plant model published"
                 );
-                ipc::send(
-                    &self.models,
-                    PlantModel {
-                        stamp: ctx.stamp(now, *t_ns, self.axes[i].version),
-                        axis: i as u64,
-                        b: m.b,
-                        a: m.a,
-                        kv_mm_s_per_v: m.velocity_gain(),
-                        tau_m_s: m.mechanical_time_constant().unwrap_or(f64::NAN),
-                    },
-                )?;
-                sent = true;
+                let model = PlantModel {
+                    stamp: ctx.stamp(now, *t_ns, self.axes[i].version),
+                    axis: i as u64,
+                    b: m.b,
+                    a: m.a,
+                    kv_mm_s_per_v: m.velocity_gain(),
+                    tau_m_s: m.mechanical_time_constant().unwrap_or(f64::NAN),
+                };
+                ipc::send(&self.models, model)?;
+                sent.push(model);
             }
         }
         Ok(sent)
@@ -89,8 +88,9 @@ struct Supervisor<'a> {
     setpoint: Pub<Setpoint>,
     identification: Option<Identification>,
     planning: Option<Planning>,
-    /// `planner = "model"`: the setpoint corrected on the model before the run.
-    precomp: Option<crate::precomp::Precompensated>,
+    /// `planner = "model"`: the setpoint corrected on the model before the run (and
+    /// again on the identified plants with the modified Smith predictor).
+    precomp: Option<crate::precomp::ModelPlanner>,
 }
 
 impl Supervisor<'_> {
@@ -161,8 +161,23 @@ impl Worker for Supervisor<'_> {
         self.publish(now)?;
         let mut published = Channel::Display.bit() | Channel::Setpoint.bit();
         if let Some(id) = &mut self.identification {
-            if id.run(self.ctx, now)? {
+            let models = id.run(self.ctx, now)?;
+            if !models.is_empty() {
                 published |= Channel::PlantModel.bit();
+            }
+            if let Some(mp) = &mut self.precomp {
+                for m in &models {
+                    mp.offer(m.axis as usize, m.b, m.a, m.kv_mm_s_per_v, m.tau_m_s);
+                }
+                let t = now.t_ns as f64 * 1e-9;
+                if mp.update(t, &self.ctx.spec, &self.path) {
+                    tracing::info!(
+                        t_s = t,
+                        replans = mp.replans,
+                        rms_um = ?mp.rms_um(),
+                        "model planner: planned again on the identified plants"
+                    );
+                }
             }
         }
         Ok(Outcome {
@@ -176,10 +191,10 @@ impl Worker for Supervisor<'_> {
 pub fn run(ctx: &Ctx) -> Result<()> {
     let path = crate::trajectory(&ctx.spec)?;
     let precomp = (ctx.spec.path.planner == PlannerKind::Model).then(|| {
-        let pc = crate::precomp::Precompensated::plan(&ctx.spec, &path, 8);
+        let pc = crate::precomp::ModelPlanner::new(&ctx.spec, &path, 8);
         eprintln!(
             "supervisor: model planner: simulated RMS error per iteration {:.4?} um",
-            pc.rms_um
+            pc.rms_um()
         );
         pc
     });
