@@ -1,28 +1,33 @@
 //! Robustness of the control on plants that are not the controllers' model: the
 //! default square, a 2 mm circle and the G-code part (deploy/gcode-part.toml) under
-//! plant gains 0.7-1.4 and the DC motor with friction, at tau = 100 and 300 ms, for
-//! the PI, the Smith predictor and the modified Smith predictor (online
-//! identification feeding its predictor and its feed-forward), each with the
-//! paper's Table 2 gains for its delay, and the PI tuned for the delay
-//! (`margins::tune_pi`: the largest gain with 45 deg / 6 dB of margin, the integral's
-//! zero at a fifth of the crossover). Through the full system (all processes,
-//! vision in the loop, lockstep).
+//! plant gains 0.7-1.4, the DC motor with friction and the moving mass doubled at
+//! 5 s, at tau = 100 and 300 ms, for the PI, the Smith predictor and the modified
+//! Smith predictor (online identification feeding its predictor and its
+//! feed-forward), each with the paper's Table 2 gains for its delay, the PI tuned
+//! for the delay (`margins::tune_pi`: the largest gain with 45 deg / 6 dB of margin,
+//! the integral's zero at a fifth of the crossover), and the PI and the Smith
+//! predictor with the disturbance observer on the encoders (`servo::Dob`, 40 Hz).
+//! Through the full system (all processes, vision in the loop, lockstep).
 //!
 //! Per case: the radial tracking error |command - true| over the whole run and
-//! after 5 s (once the identification has settled), RMS and max; a case is
-//! unstable if its error ever exceeds 1 mm; the share of ticks with the drive at its
-//! 12 V limit is shown where there are any.
+//! after 5 s (once the identification has settled), RMS and max, and the best
+//! controller after 5 s; a case is unstable if its error ever exceeds 1 mm; the
+//! share of ticks with the drive at its 12 V limit is shown where there are any.
+//! For the mass change: the error over the 2 s after it, against the same run
+//! without it, and how long the error takes to be back within 1.5x that run's.
 //!
 //! First the gain and phase margins of each Table 2 setting at both delays
 //! (`pixelstage_motion::margins`).
 //!
-//! Run: `cargo bench -p pixelstage --bench robustness` (about 6 minutes; table,
-//! results.json and robustness.png in target/bench-robustness/).
+//! Run: `cargo bench -p pixelstage --bench robustness` (about 15 minutes; table.md,
+//! mass.md, margins.md, results.json and robustness.png in target/bench-robustness/).
 
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
-use pixelstage::report::{plot_series, run_launch_or_fail, Series, PALETTE};
+use pixelstage::report::{
+    plot_series, run_launch_or_fail, set_launch_key as set, trace_figures, Series, PALETTE,
+};
 
 /// The paper's Table 2 gains (kp, ti_min) for a controller and delay.
 fn table2(controller: &str, tau_ms: u32) -> (f64, f64) {
@@ -44,61 +49,67 @@ fn tuned(tau_ms: u32) -> (f64, f64) {
     (kp, ki)
 }
 
-/// Set `key = value` in a launch file: the first line that starts with `key =`
-/// gets the new value (its comment dropped); the key must be there.
-fn set(text: &str, key: &str, value: &str) -> String {
-    let prefix = format!("{key} =");
-    let mut done = false;
-    let out: Vec<String> = text
-        .lines()
-        .map(|l| {
-            if !done && l.starts_with(&prefix) {
-                done = true;
-                format!("{key} = {value}")
-            } else {
-                l.to_string()
-            }
+/// When the mass-doubling case doubles the moving mass, s.
+const MASS_STEP_S: f64 = 5.0;
+
+/// The disturbance observer's bandwidth in the `-dob` cases, Hz.
+const DOB_HZ: f64 = 40.0;
+
+/// The radial error |cmd - true| of a trace, (t, e) per tick.
+fn radial(trace: &Path) -> Vec<(f64, f64)> {
+    let text = std::fs::read_to_string(trace).expect("trace.csv");
+    text.lines()
+        .skip(1)
+        .filter_map(|line| {
+            let f: Vec<f64> = line
+                .split(',')
+                .take(5)
+                .map(|v| v.parse().unwrap_or(f64::NAN))
+                .collect();
+            let e = (f.get(1)? - f.get(3)?).hypot(f.get(2)? - f.get(4)?);
+            e.is_finite().then_some((f[0], e))
         })
-        .collect();
-    assert!(done, "launch key {key} not found");
-    out.join("\n") + "\n"
+        .collect()
 }
 
-/// Whole-run and settled (t >= `settle_s`) RMS and max of |cmd - true|, um, and the
-/// share of ticks with a drive command at its limit (`limit_v`).
-fn errors(trace: &Path, settle_s: f64, limit_v: f64) -> [f64; 5] {
-    let text = std::fs::read_to_string(trace).expect("trace.csv");
-    let (mut all, mut late) = ((0.0, 0.0f64, 0usize), (0.0, 0.0f64, 0usize));
-    let mut saturated = 0usize;
-    for line in text.lines().skip(1) {
-        let f: Vec<f64> = line
-            .split(',')
-            .take(11)
-            .map(|v| v.parse().unwrap_or(f64::NAN))
-            .collect();
-        let e = (f[1] - f[3]).hypot(f[2] - f[4]);
-        if !e.is_finite() {
-            continue;
+/// A change of the plant at `at_s` against the same run without it (`reference`):
+/// the max and RMS of |cmd - true| over the 2 s after it in both, um, and how long
+/// after it every 100 ms window's RMS is back within 1.5 times (plus 0.1 um) the
+/// reference's in the same window, for the rest of the run, s (NaN: not within
+/// the run).
+fn mass_change(trace: &Path, reference: &Path, at_s: f64) -> [f64; 5] {
+    let (run, refr) = (radial(trace), radial(reference));
+    let stats = |pts: &[(f64, f64)], lo: f64, hi: f64| {
+        let (mut s2, mut mx, mut n) = (0.0, 0.0f64, 0usize);
+        for &(_, e) in pts.iter().filter(|(t, _)| *t >= lo && *t < hi) {
+            s2 += e * e;
+            mx = mx.max(e);
+            n += 1;
         }
-        if f[9].abs().max(f[10].abs()) >= limit_v - 1e-6 {
-            saturated += 1;
+        ((s2 / n.max(1) as f64).sqrt(), mx)
+    };
+    let (rms_a, max_a) = stats(&run, at_s, at_s + 2.0);
+    let (rms_r, max_r) = stats(&refr, at_s, at_s + 2.0);
+    let end = run.last().map_or(at_s, |p| p.0);
+    let mut last_out = None;
+    let mut k = 0;
+    loop {
+        let t = at_s + 0.1 * k as f64;
+        if t + 0.1 > end {
+            break;
         }
-        for (acc, take) in [(&mut all, true), (&mut late, f[0] >= settle_s)] {
-            if take {
-                acc.0 += e * e;
-                acc.1 = acc.1.max(e);
-                acc.2 += 1;
-            }
+        let band = 1.5 * stats(&refr, t, t + 0.1).0 + 0.1;
+        if stats(&run, t, t + 0.1).0 > band {
+            last_out = Some(t + 0.1);
         }
+        k += 1;
     }
-    let rms = |a: (f64, f64, usize)| (a.0 / a.2.max(1) as f64).sqrt();
-    [
-        rms(all),
-        all.1,
-        rms(late),
-        late.1,
-        saturated as f64 / all.2.max(1) as f64,
-    ]
+    let back = match last_out {
+        None => 0.0,
+        Some(t) if t + 0.1 > end => f64::NAN,
+        Some(t) => t - at_s,
+    };
+    [max_a, max_r, rms_a, rms_r, back]
 }
 
 /// Gain and phase margins of the Table 2 settings: the PI with its measurement tau
@@ -165,10 +176,17 @@ fn main() {
         .map(|g| (format!("gain {g}"), ("plant_gain", g.to_string())))
         .collect();
     plants.push(("dc motor".into(), ("plant", "\"dcmotor\"".into())));
-    let controllers = ["pi", "pi-tuned", "smith", "msp"];
+    plants.push((
+        format!("mass x2 at {MASS_STEP_S} s"),
+        ("inertia_step_s", format!("{MASS_STEP_S:.1}")),
+    ));
+    let controllers = ["pi", "pi-tuned", "smith", "msp", "pi-dob", "smith-dob"];
     let exe = env!("CARGO_BIN_EXE_pixelstage");
     let mut table = String::from(
-        "| path | tau | plant | pi RMS / max | pi tuned | smith | msp | msp after 5 s |\n|---|---|---|---|---|---|---|---|\n",
+        "| path | tau | plant | pi RMS / max | pi tuned | smith | msp | msp after 5 s | pi + dob | smith + dob | best after 5 s |\n|---|---|---|---|---|---|---|---|---|---|---|\n",
+    );
+    let mut mass = String::from(
+        "| path | tau | controller | max error in the 2 s after (without the change) | RMS in the 2 s after (without) | back within 1.5x the error without it after |\n|---|---|---|---|---|---|\n",
     );
     let mut results = Vec::new();
     let mut points: Vec<Vec<(f64, f64)>> = vec![Vec::new(); controllers.len()];
@@ -181,9 +199,15 @@ fn main() {
                 let mut row = serde_json::Map::new();
                 let mut cells = Vec::new();
                 let mut msp_late = [f64::NAN; 2];
+                let mut best_late = (f64::INFINITY, f64::NAN, "");
                 for (ci, c) in controllers.iter().enumerate() {
-                    let (kp, ti) = table2(c, tau);
+                    let (kind, dob) = match c.strip_suffix("-dob") {
+                        Some(k) => (k, DOB_HZ),
+                        None => (*c, 0.0),
+                    };
+                    let (kp, ti) = table2(kind, tau);
                     let mut text = set(base, pkey, pval);
+                    text = set(&text, "dob_hz", &format!("{dob:.1}"));
                     let gains: [(&str, String); 5] = if *c == "pi-tuned" {
                         let (kp, ki) = tuned(tau);
                         [
@@ -195,7 +219,7 @@ fn main() {
                         ]
                     } else {
                         [
-                            ("controller", format!("\"{c}\"")),
+                            ("controller", format!("\"{kind}\"")),
                             ("pi_form", "\"labview\"".into()),
                             ("kp", kp.to_string()),
                             ("ti_min", ti.to_string()),
@@ -210,7 +234,14 @@ fn main() {
                     std::fs::write(&launch, &text).expect("launch");
                     let out = dir.join(&tag);
                     run_launch_or_fail(exe, &launch, &out, &tag);
-                    let e = errors(&out.join("trace.csv"), 5.0, 12.0);
+                    let f = trace_figures(&out.join("trace.csv"), 5.0, 12.0);
+                    let e = [
+                        f.rms_um,
+                        f.max_um,
+                        f.settled_rms_um,
+                        f.settled_max_um,
+                        f.saturated,
+                    ];
                     let stable = e[1] < 1000.0;
                     // A share of ticks at the drive limit marks a move the plant
                     // cannot follow (a weak plant on the part's final rapid).
@@ -227,6 +258,36 @@ fn main() {
                     if *c == "msp" {
                         msp_late = [e[2], e[3]];
                     }
+                    if stable && e[2] < best_late.0 {
+                        best_late = (e[2], e[3], c);
+                    }
+                    if *pkey == "inertia_step_s" {
+                        // The nominal plant's run of this path, delay and
+                        // controller, without the change.
+                        let reference = dir
+                            .join(format!("{path}-{tau}-gain1-{c}"))
+                            .join("trace.csv");
+                        let m = mass_change(&out.join("trace.csv"), &reference, MASS_STEP_S);
+                        let _ = writeln!(
+                            mass,
+                            "| {path} | {tau} ms | {c} | {:.2} um ({:.2}) | {:.2} um ({:.2}) | {} |",
+                            m[0],
+                            m[1],
+                            m[2],
+                            m[3],
+                            if m[4].is_nan() {
+                                "not within the run".to_string()
+                            } else {
+                                format!("{:.2} s", m[4])
+                            }
+                        );
+                        row.insert(
+                            format!("{c}_mass_change"),
+                            serde_json::json!({"max_after_um": m[0], "max_after_without_um": m[1],
+                                "rms_after_um": m[2], "rms_after_without_um": m[3],
+                                "reconverge_s": m[4]}),
+                        );
+                    }
                     points[ci].push((case as f64, e[0].max(1e-3).log10()));
                     row.insert(
                         c.to_string(),
@@ -236,8 +297,18 @@ fn main() {
                     );
                 }
                 let line = format!(
-                    "| {path} | {tau} ms | {plant} | {} | {} | {} | {} | {:.2} / {:.1} |",
-                    cells[0], cells[1], cells[2], cells[3], msp_late[0], msp_late[1]
+                    "| {path} | {tau} ms | {plant} | {} | {} | {} | {} | {:.2} / {:.1} | {} | {} | {:.2} / {:.1} ({}) |",
+                    cells[0],
+                    cells[1],
+                    cells[2],
+                    cells[3],
+                    msp_late[0],
+                    msp_late[1],
+                    cells[4],
+                    cells[5],
+                    best_late.0,
+                    best_late.1,
+                    best_late.2
                 );
                 println!("[{case:>2}/{total}] {line}");
                 let _ = writeln!(table, "{line}");
@@ -267,6 +338,8 @@ fn main() {
     )
     .expect("plot");
     std::fs::write(dir.join("table.md"), &table).expect("table");
+    println!("the moving mass doubled at {MASS_STEP_S} s:\n{mass}");
+    std::fs::write(dir.join("mass.md"), &mass).expect("mass table");
     std::fs::write(
         dir.join("results.json"),
         serde_json::to_string_pretty(&results).expect("json"),

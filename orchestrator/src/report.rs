@@ -238,3 +238,90 @@ pub fn run_launch_or_fail(exe: &str, launch: &Path, out: &Path, tag: &str) {
         String::from_utf8_lossy(&o.stderr)
     );
 }
+
+/// `text` (a launch file) with `key = value` on the first line that starts with
+/// `key =` (its comment dropped); panics if the key is not there (a benchmark's
+/// edit of its launch file).
+pub fn set_launch_key(text: &str, key: &str, value: &str) -> String {
+    let prefix = format!("{key} =");
+    let mut done = false;
+    let out: Vec<String> = text
+        .lines()
+        .map(|l| {
+            if !done && l.starts_with(&prefix) {
+                done = true;
+                format!("{key} = {value}")
+            } else {
+                l.to_string()
+            }
+        })
+        .collect();
+    assert!(done, "launch key {key} not found");
+    out.join("\n") + "\n"
+}
+
+/// What a benchmark reads from a run's trace.csv: the radial error |cmd - true|
+/// over the run and from `settle_s` on, the drive's saturation and its noise.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TraceFigures {
+    /// RMS over the run, um.
+    pub rms_um: f64,
+    /// Max over the run, um.
+    pub max_um: f64,
+    /// RMS from `settle_s` on, um.
+    pub settled_rms_um: f64,
+    /// Max from `settle_s` on, um.
+    pub settled_max_um: f64,
+    /// Share of ticks with a drive command at its limit.
+    pub saturated: f64,
+    /// RMS of the drive's change from one tick to the next, V (both axes).
+    pub drive_step_rms_v: f64,
+}
+
+/// The [`TraceFigures`] of `trace` (a drive at `limit_v` or beyond counts as
+/// saturated).
+pub fn trace_figures(trace: &Path, settle_s: f64, limit_v: f64) -> TraceFigures {
+    let text = std::fs::read_to_string(trace).expect("trace.csv");
+    let (mut all, mut late) = ((0.0, 0.0f64, 0usize), (0.0, 0.0f64, 0usize));
+    let (mut saturated, mut steps, mut nsteps) = (0usize, 0.0, 0usize);
+    let mut prev_u: Option<[f64; 2]> = None;
+    for line in text.lines().skip(1) {
+        let f: Vec<f64> = line
+            .split(',')
+            .take(11)
+            .map(|v| v.parse().unwrap_or(f64::NAN))
+            .collect();
+        if f.len() < 11 {
+            continue;
+        }
+        let e = (f[1] - f[3]).hypot(f[2] - f[4]);
+        if !e.is_finite() {
+            continue;
+        }
+        let u = [f[9], f[10]];
+        if u[0].abs().max(u[1].abs()) >= limit_v - 1e-6 {
+            saturated += 1;
+        }
+        if let Some(p) = prev_u {
+            steps += (u[0] - p[0]).powi(2) + (u[1] - p[1]).powi(2);
+            nsteps += 2;
+        }
+        prev_u = Some(u);
+        for (acc, take) in [(&mut all, true), (&mut late, f[0] >= settle_s)] {
+            if take {
+                acc.0 += e * e;
+                acc.1 = acc.1.max(e);
+                acc.2 += 1;
+            }
+        }
+    }
+    let rms = |a: (f64, f64, usize)| (a.0 / a.2.max(1) as f64).sqrt();
+    TraceFigures {
+        rms_um: rms(all),
+        max_um: all.1,
+        settled_rms_um: rms(late),
+        settled_max_um: late.1,
+        saturated: saturated as f64 / all.2.max(1) as f64,
+        drive_step_rms_v: (steps / nsteps.max(1) as f64).sqrt(),
+    }
+}
