@@ -5,9 +5,10 @@
 //! off. Per case the radial error |command - true| (RMS and max over the run) and
 //! the drive's noise (RMS of its change from one tick to the next, V). Then, per
 //! bandwidth, the largest plant gain of 1.5-6 that the loop still tracks within
-//! 10 um (where the observer's inner loop gives up).
+//! 10 um (where the observer's inner loop gives up). Last, the nominal plant with
+//! the model planner, the observer off and at 40 Hz, over six noise seeds.
 //!
-//! Run: `cargo bench -p pixelstage --bench dob` (about 3 minutes; table.md,
+//! Run: `cargo bench -p pixelstage --bench dob` (about 4 minutes; table.md,
 //! results.json and dob.png in target/bench-dob/).
 
 use std::fmt::Write as _;
@@ -104,6 +105,55 @@ fn main() {
         let _ = writeln!(edges, "| {b} Hz | {cell} |");
         results.push(serde_json::json!({"dob_hz": b, "largest_gain_tracked": best}));
     }
+    // The nominal plant with the model planner, the default against the observer
+    // off, over six sensor-noise seeds (one seed's figure is within the spread).
+    let mut seeds = String::from(
+        "| observer | RMS against the desired path per seed 1-6, um | mean | standard deviation |\n|---|---|---|---|\n",
+    );
+    for b in [0.0, 40.0] {
+        let rms: Vec<f64> = (1..=6)
+            .map(|seed| {
+                let tag = format!("model-{b}-{seed}");
+                let text = [
+                    ("planner", "\"model\"".to_string()),
+                    ("dob_hz", format!("{b:.1}")),
+                    ("seed", seed.to_string()),
+                ]
+                .iter()
+                .fold(base.clone(), |t, (k, v)| set_launch_key(&t, k, v));
+                let launch = dir.join(format!("{tag}.toml"));
+                std::fs::write(&launch, &text).expect("launch");
+                let out = dir.join(&tag);
+                run_launch_or_fail(exe, &launch, &out, &tag);
+                let s: serde_json::Value = serde_json::from_str(
+                    &std::fs::read_to_string(out.join("summary.json")).expect("summary"),
+                )
+                .expect("summary.json");
+                s["tracking_error_vs_path_um"]["rms_um"]
+                    .as_f64()
+                    .expect("error against the desired path")
+            })
+            .collect();
+        let mean = rms.iter().sum::<f64>() / rms.len() as f64;
+        let sd =
+            (rms.iter().map(|r| (r - mean).powi(2)).sum::<f64>() / (rms.len() - 1) as f64).sqrt();
+        let cells: Vec<String> = rms.iter().map(|r| format!("{r:.4}")).collect();
+        let line = format!(
+            "| {} | {} | {mean:.4} | {sd:.4} |",
+            if b == 0.0 {
+                "off".to_string()
+            } else {
+                format!("{b} Hz")
+            },
+            cells.join(", ")
+        );
+        println!("model planner, nominal plant: {line}");
+        let _ = writeln!(seeds, "{line}");
+        results.push(
+            serde_json::json!({"model_planner_dob_hz": b, "rms_um_per_seed": rms,
+            "mean_um": mean, "sd_um": sd}),
+        );
+    }
     let series: Vec<Series> = plants
         .iter()
         .enumerate()
@@ -122,7 +172,7 @@ fn main() {
         &series,
     )
     .expect("plot");
-    std::fs::write(dir.join("table.md"), format!("{table}\n{edges}")).expect("table");
+    std::fs::write(dir.join("table.md"), format!("{table}\n{edges}\n{seeds}")).expect("table");
     std::fs::write(
         dir.join("results.json"),
         serde_json::to_string_pretty(&results).expect("json"),

@@ -19,7 +19,7 @@
 //! First the gain and phase margins of each Table 2 setting at both delays
 //! (`pixelstage_motion::margins`).
 //!
-//! Run: `cargo bench -p pixelstage --bench robustness` (about 15 minutes; table.md,
+//! Run: `cargo bench -p pixelstage --bench robustness` (about 20 minutes; table.md,
 //! mass.md, margins.md, results.json and robustness.png in target/bench-robustness/).
 
 use std::fmt::Write as _;

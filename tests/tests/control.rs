@@ -154,6 +154,8 @@ fn the_model_planner_plans_again_on_the_identified_plant() {
         .matches("planned again on the identified plants")
         .count();
     assert!(replans >= 2, "{replans} plans made again:\n{log}");
+    // A log file is plain text, without a terminal's colour codes.
+    assert!(!log.contains('\u{1b}'), "escape codes in the log:\n{log}");
     let s = summary(&out);
     let last = s["tracking_error_um"]["radial_last_second"]["rms_um"]
         .as_f64()

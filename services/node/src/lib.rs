@@ -53,10 +53,14 @@ pub fn termination_requested() -> bool {
     TERMINATE.load(Ordering::SeqCst)
 }
 
-/// Send tracing output to stderr, filtered by RUST_LOG (default: warnings).
+/// Send tracing output to stderr, filtered by RUST_LOG (default: warnings), with
+/// colours only when stderr is a terminal (a run's logs/*.log files get plain
+/// text).
 pub fn init_logging() {
+    use std::io::IsTerminal;
     let _ = tracing_subscriber::fmt()
         .with_writer(std::io::stderr)
+        .with_ansi(std::io::stderr().is_terminal())
         .with_env_filter(
             tracing_subscriber::EnvFilter::try_from_default_env()
                 .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn")),

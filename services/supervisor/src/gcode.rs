@@ -44,8 +44,12 @@ pub struct Move {
     pub line: usize,
 }
 
-/// Rapid (`G0`) speed, um/s.
-pub const RAPID_UM_S: f64 = 5_000.0;
+/// Rapid (`G0`) speed, um/s: the nominal axis's steady speed at 60 % of the 12 V
+/// drive (0.4597 mm/s per V: 3.31 mm/s), which leaves the drive room for a plant
+/// up to 40 % weaker than the model and for the controller and the acceleration's
+/// feed-forward. (At 5 mm/s, 10.9 V of the 12, a plant 0.7 or 0.8 times the model
+/// saturated the drive on the rapids: the robustness bench.)
+pub const RAPID_UM_S: f64 = 3_300.0;
 
 /// Relative difference allowed between an arc's start and end radius (I J form),
 /// and the absolute floor, um.
