@@ -44,9 +44,10 @@ pub struct Axis {
 /// input disturbance the drive then cancels. `Q`'s relative degree of three
 /// matches `A(q)`'s growth above the motor's corners (the encoder's quantisation
 /// reaches the drive about a hundred times weaker than with a second-order `Q`),
-/// and `1 - Q = O(s^2)` leaves no steady error under a ramp of disturbance. A plant gain or
-/// inertia unlike the model, friction and loads all appear as such a disturbance,
-/// so the loop around it sees the nominal plant below the observer's bandwidth.
+/// and `1 - Q = O(s^2)` leaves no steady error under a ramp of disturbance. A
+/// plant gain or inertia unlike the model, friction and loads all appear as such
+/// a disturbance, so the loop around it sees the nominal plant below the
+/// observer's bandwidth.
 /// Encoder noise `n` reaches the position only as `Q n` (the observer's low-pass
 /// of it), and the drive as `Q B(1)^-1 A(q) n`.
 #[derive(Debug, Clone, PartialEq)]
