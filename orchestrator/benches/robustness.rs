@@ -26,7 +26,8 @@ use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
 use pixelstage::report::{
-    plot_series, run_launch_or_fail, set_launch_key as set, trace_figures, Series, PALETTE,
+    plot_series, run_launch_or_fail, set_launch_key as set, trace_figures, trace_ticks, Series,
+    PALETTE,
 };
 
 /// The paper's Table 2 gains (kp, ti_min) for a controller and delay.
@@ -57,18 +58,9 @@ const DOB_HZ: f64 = 40.0;
 
 /// The radial error |cmd - true| of a trace, (t, e) per tick.
 fn radial(trace: &Path) -> Vec<(f64, f64)> {
-    let text = std::fs::read_to_string(trace).expect("trace.csv");
-    text.lines()
-        .skip(1)
-        .filter_map(|line| {
-            let f: Vec<f64> = line
-                .split(',')
-                .take(5)
-                .map(|v| v.parse().unwrap_or(f64::NAN))
-                .collect();
-            let e = (f.get(1)? - f.get(3)?).hypot(f.get(2)? - f.get(4)?);
-            e.is_finite().then_some((f[0], e))
-        })
+    trace_ticks(trace)
+        .iter()
+        .map(|t| (t.t_s, t.err_um))
         .collect()
 }
 

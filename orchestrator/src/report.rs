@@ -278,36 +278,57 @@ pub struct TraceFigures {
     pub drive_step_rms_v: f64,
 }
 
+/// One tick of a run's trace.csv as a benchmark reads it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TraceTick {
+    /// Time, s.
+    pub t_s: f64,
+    /// Radial error |cmd - true|, um.
+    pub err_um: f64,
+    /// Drive commands (x, y), V.
+    pub u_v: [f64; 2],
+}
+
+/// The ticks of `trace` with a finite error.
+pub fn trace_ticks(trace: &Path) -> Vec<TraceTick> {
+    let text = std::fs::read_to_string(trace).expect("trace.csv");
+    text.lines()
+        .skip(1)
+        .filter_map(|line| {
+            let f: Vec<f64> = line
+                .split(',')
+                .take(11)
+                .map(|v| v.parse().unwrap_or(f64::NAN))
+                .collect();
+            if f.len() < 11 {
+                return None;
+            }
+            let e = (f[1] - f[3]).hypot(f[2] - f[4]);
+            e.is_finite().then_some(TraceTick {
+                t_s: f[0],
+                err_um: e,
+                u_v: [f[9], f[10]],
+            })
+        })
+        .collect()
+}
+
 /// The [`TraceFigures`] of `trace` (a drive at `limit_v` or beyond counts as
 /// saturated).
 pub fn trace_figures(trace: &Path, settle_s: f64, limit_v: f64) -> TraceFigures {
-    let text = std::fs::read_to_string(trace).expect("trace.csv");
+    let ticks = trace_ticks(trace);
     let (mut all, mut late) = ((0.0, 0.0f64, 0usize), (0.0, 0.0f64, 0usize));
     let (mut saturated, mut steps, mut nsteps) = (0usize, 0.0, 0usize);
-    let mut prev_u: Option<[f64; 2]> = None;
-    for line in text.lines().skip(1) {
-        let f: Vec<f64> = line
-            .split(',')
-            .take(11)
-            .map(|v| v.parse().unwrap_or(f64::NAN))
-            .collect();
-        if f.len() < 11 {
-            continue;
-        }
-        let e = (f[1] - f[3]).hypot(f[2] - f[4]);
-        if !e.is_finite() {
-            continue;
-        }
-        let u = [f[9], f[10]];
+    for (k, tk) in ticks.iter().enumerate() {
+        let (e, u) = (tk.err_um, tk.u_v);
         if u[0].abs().max(u[1].abs()) >= limit_v - 1e-6 {
             saturated += 1;
         }
-        if let Some(p) = prev_u {
+        if let Some(p) = k.checked_sub(1).map(|j| ticks[j].u_v) {
             steps += (u[0] - p[0]).powi(2) + (u[1] - p[1]).powi(2);
             nsteps += 2;
         }
-        prev_u = Some(u);
-        for (acc, take) in [(&mut all, true), (&mut late, f[0] >= settle_s)] {
+        for (acc, take) in [(&mut all, true), (&mut late, tk.t_s >= settle_s)] {
             if take {
                 acc.0 += e * e;
                 acc.1 = acc.1.max(e);

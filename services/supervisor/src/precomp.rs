@@ -221,6 +221,16 @@ pub const REPLAN_EVERY_S: f64 = 1.0;
 /// than [`REPLAN_EVERY_S`], so that blends do not overlap).
 pub const REPLAN_BLEND_S: f64 = 0.5;
 
+/// An identified model of an axis: its `Tf3` coefficients, velocity gain (mm/s
+/// per V) and mechanical time constant (s).
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Identified {
+    b: [f64; 3],
+    a: [f64; 3],
+    kv: f64,
+    tau_m: f64,
+}
+
 /// The model planner of a run: the plan made before it on the nominal plant, made
 /// again on the identified plants when the modified Smith predictor's models move
 /// far enough from those it was made on ([`REPLAN_CHANGE`], at most every
@@ -231,11 +241,10 @@ pub struct ModelPlanner {
     plan: Precompensated,
     previous: Option<(Precompensated, f64)>,
     iterations: usize,
-    /// The models the plan was made on, and their (velocity gain, mechanical
-    /// time constant).
-    planned: (AxisModels, [Option<(f64, f64)>; 2]),
+    /// The models the plan was made on.
+    planned: [Option<Identified>; 2],
     /// The newest identified models.
-    latest: (AxisModels, [Option<(f64, f64)>; 2]),
+    latest: [Option<Identified>; 2],
     last_t: f64,
     /// Plans made during the run, on identified plants.
     pub replans: u32,
@@ -248,8 +257,8 @@ impl ModelPlanner {
             plan: Precompensated::plan(l, path, iterations),
             previous: None,
             iterations,
-            planned: ([None; 2], [None; 2]),
-            latest: ([None; 2], [None; 2]),
+            planned: [None; 2],
+            latest: [None; 2],
             last_t: f64::NEG_INFINITY,
             replans: 0,
         }
@@ -265,8 +274,7 @@ impl ModelPlanner {
     pub fn offer(&mut self, axis: usize, b: [f64; 3], a: [f64; 3], kv: f64, tau_m: f64) {
         let ok = |v: f64| v.is_finite() && v > 0.0;
         if axis < 2 && ok(kv) && ok(tau_m) {
-            self.latest.0[axis] = Some((b, a));
-            self.latest.1[axis] = Some((kv, tau_m));
+            self.latest[axis] = Some(Identified { b, a, kv, tau_m });
         }
     }
 
@@ -278,15 +286,20 @@ impl ModelPlanner {
             return false;
         }
         let off = |x: f64, x0: f64| (x / x0 - 1.0).abs() > REPLAN_CHANGE;
-        let changed = (0..2).any(|i| match (self.latest.1[i], self.planned.1[i]) {
-            (Some(_), None) => true,
-            (Some((k, tm)), Some((k0, t0))) => off(k, k0) || off(tm, t0),
-            _ => false,
-        });
+        let changed = self
+            .latest
+            .iter()
+            .zip(&self.planned)
+            .any(|pair| match pair {
+                (Some(_), None) => true,
+                (Some(m), Some(m0)) => off(m.kv, m0.kv) || off(m.tau_m, m0.tau_m),
+                _ => false,
+            });
         if !changed {
             return false;
         }
-        let plan = Precompensated::plan_on(l, path, self.iterations, &self.latest.0);
+        let models = self.latest.map(|m| m.map(|m| (m.b, m.a)));
+        let plan = Precompensated::plan_on(l, path, self.iterations, &models);
         self.previous = Some((std::mem::replace(&mut self.plan, plan), t));
         self.planned = self.latest;
         self.last_t = t;
