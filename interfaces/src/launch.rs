@@ -3,7 +3,10 @@
 //! field.
 //!
 //! A launch file is parsed and validated whole before anything starts; every error
-//! names the file, the line and the field.
+//! names the file, the line and the field. Every numeric field has a lower and an
+//! upper bound (NaN and infinities are refused), derived from what the simulation
+//! sizes or computes by it, so that a valid file keeps memory and time finite; the
+//! file itself is at most [`MAX_LAUNCH_BYTES`], so validating it is bounded too.
 //!
 //! ```
 //! use pixelstage_interfaces::launch::Launch;
@@ -33,6 +36,14 @@ pub enum LaunchError {
         /// Why.
         source: std::io::Error,
     },
+    /// The file is larger than a launch file may be ([`MAX_LAUNCH_BYTES`]).
+    #[error("{file}: {size} bytes or more, larger than the {MAX_LAUNCH_BYTES} bytes (1 MiB) a launch file may be")]
+    TooLarge {
+        /// The file.
+        file: String,
+        /// Its size, bytes (at least).
+        size: u64,
+    },
     /// The TOML did not parse or did not match the schema (unknown field, wrong type).
     #[error("{file}:{line}:{column}: {message}")]
     Syntax {
@@ -60,6 +71,46 @@ pub enum LaunchError {
         message: String,
     },
 }
+
+/// Longest run, s: a day.
+pub const MAX_DURATION_S: f64 = 86_400.0;
+
+/// Latest time a square or circle path may end, s: a day less a second, as a toolpath
+/// file (the supervisor samples a path every 1 ms up to its end to check its travel).
+pub const MAX_PATH_END_S: f64 = 86_399.0;
+
+/// Largest launch file, bytes (1 MiB; the default is about 8 kB): parsing and
+/// validating it is linear in its size.
+pub const MAX_LAUNCH_BYTES: usize = 1 << 20;
+
+/// Longest vision delay, ms (the paper's are 100 to 300 ms).
+pub const MAX_DELAY_MS: f64 = 10_000.0;
+
+/// Longest camera frame period, ms.
+pub const MAX_FRAME_PERIOD_MS: f64 = 10_000.0;
+
+/// Longest display update period, ms.
+pub const MAX_UPDATE_MS: f64 = 10_000.0;
+
+/// Most camera frames in flight over the vision delay (tau / frame period).
+pub const MAX_FRAMES_IN_FLIGHT: u64 = 1000;
+
+/// Most pixels of a camera frame (16 Mpx).
+pub const MAX_FRAME_PIXELS: u64 = 16 << 20;
+
+/// Most pixel exposures of the flat-field calibration (frames x pixels), 2^32.
+pub const MAX_FLAT_FIELD_PIXELS: u64 = 1 << 32;
+
+/// Farthest a target reaches from its centre, LCD pixels: its LCD window then has
+/// 3 x 1025^2 stripes (about 28 MB with their radiances).
+pub const MAX_TARGET_PX: u32 = 512;
+
+/// The camera's view bounds a target's reach, but never below this, LCD pixels (the
+/// default camera sees 62 LCD pixels along its diagonal).
+pub const MIN_VIEW_PX: u32 = 64;
+
+/// Most display updates the model planner plans ahead (a point each).
+pub const MAX_PLANNED_UPDATES: f64 = 1e6;
 
 /// The clock the run uses.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -659,6 +710,9 @@ pub struct ProcessEntry {
 /// room for them, restarted ones and a swap's replacement).
 pub const MAX_PROCESSES: usize = 12;
 
+/// Most `[[standby]]` processes a launch file may have.
+pub const MAX_STANDBY: usize = 32;
+
 /// The sections a process's `set` may change.
 pub const SETTABLE: [&str; 5] = ["vision", "camera", "motion", "stage", "display"];
 
@@ -689,7 +743,7 @@ impl Launch {
         }
         let text = toml::to_string(&doc).map_err(|e| e.to_string())?;
         let name = format!("set of process {:?}", entry.name);
-        Launch::parse(&text, &name).map_err(|e| {
+        Launch::parse_any_size(&text, &name).map_err(|e| {
             // The merged document's own line numbers mean nothing to the user.
             match e {
                 LaunchError::Invalid {
@@ -779,24 +833,52 @@ struct Checker<'a> {
 
 impl Checker<'_> {
     fn fail(&self, section: &str, key: &str, value: impl ToString, message: &str) -> LaunchError {
+        self.fail_at(
+            find_line(self.text, section, key),
+            section,
+            key,
+            value,
+            message,
+        )
+    }
+
+    /// [`Checker::fail`] for field `key` of entry `index` of the array of tables
+    /// `[[table]]` (a process or a standby).
+    fn fail_entry(
+        &self,
+        table: &str,
+        index: usize,
+        key: &str,
+        value: impl ToString,
+        message: &str,
+    ) -> LaunchError {
+        self.fail_at(
+            entry_line(self.text, table, index, key),
+            table,
+            key,
+            value,
+            message,
+        )
+    }
+
+    fn fail_at(
+        &self,
+        line: usize,
+        section: &str,
+        key: &str,
+        value: impl ToString,
+        message: &str,
+    ) -> LaunchError {
         LaunchError::Invalid {
             file: self.file.to_string(),
-            line: find_line(self.text, section, key),
-            field: if section.is_empty() {
-                key.to_string()
-            } else {
-                format!("{section}.{key}")
+            line,
+            field: match (section.is_empty(), key.is_empty()) {
+                (true, _) => key.to_string(),
+                (false, true) => section.to_string(),
+                (false, false) => format!("{section}.{key}"),
             },
             value: value.to_string(),
             message: message.to_string(),
-        }
-    }
-
-    fn positive(&self, section: &str, key: &str, v: f64) -> Result<(), LaunchError> {
-        if v.is_finite() && v > 0.0 {
-            Ok(())
-        } else {
-            Err(self.fail(section, key, v, "must be a finite number > 0"))
         }
     }
 
@@ -816,27 +898,44 @@ impl Checker<'_> {
         }
     }
 
-    fn non_negative(&self, section: &str, key: &str, v: f64) -> Result<(), LaunchError> {
-        if v.is_finite() && v >= 0.0 {
+    /// [`Checker::within`] for an integer.
+    fn int(
+        &self,
+        section: &str,
+        key: &str,
+        v: u64,
+        range: std::ops::RangeInclusive<u64>,
+        message: &str,
+    ) -> Result<(), LaunchError> {
+        if range.contains(&v) {
             Ok(())
         } else {
-            Err(self.fail(section, key, v, "must be a finite number >= 0"))
+            Err(self.fail(section, key, v, message))
         }
     }
 
-    /// `v_ms` must be a whole number (>= min) of ticks.
+    /// `v_ms` must be a whole number (>= min) of ticks, and at most `max_ms`
+    /// (`why` says why).
     fn ticks(
         &self,
         section: &str,
         key: &str,
         v_ms: f64,
         tick_ns: u64,
-        min: u64,
+        (min, max_ms): (u64, f64),
+        why: &str,
     ) -> Result<u64, LaunchError> {
-        if min == 0 {
-            self.non_negative(section, key, v_ms)?;
-        } else {
-            self.positive(section, key, v_ms)?;
+        // NaN, infinities, negative values and anything above max_ms are refused
+        // here, before they are turned into ticks (a cast that would saturate).
+        let lowest = if min == 0 { 0.0 } else { f64::MIN_POSITIVE };
+        if !(lowest..=max_ms).contains(&v_ms) {
+            let low = if min == 0 { "0" } else { "> 0" };
+            return Err(self.fail(
+                section,
+                key,
+                v_ms,
+                &format!("must be {low} and at most {max_ms} ms: {why}"),
+            ));
         }
         let ns = v_ms * NS_PER_MS as f64;
         let n = (ns / tick_ns as f64).round();
@@ -853,6 +952,46 @@ impl Checker<'_> {
         }
         Ok(n as u64)
     }
+}
+
+/// 1-based line of `key = ...` in entry `index` (0-based) of the array of tables
+/// `[[table]]`; the entry's header line when the key is absent; 0 when there is no
+/// such entry.
+fn entry_line(text: &str, table: &str, index: usize, key: &str) -> usize {
+    let mut count = 0;
+    let mut inside = false;
+    let mut header = 0;
+    for (i, raw) in text.lines().enumerate() {
+        let line = raw.trim();
+        if let Some(rest) = line.strip_prefix('[') {
+            let name = rest
+                .trim_start_matches('[')
+                .split(']')
+                .next()
+                .unwrap_or("")
+                .trim();
+            if inside {
+                break;
+            }
+            if rest.starts_with('[') && name == table {
+                if count == index {
+                    inside = true;
+                    header = i + 1;
+                }
+                count += 1;
+            }
+            continue;
+        }
+        if inside {
+            if let Some((k, _)) = line.split_once('=') {
+                let k = k.trim();
+                if k == key || k.strip_prefix(key).is_some_and(|r| r.starts_with('.')) {
+                    return i + 1;
+                }
+            }
+        }
+    }
+    header
 }
 
 /// 1-based line of `key = ...` inside table `[section]` (or `[[section]]`), or 0.
@@ -894,8 +1033,21 @@ impl Launch {
     /// The default launch file (deploy/sim.toml), compiled in.
     pub const DEFAULT_TEXT: &'static str = include_str!("../../deploy/sim.toml");
 
-    /// Parse and validate `text`; `file` names it in errors.
+    /// Parse and validate `text` (at most [`MAX_LAUNCH_BYTES`]); `file` names it in
+    /// errors.
     pub fn parse(text: &str, file: &str) -> Result<Launch, LaunchError> {
+        if text.len() > MAX_LAUNCH_BYTES {
+            return Err(LaunchError::TooLarge {
+                file: file.to_string(),
+                size: text.len() as u64,
+            });
+        }
+        Self::parse_any_size(text, file)
+    }
+
+    /// [`Launch::parse`] without the size limit (for documents made from a parsed
+    /// one).
+    fn parse_any_size(text: &str, file: &str) -> Result<Launch, LaunchError> {
         let launch: Launch = toml::from_str(text).map_err(|e| {
             let (line, column) = e.span().map(|s| line_col(text, s.start)).unwrap_or((0, 0));
             LaunchError::Syntax {
@@ -909,14 +1061,27 @@ impl Launch {
         Ok(launch)
     }
 
+    /// The text of the launch file at `path`, read no further than
+    /// [`MAX_LAUNCH_BYTES`] (a link to /dev/zero is refused, not read forever).
+    pub fn read_text(path: &Path) -> Result<String, LaunchError> {
+        let file = path.display().to_string();
+        read_limited(path).map_err(|e| match e {
+            Ok(size) => LaunchError::TooLarge {
+                file: file.clone(),
+                size,
+            },
+            Err(source) => LaunchError::Read {
+                file: file.clone(),
+                source,
+            },
+        })
+    }
+
     /// Read, parse and validate a launch file. Relative paths inside it (the CSV path)
     /// are resolved against the file's folder.
     pub fn load(path: &Path) -> Result<Launch, LaunchError> {
         let file = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|source| LaunchError::Read {
-            file: file.clone(),
-            source,
-        })?;
+        let text = Self::read_text(path)?;
         let mut launch = Launch::parse(&text, &file)?;
         let base = path.parent().unwrap_or(Path::new("."));
         for p in [&mut launch.path.file, &mut launch.camera.replay]
@@ -969,112 +1134,204 @@ impl Launch {
     }
 
     fn validate(&self, text: &str, file: &str) -> Result<(), LaunchError> {
+        // Every numeric field is bounded, NaN and infinities refused, so that what
+        // the processes size by these values (histories, frames, the target's LCD
+        // window, the sampled path) stays finite and small; the checks are O(1) a
+        // field (and O(n) in the process lists), so validation itself is bounded by
+        // the size of the text (at most MAX_LAUNCH_BYTES).
         let c = Checker { text, file };
+        self.validate_run(&c)?;
+        self.validate_periods(&c)?;
+        self.validate_camera(&c)?;
+        self.validate_display(&c)?;
+        self.validate_path(&c)?;
+        self.validate_motion(&c)?;
+        self.validate_stage(&c)?;
+        self.validate_processes(&c)
+    }
+
+    fn validate_run(&self, c: &Checker) -> Result<(), LaunchError> {
         let r = &self.run;
-        c.positive("run", "duration_s", r.duration_s)?;
-        if r.duration_s > 86_400.0 {
-            return Err(c.fail("run", "duration_s", r.duration_s, "must be at most one day"));
-        }
-        if !(10..=100_000).contains(&r.tick_us) {
-            return Err(c.fail("run", "tick_us", r.tick_us, "must be 10 to 100000 us"));
-        }
-        if r.ack_timeout_ms < 100 {
-            return Err(c.fail("run", "ack_timeout_ms", r.ack_timeout_ms, "must be >= 100"));
-        }
-        if !(10..=10_000).contains(&r.heartbeat_ms) {
-            return Err(c.fail(
-                "run",
-                "heartbeat_ms",
-                r.heartbeat_ms,
-                "must be 10 to 10000 ms",
-            ));
-        }
-        if r.heartbeat_timeout_ms != 0 && r.heartbeat_timeout_ms < 3 * r.heartbeat_ms {
+        c.int(
+            "run",
+            "tick_us",
+            r.tick_us,
+            10..=100_000,
+            "must be 10 to 100000 us",
+        )?;
+        let tick_s = self.tick_ns() as f64 * 1e-9;
+        c.within(
+            "run",
+            "duration_s",
+            r.duration_s,
+            tick_s..=MAX_DURATION_S,
+            &format!("must be one servo tick ({tick_s} s) to one day (86400 s)"),
+        )?;
+        // run.seed: any u64.
+        c.int(
+            "run",
+            "spin_us",
+            r.spin_us,
+            0..=100_000,
+            "must be 0 to 100000 us (0.1 s): a waiter busy-polls this long, burning a CPU",
+        )?;
+        c.int(
+            "run",
+            "ack_timeout_ms",
+            r.ack_timeout_ms,
+            100..=3_600_000,
+            "must be 100 ms to one hour (3600000 ms)",
+        )?;
+        c.int(
+            "run",
+            "heartbeat_ms",
+            r.heartbeat_ms,
+            10..=10_000,
+            "must be 10 to 10000 ms",
+        )?;
+        if r.heartbeat_timeout_ms != 0
+            && !(3 * r.heartbeat_ms..=3_600_000).contains(&r.heartbeat_timeout_ms)
+        {
             return Err(c.fail(
                 "run",
                 "heartbeat_timeout_ms",
                 r.heartbeat_timeout_ms,
-                "must be 0 (off) or at least three heartbeat periods (run.heartbeat_ms)",
+                "must be 0 (off) or at least three heartbeat periods (run.heartbeat_ms) and at most one hour (3600000 ms)",
             ));
         }
+        Ok(())
+    }
+
+    /// The periods in servo ticks: the vision delay, the frame and display periods.
+    fn validate_periods(&self, c: &Checker) -> Result<(), LaunchError> {
         let tick_ns = self.tick_ns();
         // Lockstep: a measurement is computed on the tick after its exposure and
         // released on a later one, so tau is at least two ticks. Realtime: tau is an
         // extra delay on top of what the work really takes, and may be 0.
-        let min_tau = if r.clock == ClockMode::Lockstep { 2 } else { 0 };
-        c.ticks("vision", "tau_ms", self.vision.tau_ms, tick_ns, min_tau)?;
-        c.ticks(
+        let min_tau = if self.run.clock == ClockMode::Lockstep {
+            2
+        } else {
+            0
+        };
+        // The servo loop keeps a history of tau plus four frame periods, a value a
+        // tick (8 bytes an axis): at the 10 us tick, 10 s of tau and 10 s of frame
+        // period are 5e6 ticks, 40 MB an axis. Delays in the paper are 100 to 300 ms.
+        let tau = c.ticks(
+            "vision",
+            "tau_ms",
+            self.vision.tau_ms,
+            tick_ns,
+            (min_tau, MAX_DELAY_MS),
+            "the servo loop keeps a history of tau (one value a servo tick)",
+        )?;
+        // A camera of one frame in 10 s is one in 500 at the default 50 frames/s;
+        // 10 s lets a run have a single frame (the lockstep bench's barrier-only run).
+        let frame = c.ticks(
             "camera",
             "frame_period_ms",
             self.camera.frame_period_ms,
             tick_ns,
-            1,
+            (1, MAX_FRAME_PERIOD_MS),
+            "the servo loop keeps a history of four frame periods (one value a servo tick)",
         )?;
-        c.ticks("display", "update_ms", self.display.update_ms, tick_ns, 1)?;
-
-        let p = &self.path;
-        c.positive("path", "size_mm", p.size_mm)?;
-        c.positive("path", "speed_mm_s", p.speed_mm_s)?;
-        c.positive("path", "accel_mm_s2", p.accel_mm_s2)?;
-        c.non_negative("path", "start_s", p.start_s)?;
-        for (k, v) in [("x_mm", p.x_mm), ("y_mm", p.y_mm)] {
-            if !v.is_finite() {
-                return Err(c.fail("path", k, v, "must be finite"));
-            }
-        }
-        if p.kind == PathKind::Gcode && p.file.is_none() {
-            return Err(c.fail("path", "kind", "\"gcode\"", "needs path.file"));
-        }
-        if p.kind == PathKind::Csv && p.file.is_none() {
-            return Err(c.fail("path", "kind", "\"csv\"", "needs path.file"));
-        }
-
-        let d = &self.display;
-        c.positive("display", "pixel_w_um", d.pixel_w_um)?;
-        c.positive("display", "pixel_h_um", d.pixel_h_um)?;
-        c.positive("display", "size_mm", d.size_mm[0].min(d.size_mm[1]))?;
-        if d.line_px == 0 || d.line_px > 64 {
-            return Err(c.fail("display", "line_px", d.line_px, "must be 1 to 64"));
-        }
-        if d.arm_px < d.line_px * 2 {
+        // LCDs refresh at 30 to 500 Hz; an update every 10 s is a still display.
+        c.ticks(
+            "display",
+            "update_ms",
+            self.display.update_ms,
+            tick_ns,
+            (1, MAX_UPDATE_MS),
+            "an LCD refreshes at tens of Hz; 10 s is a still display",
+        )?;
+        // The locator holds the measurement of every frame until its release, tau
+        // after the exposure.
+        if tau > MAX_FRAMES_IN_FLIGHT * frame {
             return Err(c.fail(
-                "display",
-                "arm_px",
-                d.arm_px,
-                "must be at least 2 x line_px",
+                "vision",
+                "tau_ms",
+                self.vision.tau_ms,
+                &format!(
+                    "must be at most {MAX_FRAMES_IN_FLIGHT} camera frame periods (camera.frame_period_ms = {}): the locator holds a measurement per frame for tau",
+                    self.camera.frame_period_ms
+                ),
             ));
         }
+        Ok(())
+    }
 
+    fn validate_camera(&self, c: &Checker) -> Result<(), LaunchError> {
         let cam = &self.camera;
-        if !(16..=8192).contains(&cam.width) {
-            return Err(c.fail("camera", "width", cam.width, "must be 16 to 8192 px"));
-        }
-        if !(16..=8192).contains(&cam.height) {
-            return Err(c.fail("camera", "height", cam.height, "must be 16 to 8192 px"));
-        }
-        c.positive("camera", "pixel_um", cam.pixel_um)?;
-        c.positive("camera", "magnification", cam.magnification)?;
-        c.non_negative("camera", "psf_sigma_px", cam.psf_sigma_px)?;
-        c.non_negative("camera", "exposure_us", cam.exposure_us)?;
-        c.non_negative("camera", "black_dn", cam.black_dn)?;
-        c.positive("camera", "signal_dn", cam.signal_dn)?;
-        c.positive("camera", "gain_e_per_dn", cam.gain_e_per_dn)?;
-        c.non_negative("camera", "read_noise_dn", cam.read_noise_dn)?;
-        c.non_negative("camera", "dsnu_dn", cam.dsnu_dn)?;
-        if !(cam.prnu.is_finite() && (0.0..0.5).contains(&cam.prnu)) {
-            return Err(c.fail("camera", "prnu", cam.prnu, "must be 0 to 0.5"));
-        }
-        if cam.flat_field_frames > 10_000 {
+        c.int(
+            "camera",
+            "width",
+            cam.width as u64,
+            16..=8192,
+            "must be 16 to 8192 px",
+        )?;
+        c.int(
+            "camera",
+            "height",
+            cam.height as u64,
+            16..=8192,
+            "must be 16 to 8192 px",
+        )?;
+        if cam.width as u64 * cam.height as u64 > MAX_FRAME_PIXELS {
             return Err(c.fail(
                 "camera",
-                "flat_field_frames",
-                cam.flat_field_frames,
-                "must be 0 (off) to 10000",
+                "height",
+                cam.height,
+                &format!(
+                    "camera.width x height = {} x {}: a frame may have at most {MAX_FRAME_PIXELS} pixels (16 Mpx: every process and the shared memory hold frames whole)",
+                    cam.width, cam.height
+                ),
             ));
         }
-        if !(1..=6).contains(&cam.quadrature) {
-            return Err(c.fail("camera", "quadrature", cam.quadrature, "must be 1 to 6"));
-        }
+        c.within(
+            "camera",
+            "pixel_um",
+            cam.pixel_um,
+            0.5..=100.0,
+            "must be 0.5 to 100 um (sensor pixel pitches are about 1 to 25 um)",
+        )?;
+        c.within(
+            "camera",
+            "magnification",
+            cam.magnification,
+            1e-3..=100.0,
+            "must be 0.001 (a distant camera) to 100 (a microscope)",
+        )?;
+        // The renderer spreads every stripe over 6 sigma around it.
+        c.within(
+            "camera",
+            "psf_sigma_px",
+            cam.psf_sigma_px,
+            0.0..=20.0,
+            "must be 0 (none) to 20 px: the renderer spreads each stripe over 6 sigma",
+        )?;
+        c.within(
+            "camera",
+            "exposure_us",
+            cam.exposure_us,
+            0.0..=cam.frame_period_ms * 1e3,
+            &format!(
+                "must be 0 to the frame period ({} us, camera.frame_period_ms): a camera exposes within its frame",
+                cam.frame_period_ms * 1e3
+            ),
+        )?;
+        c.within(
+            "camera",
+            "black_dn",
+            cam.black_dn,
+            0.0..=255.0,
+            "must be 0 to 255 DN (8 bits)",
+        )?;
+        c.within(
+            "camera",
+            "signal_dn",
+            cam.signal_dn,
+            f64::MIN_POSITIVE..=255.0,
+            "must be > 0 and at most 255 DN (8 bits)",
+        )?;
         if cam.black_dn + cam.signal_dn > 255.0 {
             return Err(c.fail(
                 "camera",
@@ -1083,26 +1340,380 @@ impl Launch {
                 "black_dn + signal_dn must fit in 8 bits (<= 255)",
             ));
         }
-
-        let m = &self.motion;
-        c.positive("motion", "kp", m.kp)?;
-        c.positive("motion", "ti_min", m.ti_min)?;
-        c.positive("motion", "drive_limit_v", m.drive_limit_v)?;
-        c.non_negative("motion", "ki_per_s", m.ki_per_s)?;
-        c.positive("motion", "plant_gain", m.plant_gain)?;
-        c.non_negative("path", "planner_step_um", self.path.planner_step_um)?;
-        if m.pwm_periods_per_tick == 0 || m.pwm_periods_per_tick > 1000 {
+        c.within(
+            "camera",
+            "gain_e_per_dn",
+            cam.gain_e_per_dn,
+            0.01..=1e6,
+            "must be 0.01 to 1e6 electrons per DN",
+        )?;
+        c.within(
+            "camera",
+            "read_noise_dn",
+            cam.read_noise_dn,
+            0.0..=255.0,
+            "must be 0 to 255 DN rms (the whole 8-bit range)",
+        )?;
+        if !(cam.prnu.is_finite() && (0.0..0.5).contains(&cam.prnu)) {
+            return Err(c.fail("camera", "prnu", cam.prnu, "must be 0 to 0.5"));
+        }
+        c.within(
+            "camera",
+            "dsnu_dn",
+            cam.dsnu_dn,
+            0.0..=255.0,
+            "must be 0 to 255 DN rms (the whole 8-bit range)",
+        )?;
+        c.int(
+            "camera",
+            "quadrature",
+            cam.quadrature as u64,
+            1..=6,
+            "must be 1 to 6",
+        )?;
+        // camera.fixed_pattern_seed: any u64.
+        c.int(
+            "camera",
+            "flat_field_frames",
+            cam.flat_field_frames as u64,
+            0..=10_000,
+            "must be 0 (off) to 10000",
+        )?;
+        // The calibration at start exposes every pixel `2 frames` times.
+        let exposed = cam.flat_field_frames as u64 * cam.width as u64 * cam.height as u64;
+        if exposed > MAX_FLAT_FIELD_PIXELS {
             return Err(c.fail(
-                "motion",
-                "pwm_periods_per_tick",
-                m.pwm_periods_per_tick,
-                "must be 1 to 1000",
+                "camera",
+                "flat_field_frames",
+                cam.flat_field_frames,
+                &format!(
+                    "flat_field_frames x width x height = {exposed}: at most {MAX_FLAT_FIELD_PIXELS} (2^32; the camera exposes that many pixels twice before the run)"
+                ),
             ));
         }
-        c.non_negative("motion", "encoder_counts_per_mm", m.encoder_counts_per_mm)?;
-        c.non_negative("motion", "watchdog_age_ms", m.watchdog_age_ms)?;
-        c.positive("motion", "watchdog_max_err_um", m.watchdog_max_err_um)?;
-        c.non_negative("motion", "watchdog_predict_ms", m.watchdog_predict_ms)?;
+        Ok(())
+    }
+
+    fn validate_display(&self, c: &Checker) -> Result<(), LaunchError> {
+        let d = &self.display;
+        for (k, v) in [("pixel_w_um", d.pixel_w_um), ("pixel_h_um", d.pixel_h_um)] {
+            c.within(
+                "display",
+                k,
+                v,
+                1.0..=10_000.0,
+                "must be 1 to 10000 um (a microdisplay's pixel to a 10 mm LED wall's)",
+            )?;
+        }
+        for (k, v) in [("fill_x", d.fill_x), ("fill_y", d.fill_y)] {
+            c.within(
+                "display",
+                k,
+                v,
+                f64::MIN_POSITIVE..=1.0,
+                "must be > 0 and at most 1 (the emitting fraction)",
+            )?;
+        }
+        c.within(
+            "display",
+            "gamma",
+            d.gamma,
+            0.1..=10.0,
+            "must be 0.1 to 10 (displays have 1.8 to 2.6)",
+        )?;
+        for &w in &d.stripe_weight {
+            c.within(
+                "display",
+                "stripe_weight",
+                w,
+                0.0..=10.0,
+                "must be 0 to 10 each",
+            )?;
+        }
+        if d.stripe_weight.iter().all(|&w| w == 0.0) {
+            return Err(c.fail(
+                "display",
+                "stripe_weight",
+                "[0, 0, 0]",
+                "the camera must see at least one stripe colour",
+            ));
+        }
+        // The display travels with the stage (+-1 m at most; the default is
+        // +-150 mm by +-112.5 mm).
+        for &v in &d.size_mm {
+            c.within(
+                "display",
+                "size_mm",
+                v,
+                1.0..=2000.0,
+                "must be 1 to 2000 mm each",
+            )?;
+        }
+        // checker_greys: u8, any code.
+        c.int(
+            "display",
+            "line_px",
+            d.line_px as u64,
+            1..=64,
+            "must be 1 to 64",
+        )?;
+        if d.arm_px < d.line_px * 2 {
+            return Err(c.fail(
+                "display",
+                "arm_px",
+                d.arm_px,
+                "must be at least 2 x line_px",
+            ));
+        }
+        // The target (its arms, reference elements or checker) reaches this far
+        // from its centre; the LCD window drawn, and rendered by the camera at every
+        // display update, has 3 (2 reach + 1)^2 stripes (9 bytes each).
+        let cam = &self.camera;
+        let view = ((cam.width as f64).hypot(cam.height as f64) * cam.um_per_px()
+            / d.pixel_w_um.min(d.pixel_h_um))
+        .ceil();
+        let half = (d.size_mm[0] * 500.0 / d.pixel_w_um)
+            .min(d.size_mm[1] * 500.0 / d.pixel_h_um)
+            .floor();
+        let limit = (MAX_TARGET_PX as f64)
+            .min(half)
+            .min(view.max(MIN_VIEW_PX as f64)) as u64;
+        let why = format!(
+            "on half the display ({half} pixels, display.size_mm), within what the camera sees ({view} pixels along the frame's diagonal, counted as at least {MIN_VIEW_PX}) and at most {MAX_TARGET_PX} (the target's LCD window is rendered at every display update)"
+        );
+        c.int(
+            "display",
+            "arm_px",
+            d.arm_px as u64,
+            0..=limit,
+            &format!("must be at most {limit} LCD pixels: {why}"),
+        )?;
+        c.int(
+            "display",
+            "ref_size_px",
+            d.ref_size_px as u64,
+            1..=limit,
+            &format!("must be 1 to {limit} LCD pixels: {why}"),
+        )?;
+        // Their spacing gives the magnification: 0 gives none.
+        c.int(
+            "display",
+            "ref_offset_px",
+            d.ref_offset_px as u64,
+            1..=limit.saturating_sub(d.ref_size_px as u64),
+            &format!(
+                "must be at least 1 (the reference elements' spacing gives the magnification) and ref_offset_px + ref_size_px at most {limit} LCD pixels: {why}"
+            ),
+        )?;
+        c.int(
+            "display",
+            "checker_half_px",
+            d.checker_half_px as u64,
+            1..=limit,
+            &format!("must be 1 to {limit} LCD pixels: {why}"),
+        )?;
+        Ok(())
+    }
+
+    fn validate_path(&self, c: &Checker) -> Result<(), LaunchError> {
+        let p = &self.path;
+        let d = &self.display;
+        let side = d.size_mm[0].max(d.size_mm[1]);
+        // The exact check of the path against the travel is the supervisor's
+        // (check_travel); this bounds what is sampled to make it.
+        c.within(
+            "path",
+            "size_mm",
+            p.size_mm,
+            f64::MIN_POSITIVE..=side,
+            &format!(
+                "must be > 0 and at most the display's size ({side} mm, display.size_mm): a larger path goes beyond the display's travel"
+            ),
+        )?;
+        c.within(
+            "path",
+            "speed_mm_s",
+            p.speed_mm_s,
+            1e-3..=1e3,
+            "must be 0.001 to 1000 mm/s",
+        )?;
+        c.within(
+            "path",
+            "accel_mm_s2",
+            p.accel_mm_s2,
+            1e-3..=1e6,
+            "must be 0.001 to 1e6 mm/s^2",
+        )?;
+        for (k, v, size) in [
+            ("x_mm", p.x_mm, d.size_mm[0]),
+            ("y_mm", p.y_mm, d.size_mm[1]),
+        ] {
+            let half = size / 2.0;
+            c.within(
+                "path",
+                k,
+                v,
+                -half..=half,
+                &format!(
+                    "must be within +-{half} mm: a step further goes beyond the display's travel (display.size_mm)"
+                ),
+            )?;
+        }
+        c.within(
+            "path",
+            "start_s",
+            p.start_s,
+            0.0..=MAX_PATH_END_S,
+            "must be 0 to 86399 s (a day less a second: the path is sampled every 1 ms up to its end)",
+        )?;
+        // The path is sampled every 1 ms up to its end (the travel check): it must
+        // end within a day. A piece of length l under v and a takes l/v + v/a
+        // (2 sqrt(l/a) when it never reaches v).
+        let (len, pieces) = match p.kind {
+            PathKind::Square => (p.size_mm, 4.0),
+            PathKind::Circle => (std::f64::consts::PI * p.size_mm, 1.0),
+            // Step: at start_s; csv and gcode: bounded by the supervisor as it reads them.
+            PathKind::Step | PathKind::Csv | PathKind::Gcode => (0.0, 0.0),
+        };
+        let (v, a) = (p.speed_mm_s, p.accel_mm_s2);
+        let piece_s = if v * v / a >= len {
+            2.0 * (len / a).sqrt()
+        } else {
+            len / v + v / a
+        };
+        let along = pieces * piece_s;
+        let end = p.start_s + along;
+        if end > MAX_PATH_END_S {
+            // Name what makes it long: the dwell, the feed or the acceleration.
+            let cruise = pieces * len / v;
+            let (k, value) = if p.start_s >= along {
+                ("start_s", p.start_s)
+            } else if cruise >= along / 2.0 {
+                ("speed_mm_s", v)
+            } else {
+                ("accel_mm_s2", a)
+            };
+            return Err(c.fail(
+                "path",
+                k,
+                value,
+                &format!(
+                    "the path would end at {end:.0} s (start_s + {along:.0} s along it), later than 86399 s (a day less a second: it is sampled every 1 ms up to its end)"
+                ),
+            ));
+        }
+        if p.kind == PathKind::Gcode && p.file.is_none() {
+            return Err(c.fail("path", "kind", "\"gcode\"", "needs path.file"));
+        }
+        if p.kind == PathKind::Csv && p.file.is_none() {
+            return Err(c.fail("path", "kind", "\"csv\"", "needs path.file"));
+        }
+        let pixel = d.pixel_w_um.max(d.pixel_h_um);
+        c.within(
+            "path",
+            "planner_step_um",
+            p.planner_step_um,
+            0.0..=pixel,
+            &format!("must be 0 (none) to one LCD pixel ({pixel} um): a sub-pixel command step"),
+        )?;
+        // The model planner simulates the whole run ahead, a point per display update.
+        if p.planner == PlannerKind::Model {
+            let updates = self.run.duration_s / (self.display.update_ms * 1e-3);
+            if updates > MAX_PLANNED_UPDATES {
+                return Err(c.fail(
+                    "path",
+                    "planner",
+                    "\"model\"",
+                    &format!(
+                        "plans the run ahead, a point per display update: run.duration_s / display.update_ms = {updates:.0}, at most {MAX_PLANNED_UPDATES:.0}"
+                    ),
+                ));
+            }
+        }
+        Ok(())
+    }
+
+    fn validate_motion(&self, c: &Checker) -> Result<(), LaunchError> {
+        let m = &self.motion;
+        c.within(
+            "motion",
+            "kp",
+            m.kp,
+            f64::MIN_POSITIVE..=1e4,
+            "must be > 0 and at most 10000 V/mm",
+        )?;
+        // An integral time shorter than the servo tick is not sampled.
+        let tick_min = self.tick_ns() as f64 * 1e-9 / 60.0;
+        c.within(
+            "motion",
+            "ti_min",
+            m.ti_min,
+            tick_min..=1e4,
+            &format!("must be one servo tick ({tick_min:.3e} min) to 10000 min"),
+        )?;
+        c.within(
+            "motion",
+            "ki_per_s",
+            m.ki_per_s,
+            0.0..=1e7,
+            "must be 0 to 1e7 V per mm and s",
+        )?;
+        c.within(
+            "motion",
+            "drive_limit_v",
+            m.drive_limit_v,
+            f64::MIN_POSITIVE..=1000.0,
+            "must be > 0 and at most 1000 V",
+        )?;
+        c.within(
+            "motion",
+            "plant_gain",
+            m.plant_gain,
+            0.01..=100.0,
+            "must be 0.01 to 100 (the plant against the model)",
+        )?;
+        c.int(
+            "motion",
+            "pwm_counts",
+            m.pwm_counts as u64,
+            0..=1_000_000,
+            "must be 0 (ideal) to 1000000 (a 20-bit PWM)",
+        )?;
+        c.int(
+            "motion",
+            "pwm_periods_per_tick",
+            m.pwm_periods_per_tick as u64,
+            1..=1000,
+            "must be 1 to 1000",
+        )?;
+        c.within(
+            "motion",
+            "encoder_counts_per_mm",
+            m.encoder_counts_per_mm,
+            0.0..=1e9,
+            "must be 0 (ideal) to 1e9 counts per mm (1 pm)",
+        )?;
+        c.within(
+            "motion",
+            "watchdog_age_ms",
+            m.watchdog_age_ms,
+            0.0..=60_000.0,
+            "must be 0 (tau + 3 frame periods) to 60000 ms",
+        )?;
+        c.within(
+            "motion",
+            "watchdog_max_err_um",
+            m.watchdog_max_err_um,
+            f64::MIN_POSITIVE..=1e6,
+            "must be > 0 and at most 1e6 um (1 m)",
+        )?;
+        c.within(
+            "motion",
+            "watchdog_predict_ms",
+            m.watchdog_predict_ms,
+            0.0..=60_000.0,
+            "must be 0 to 60000 ms",
+        )?;
         c.within(
             "motion",
             "dob_hz",
@@ -1132,70 +1743,55 @@ impl Launch {
             0.1..=10.0,
             "must be 0.1 to 10",
         )?;
-        let st = &self.stage;
-        for (k, v) in [
-            ("squareness_urad", st.squareness_urad),
-            ("straightness_x_um", st.straightness_x_um),
-            ("straightness_y_um", st.straightness_y_um),
-            ("scale_x_ppm", st.scale_x_ppm),
-            ("scale_y_ppm", st.scale_y_ppm),
-            ("thermal_um_per_s", st.thermal_um_per_s[0]),
-            ("thermal_um_per_s", st.thermal_um_per_s[1]),
-            ("yaw_urad_per_mm", st.yaw_urad_per_mm),
-        ] {
-            if !v.is_finite() {
-                return Err(c.fail("stage", k, v, "must be a finite number"));
-            }
-        }
-        c.positive("stage", "straightness_period_mm", st.straightness_period_mm)?;
+        Ok(())
+    }
 
-        self.validate_processes(&c)
+    fn validate_stage(&self, c: &Checker) -> Result<(), LaunchError> {
+        let st = &self.stage;
+        // Machine errors: far beyond those of a working machine, within the
+        // small-angle model of the stage.
+        for (k, v, max, unit) in [
+            ("squareness_urad", st.squareness_urad, 1e4, "urad"),
+            ("straightness_x_um", st.straightness_x_um, 1e3, "um"),
+            ("straightness_y_um", st.straightness_y_um, 1e3, "um"),
+            ("scale_x_ppm", st.scale_x_ppm, 1e4, "ppm"),
+            ("scale_y_ppm", st.scale_y_ppm, 1e4, "ppm"),
+            ("thermal_um_per_s", st.thermal_um_per_s[0], 100.0, "um/s"),
+            ("thermal_um_per_s", st.thermal_um_per_s[1], 100.0, "um/s"),
+            ("yaw_urad_per_mm", st.yaw_urad_per_mm, 100.0, "urad/mm"),
+        ] {
+            c.within(
+                "stage",
+                k,
+                v,
+                -max..=max,
+                &format!("must be within +-{max} {unit}"),
+            )?;
+        }
+        c.within(
+            "stage",
+            "straightness_period_mm",
+            st.straightness_period_mm,
+            0.01..=1e4,
+            "must be 0.01 to 10000 mm",
+        )?;
+        Ok(())
     }
 
     fn validate_processes(&self, c: &Checker) -> Result<(), LaunchError> {
-        let ncpu = std::thread::available_parallelism().map_or(1, |n| n.get());
-        for p in self.processes.iter().chain(&self.standby) {
-            if let Some(&bad) = p.cpus.iter().find(|&&k| k >= ncpu) {
-                return Err(c.fail(
-                    "process",
-                    "cpus",
-                    bad,
-                    &format!(
-                        "process {:?}: this machine has CPUs 0 to {}",
-                        p.name,
-                        ncpu - 1
-                    ),
-                ));
-            }
-            if !(p.restart_window_s.is_finite() && p.restart_window_s > 0.0) {
-                return Err(c.fail(
-                    "process",
-                    "restart_window_s",
-                    p.restart_window_s,
-                    &format!("process {:?}: must be a number of seconds > 0", p.name),
-                ));
-            }
-            if p.restart_backoff_ms > 60_000 {
-                return Err(c.fail(
-                    "process",
-                    "restart_backoff_ms",
-                    p.restart_backoff_ms,
-                    &format!("process {:?}: must be at most 60000 ms", p.name),
-                ));
-            }
-            if let Some(pr) = p.rt_priority {
-                if !(1..=99).contains(&pr) {
-                    return Err(c.fail(
-                        "process",
-                        "rt_priority",
-                        pr,
-                        &format!("process {:?}: must be 1 to 99 (SCHED_FIFO)", p.name),
-                    ));
-                }
-            }
-        }
         if self.processes.is_empty() {
             return Err(c.fail("process", "", "(none)", "the launch file starts no process"));
+        }
+        if self.standby.len() > MAX_STANDBY {
+            // Each is checked with its own parameters (Launch::for_process) before a
+            // run: a parse of the whole file each.
+            return Err(c.fail_entry(
+                "standby",
+                MAX_STANDBY,
+                "",
+                self.standby.len(),
+                &format!("a launch file has at most {MAX_STANDBY} standby processes"),
+            ));
         }
         if self.processes.len() > MAX_PROCESSES {
             return Err(c.fail(
@@ -1205,23 +1801,84 @@ impl Launch {
                 &format!("a run starts at most {MAX_PROCESSES} processes"),
             ));
         }
+        let ncpu = std::thread::available_parallelism().map_or(1, |n| n.get());
+        let entries = || {
+            let tagged = |t: &'static str| move |(i, p)| (t, i, p);
+            self.processes
+                .iter()
+                .enumerate()
+                .map(tagged("process"))
+                .chain(self.standby.iter().enumerate().map(tagged("standby")))
+        };
+        for (table, i, p) in entries() {
+            let fail = |k: &str, v: &dyn std::fmt::Display, m: &str| {
+                c.fail_entry(table, i, k, v, &format!("{} {:?}: {m}", table, p.name))
+            };
+            if p.cpus.len() > 1024 {
+                return Err(fail(
+                    "cpus",
+                    &p.cpus.len(),
+                    "at most 1024 CPUs (CPU_SETSIZE)",
+                ));
+            }
+            if let Some(&bad) = p.cpus.iter().find(|&&k| k >= ncpu) {
+                return Err(fail(
+                    "cpus",
+                    &bad,
+                    &format!("this machine has CPUs 0 to {}", ncpu - 1),
+                ));
+            }
+            if !(p.restart_window_s > 0.0 && p.restart_window_s <= MAX_DURATION_S) {
+                return Err(fail(
+                    "restart_window_s",
+                    &p.restart_window_s,
+                    "must be a number of seconds > 0 and at most one day (86400 s)",
+                ));
+            }
+            if p.restart_backoff_ms > 60_000 {
+                return Err(fail(
+                    "restart_backoff_ms",
+                    &p.restart_backoff_ms,
+                    "must be at most 60000 ms",
+                ));
+            }
+            if p.restart_limit > 1000 {
+                return Err(fail(
+                    "restart_limit",
+                    &p.restart_limit,
+                    "must be 0 to 1000 restarts",
+                ));
+            }
+            if let Some(pr) = p.rt_priority {
+                if !(1..=99).contains(&pr) {
+                    return Err(fail("rt_priority", &pr, "must be 1 to 99 (SCHED_FIFO)"));
+                }
+            }
+        }
         let mut seen = std::collections::BTreeSet::new();
-        for p in self.processes.iter().chain(&self.standby) {
+        for (table, i, p) in entries() {
             let ok_name = !p.name.is_empty()
                 && p.name.len() <= 32
                 && p.name
                     .chars()
                     .all(|ch| ch.is_ascii_alphanumeric() || ch == '-' || ch == '_');
             if !ok_name {
-                return Err(c.fail(
-                    "process",
+                return Err(c.fail_entry(
+                    table,
+                    i,
                     "name",
                     format!("{:?}", p.name),
                     "must be 1-32 characters of a-z, 0-9, '-' or '_'",
                 ));
             }
-            if !seen.insert(p.name.clone()) {
-                return Err(c.fail("process", "name", format!("{:?}", p.name), "is used twice"));
+            if !seen.insert(p.name.as_str()) {
+                return Err(c.fail_entry(
+                    table,
+                    i,
+                    "name",
+                    format!("{:?}", p.name),
+                    "is used twice",
+                ));
             }
         }
         for role in Role::ALL {
@@ -1240,6 +1897,21 @@ impl Launch {
         }
         Ok(())
     }
+}
+
+/// The text of `path`, read no further than [`MAX_LAUNCH_BYTES`] + 1 bytes (a FIFO or
+/// `/dev/zero` ends too); `Err(Ok(size))` when it is larger.
+fn read_limited(path: &Path) -> Result<String, Result<u64, std::io::Error>> {
+    use std::io::Read;
+    let f = std::fs::File::open(path).map_err(Err)?;
+    let mut buf = Vec::new();
+    f.take(MAX_LAUNCH_BYTES as u64 + 1)
+        .read_to_end(&mut buf)
+        .map_err(Err)?;
+    if buf.len() > MAX_LAUNCH_BYTES {
+        return Err(Ok(buf.len() as u64));
+    }
+    String::from_utf8(buf).map_err(|e| Err(std::io::Error::new(std::io::ErrorKind::InvalidData, e)))
 }
 
 fn ms_to_ticks(ms: f64, tick_ns: u64) -> u64 {
@@ -1351,6 +2023,540 @@ mod tests {
         }
         let e = Launch::parse(&text, "f.toml").unwrap_err().to_string();
         assert!(e.contains("exactly one locator"), "{e}");
+    }
+
+    /// The default launch file with `key = value` in `[section]` (replacing the
+    /// key's line, or inserted below the first `[section]` / `[[section]]` header),
+    /// and the 1-based line it is on.
+    fn with_key(section: &str, key: &str, value: &str) -> (String, usize) {
+        let mut out = Vec::new();
+        let (mut current, mut line, mut header) = (String::new(), 0, 0);
+        for raw in Launch::DEFAULT_TEXT.lines() {
+            let t = raw.trim_start();
+            if let Some(rest) = t.strip_prefix('[') {
+                current = rest
+                    .trim_start_matches('[')
+                    .split(']')
+                    .next()
+                    .unwrap()
+                    .to_string();
+                out.push(raw.to_string());
+                if current == section && header == 0 {
+                    header = out.len();
+                }
+                continue;
+            }
+            let k = t.split('=').next().unwrap().trim();
+            if line == 0 && current == section && t.contains('=') && k == key {
+                out.push(format!("{key} = {value}"));
+                line = out.len();
+            } else {
+                out.push(raw.to_string());
+            }
+        }
+        if line == 0 {
+            assert!(header > 0, "no [{section}] in the default launch file");
+            out.insert(header, format!("{key} = {value}"));
+            line = header + 1;
+        }
+        (out.join("\n") + "\n", line)
+    }
+
+    /// What the schema does with a value.
+    #[derive(Debug, Clone, Copy, PartialEq)]
+    enum Expect {
+        /// Refused by validation, naming the field and its line.
+        Invalid,
+        /// Not of the field's type (a float for an integer, -1 or 2^32 for a u32):
+        /// refused by the parser at the field's line.
+        Syntax,
+        /// Accepted.
+        Valid,
+    }
+
+    /// Parse the default file with `section.key = value`; check what `expect` says.
+    fn check(section: &str, key: &str, value: &str, expect: Expect) {
+        let (text, line) = with_key(section, key, value);
+        let r = Launch::parse(&text, "f.toml");
+        let case = format!("{section}.{key} = {value}");
+        match (expect, r) {
+            (Expect::Valid, Ok(_)) => {}
+            (Expect::Invalid, Err(e @ LaunchError::Invalid { .. })) => {
+                let LaunchError::Invalid {
+                    line: l, field: f, ..
+                } = &e
+                else {
+                    unreachable!()
+                };
+                assert_eq!(
+                    (f.as_str(), *l),
+                    (format!("{section}.{key}").as_str(), line),
+                    "{case}: {e}"
+                );
+                assert!(e
+                    .to_string()
+                    .starts_with(&format!("f.toml:{line}: {section}.{key} = ")));
+            }
+            (Expect::Syntax, Err(e @ LaunchError::Syntax { .. })) => {
+                let LaunchError::Syntax { line: l, .. } = &e else {
+                    unreachable!()
+                };
+                assert_eq!(*l, line, "{case}: {e}");
+            }
+            (x, r) => panic!("{case}: expected {x:?}, got {r:?}"),
+        }
+    }
+
+    #[test]
+    fn every_numeric_field_refuses_hostile_values_by_name() {
+        use Expect::*;
+        // Floats: the generic hostile values, and those just past each bound.
+        let floats: &[(&str, &str, &[&str])] = &[
+            ("run", "duration_s", &["0.0", "-1.0", "1e-9", "86401.0"]),
+            ("path", "size_mm", &["0.0", "-1.0", "300.5", "1e6", "1e20"]),
+            ("path", "speed_mm_s", &["0.0", "-1.0", "1e-9", "1e4"]),
+            ("path", "accel_mm_s2", &["0.0", "1e-12", "1e7"]),
+            ("path", "x_mm", &["150.5", "-150.5", "1e6"]),
+            ("path", "y_mm", &["112.6", "-112.6"]),
+            ("path", "start_s", &["-1.0", "86400.0", "1e12"]),
+            ("path", "planner_step_um", &["-1.0", "295.0"]),
+            ("display", "pixel_w_um", &["0.0", "-1.0", "0.5", "1e5"]),
+            ("display", "pixel_h_um", &["0.0", "1e5"]),
+            ("display", "fill_x", &["0.0", "1.5"]),
+            ("display", "fill_y", &["0.0", "-0.5"]),
+            ("display", "gamma", &["0.0", "-1.0", "11.0"]),
+            (
+                "display",
+                "update_ms",
+                &["0.0", "-1.0", "10.5", "1e9", "10001.0"],
+            ),
+            ("camera", "pixel_um", &["0.0", "0.4", "101.0"]),
+            ("camera", "magnification", &["0.0", "1e-4", "101.0"]),
+            ("camera", "psf_sigma_px", &["-1.0", "21.0"]),
+            (
+                "camera",
+                "frame_period_ms",
+                &["0.0", "-20.0", "20.5", "1e9"],
+            ),
+            ("camera", "exposure_us", &["-1.0", "20001.0"]),
+            ("camera", "black_dn", &["-1.0", "256.0"]),
+            ("camera", "signal_dn", &["0.0", "-1.0", "246.0"]),
+            ("camera", "gain_e_per_dn", &["0.0", "1e7"]),
+            ("camera", "read_noise_dn", &["-1.0", "256.0"]),
+            ("camera", "prnu", &["-1.0", "0.5"]),
+            ("camera", "dsnu_dn", &["-1.0", "256.0"]),
+            (
+                "vision",
+                "tau_ms",
+                &["-1.0", "0.0", "100.5", "1e10", "10001.0"],
+            ),
+            ("motion", "kp", &["0.0", "-4.2", "1e5"]),
+            ("motion", "ti_min", &["0.0", "-1.0", "1e-6", "1e5"]),
+            ("motion", "ki_per_s", &["-1.0", "1e8"]),
+            ("motion", "drive_limit_v", &["0.0", "1001.0"]),
+            ("motion", "plant_gain", &["0.0", "101.0"]),
+            ("motion", "encoder_counts_per_mm", &["-1.0", "1e10"]),
+            ("motion", "watchdog_age_ms", &["-1.0", "60001.0"]),
+            ("motion", "watchdog_max_err_um", &["0.0", "1e7"]),
+            ("motion", "watchdog_predict_ms", &["-1.0", "60001.0"]),
+            ("motion", "dob_hz", &["-1.0", "101.0"]),
+            ("motion", "inertia_step_s", &["-1.0", "2e6"]),
+            ("motion", "inertia_factor", &["0.0", "11.0"]),
+            ("stage", "squareness_urad", &["1e5"]),
+            ("stage", "straightness_x_um", &["1e4"]),
+            ("stage", "straightness_y_um", &["-1e4"]),
+            ("stage", "straightness_period_mm", &["0.0", "-4.0", "1e5"]),
+            ("stage", "scale_x_ppm", &["1e5"]),
+            ("stage", "scale_y_ppm", &["-1e5"]),
+            ("stage", "yaw_urad_per_mm", &["101.0"]),
+            ("process", "restart_window_s", &["0.0", "-1.0", "86401.0"]),
+        ];
+        for &(section, key, extra) in floats {
+            for v in ["1e300", "-1e300", "nan", "inf", "-inf"]
+                .iter()
+                .chain(extra)
+            {
+                check(section, key, v, Invalid);
+            }
+            // Not a float at all.
+            check(section, key, "\"1\"", Syntax);
+        }
+        // Unsigned integers: huge values are refused by validation, values of no
+        // unsigned type by the parser.
+        let u32s: &[(&str, &str, &[&str])] = &[
+            ("camera", "width", &["0", "15", "8193"]),
+            ("camera", "height", &["0", "15", "8193"]),
+            ("camera", "quadrature", &["0", "7"]),
+            ("camera", "flat_field_frames", &["10001"]),
+            ("display", "line_px", &["0", "65"]),
+            ("display", "arm_px", &["0", "1", "65", "10000"]),
+            ("display", "ref_offset_px", &["0", "64", "10000"]),
+            ("display", "ref_size_px", &["0", "65", "10000"]),
+            ("display", "checker_half_px", &["0", "65", "10000"]),
+            ("motion", "pwm_counts", &["1000001"]),
+            ("motion", "pwm_periods_per_tick", &["0", "1001"]),
+            ("process", "restart_limit", &["1001"]),
+        ];
+        for &(section, key, extra) in u32s {
+            for v in ["4294967295"].iter().chain(extra) {
+                check(section, key, v, Invalid);
+            }
+            for v in ["-1", "1e300", "nan", "4294967296", "9223372036854775807"] {
+                check(section, key, v, Syntax);
+            }
+        }
+        let u64s: &[(&str, &str, &[&str])] = &[
+            ("run", "tick_us", &["0", "9", "100001"]),
+            ("run", "spin_us", &["100001"]),
+            ("run", "ack_timeout_ms", &["0", "99", "3600001"]),
+            ("run", "heartbeat_ms", &["0", "9", "10001"]),
+            ("run", "heartbeat_timeout_ms", &["1", "299", "3600001"]),
+            ("process", "restart_backoff_ms", &["60001"]),
+        ];
+        for &(section, key, extra) in u64s {
+            for v in ["9223372036854775807", "18446744073709551615"]
+                .iter()
+                .chain(extra)
+            {
+                check(section, key, v, Invalid);
+            }
+            for v in ["-1", "1e300", "nan", "18446744073709551616"] {
+                check(section, key, v, Syntax);
+            }
+        }
+        // Seeds may be any u64.
+        for (section, key) in [("run", "seed"), ("camera", "fixed_pattern_seed")] {
+            for v in ["0", "9223372036854775807", "18446744073709551615"] {
+                check(section, key, v, Valid);
+            }
+            check(section, key, "-1", Syntax);
+        }
+        for v in ["0", "100", "255"] {
+            check("process", "rt_priority", v, Invalid);
+        }
+        for v in ["-1", "256", "1e300"] {
+            check("process", "rt_priority", v, Syntax);
+        }
+        // Arrays: each element.
+        let arrays: &[(&str, &str, &str, Expect)] = &[
+            ("display", "stripe_weight", "[1e300, 1.0, 1.0]", Invalid),
+            ("display", "stripe_weight", "[1.0, nan, 1.0]", Invalid),
+            ("display", "stripe_weight", "[1.0, 1.0, -inf]", Invalid),
+            ("display", "stripe_weight", "[-1.0, 1.0, 1.0]", Invalid),
+            ("display", "stripe_weight", "[0.0, 0.0, 0.0]", Invalid),
+            ("display", "stripe_weight", "[0.0, 1.0, 0.0]", Valid),
+            ("display", "stripe_weight", "[1.0, 1.0]", Syntax),
+            ("display", "size_mm", "[1e300, 225.0]", Invalid),
+            ("display", "size_mm", "[300.0, nan]", Invalid),
+            ("display", "size_mm", "[0.0, 225.0]", Invalid),
+            ("display", "size_mm", "[-300.0, 225.0]", Invalid),
+            ("display", "size_mm", "[300.0, inf]", Invalid),
+            ("stage", "thermal_um_per_s", "[1e300, 0.0]", Invalid),
+            ("stage", "thermal_um_per_s", "[0.0, nan]", Invalid),
+            ("stage", "thermal_um_per_s", "[-inf, 0.0]", Invalid),
+            ("stage", "thermal_um_per_s", "[0.0, 101.0]", Invalid),
+            ("stage", "thermal_um_per_s", "[-100.0, 100.0]", Valid),
+            ("display", "checker_greys", "[256, 0, 0, 0]", Syntax),
+            ("display", "checker_greys", "[0, -1, 0, 0]", Syntax),
+            ("display", "checker_greys", "[0, 255, 0, 255]", Valid),
+            ("process", "cpus", "[4096]", Invalid),
+            ("process", "cpus", "[9223372036854775807]", Invalid),
+            ("process", "cpus", "[-1]", Syntax),
+        ];
+        for &(section, key, v, expect) in arrays {
+            check(section, key, v, expect);
+        }
+    }
+
+    #[test]
+    fn the_bounds_themselves_are_accepted() {
+        use Expect::Valid;
+        for (section, key, v) in [
+            ("run", "duration_s", "86400.0"),
+            ("run", "duration_s", "0.001"),
+            ("run", "spin_us", "100000"),
+            ("run", "heartbeat_timeout_ms", "0"),
+            ("vision", "tau_ms", "10000.0"),
+            // The lockstep bench's barrier-only run: one frame in its 10 s.
+            ("camera", "frame_period_ms", "10000.0"),
+            ("display", "update_ms", "10000.0"),
+            ("camera", "width", "8192"),
+            ("camera", "height", "2048"),
+            ("display", "arm_px", "64"),
+            ("display", "checker_half_px", "64"),
+            ("display", "ref_offset_px", "63"),
+            ("path", "size_mm", "300.0"),
+            ("path", "x_mm", "-150.0"),
+            ("path", "speed_mm_s", "0.001"),
+            ("path", "accel_mm_s2", "0.001"),
+            ("path", "start_s", "86000.0"),
+            ("motion", "pwm_counts", "0"),
+            ("process", "restart_limit", "1000"),
+        ] {
+            check(section, key, v, Valid);
+        }
+    }
+
+    #[test]
+    fn huge_delays_and_periods_are_refused_before_anything_is_sized() {
+        // Regression: tau_ms = 1e10 and frame_period_ms = 1e9 passed validation, and
+        // the servo loop's history (tau + 4 frame periods, a value a tick) then
+        // asked for 80 and 32 GB.
+        for (section, key, v) in [
+            ("vision", "tau_ms", "1e10"),
+            ("camera", "frame_period_ms", "1e9"),
+            ("display", "update_ms", "1e9"),
+        ] {
+            let (text, line) = with_key(section, key, v);
+            let e = Launch::parse(&text, "f.toml").unwrap_err().to_string();
+            assert!(
+                e.starts_with(&format!("f.toml:{line}: {section}.{key} = "))
+                    && e.contains("at most"),
+                "{e}"
+            );
+        }
+        // At the bounds the history stays small: 10 s of tau and 10 s of frame period
+        // at the shortest tick are 5e6 ticks.
+        let (text, _) = with_key("vision", "tau_ms", "10000.0");
+        let text = text
+            .replacen("frame_period_ms = 20.0", "frame_period_ms = 10000.0", 1)
+            .replacen("tick_us = 1000", "tick_us = 10", 1);
+        let l = Launch::parse(&text, "f.toml").unwrap();
+        assert_eq!(l.tau_ticks() + 4 * l.frame_ticks(), 5_000_000);
+        // Frames in flight over tau: at most 1000.
+        let text = Launch::DEFAULT_TEXT
+            .replacen("tau_ms = 100.0", "tau_ms = 10000.0", 1)
+            .replacen("frame_period_ms = 20.0", "frame_period_ms = 1.0", 1)
+            .replacen("exposure_us = 2000.0", "exposure_us = 500.0", 1);
+        let e = Launch::parse(&text, "f.toml").unwrap_err().to_string();
+        assert!(
+            e.contains("vision.tau_ms = 10000") && e.contains("1000 camera frame periods"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn targets_are_bounded_by_what_the_display_and_camera_show() {
+        // Regression: arm_px = 10000 drew a 60000 x 20000 stripe window (7.6 GB).
+        for key in ["arm_px", "ref_offset_px", "ref_size_px", "checker_half_px"] {
+            let (text, line) = with_key("display", key, "10000");
+            let t0 = std::time::Instant::now();
+            let e = Launch::parse(&text, "f.toml").unwrap_err().to_string();
+            assert!(t0.elapsed().as_secs_f64() < 0.5);
+            assert!(
+                e.starts_with(&format!("f.toml:{line}: display.{key} = 10000"))
+                    && e.contains("64 LCD pixels: on half the display (385 pixels"),
+                "{e}"
+            );
+        }
+        // A camera that sees more allows more, up to half the display (385 pixels
+        // along y at the default pitch and size) and never more than 512.
+        let wide = Launch::DEFAULT_TEXT
+            .replacen("width = 640", "width = 8192", 1)
+            .replacen("height = 480", "height = 2048", 1);
+        for (arm, ok) in [("385", true), ("386", false)] {
+            let text = wide.replacen("arm_px = 10 ", &format!("arm_px = {arm} "), 1);
+            assert_eq!(Launch::parse(&text, "f.toml").is_ok(), ok, "arm_px = {arm}");
+        }
+        let big = wide
+            .replacen("size_mm = [300.0, 225.0]", "size_mm = [2000.0, 2000.0]", 1)
+            .replacen("magnification = 0.25", "magnification = 0.01", 1);
+        for (arm, ok) in [("512", true), ("513", false)] {
+            let text = big.replacen("arm_px = 10 ", &format!("arm_px = {arm} "), 1);
+            assert_eq!(Launch::parse(&text, "f.toml").is_ok(), ok, "arm_px = {arm}");
+        }
+        // The sum of the reference elements' offset and size.
+        let text = Launch::DEFAULT_TEXT
+            .replacen("ref_offset_px = 5 ", "ref_offset_px = 60 ", 1)
+            .replacen("ref_size_px = 1\n", "ref_size_px = 5\n", 1);
+        let e = Launch::parse(&text, "f.toml").unwrap_err().to_string();
+        assert!(e.contains("display.ref_offset_px = 60"), "{e}");
+    }
+
+    #[test]
+    fn paths_that_take_too_long_or_go_too_far_are_refused_by_the_field_to_change() {
+        for (key, v, named) in [
+            ("speed_mm_s", "1e-9", "path.speed_mm_s = 0.000000001"),
+            ("accel_mm_s2", "1e-12", "path.accel_mm_s2 = 0.000000000001"),
+            ("start_s", "1e12", "path.start_s = 1000000000000"),
+            ("size_mm", "1e6", "path.size_mm = 1000000"),
+            ("size_mm", "1e20", "path.size_mm = 100000000000000000000"),
+        ] {
+            let (text, line) = with_key("path", key, v);
+            let e = Launch::parse(&text, "f.toml").unwrap_err().to_string();
+            assert!(e.starts_with(&format!("f.toml:{line}: {named}:")), "{e}");
+        }
+        let (text, _) = with_key("path", "size_mm", "400.0");
+        let e = Launch::parse(&text, "f.toml").unwrap_err().to_string();
+        assert!(e.contains("beyond the display's travel"), "{e}");
+        // Within every bound, a 100 mm square at 1 um/s would take 4e5 s to sample.
+        let slow = Launch::DEFAULT_TEXT
+            .replacen("size_mm = 2.0", "size_mm = 100.0", 1)
+            .replacen("speed_mm_s = 1.0", "speed_mm_s = 0.001", 1);
+        for kind in ["square", "circle"] {
+            let text = slow.replacen("kind = \"square\"", &format!("kind = \"{kind}\""), 1);
+            let e = Launch::parse(&text, "f.toml").unwrap_err().to_string();
+            assert!(
+                e.contains("path.speed_mm_s = 0.001") && e.contains("later than 86399 s"),
+                "{e}"
+            );
+        }
+        // A step ignores the feed; so does the dwell's bound.
+        let step = slow.replacen("kind = \"square\"", "kind = \"step\"", 1);
+        assert!(Launch::parse(&step, "f.toml").is_ok());
+        // The dwell plus the path.
+        let late = Launch::DEFAULT_TEXT.replacen("start_s = 0.2", "start_s = 86398.0", 1);
+        let e = Launch::parse(&late, "f.toml").unwrap_err().to_string();
+        assert!(e.contains("path.start_s = 86398"), "{e}");
+        // The model planner plans the whole run, a point per display update.
+        let model = Launch::DEFAULT_TEXT
+            .replacen("planner = \"plain\"", "planner = \"model\"", 1)
+            .replacen("duration_s = 10.0", "duration_s = 86400.0", 1);
+        let e = Launch::parse(&model, "f.toml").unwrap_err().to_string();
+        assert!(e.contains("path.planner = \"model\""), "{e}");
+    }
+
+    #[test]
+    fn frames_are_bounded_in_pixels_and_calibration_work() {
+        let text = Launch::DEFAULT_TEXT
+            .replacen("width = 640", "width = 8192", 1)
+            .replacen("height = 480", "height = 8192", 1);
+        let e = Launch::parse(&text, "f.toml").unwrap_err().to_string();
+        assert!(
+            e.contains("camera.height = 8192") && e.contains("16 Mpx"),
+            "{e}"
+        );
+        let text = Launch::DEFAULT_TEXT
+            .replacen("width = 640", "width = 8192", 1)
+            .replacen("height = 480", "height = 2048", 1)
+            .replacen("flat_field_frames = 0 ", "flat_field_frames = 10000 ", 1);
+        let e = Launch::parse(&text, "f.toml").unwrap_err().to_string();
+        assert!(e.contains("camera.flat_field_frames = 10000"), "{e}");
+        let text = Launch::DEFAULT_TEXT.replacen(
+            "flat_field_frames = 0 ",
+            "flat_field_frames = 10000 ",
+            1,
+        );
+        assert!(Launch::parse(&text, "f.toml").is_ok());
+    }
+
+    #[test]
+    fn process_errors_name_the_line_of_their_own_entry() {
+        let text = Launch::DEFAULT_TEXT.replacen(
+            "name = \"locator\"\nrole = \"locator\"",
+            "name = \"locator\"\nrole = \"locator\"\nrestart_limit = 5000",
+            1,
+        );
+        let line = text
+            .lines()
+            .position(|l| l == "restart_limit = 5000")
+            .unwrap()
+            + 1;
+        let e = Launch::parse(&text, "f.toml").unwrap_err().to_string();
+        assert!(
+            e.starts_with(&format!(
+                "f.toml:{line}: process.restart_limit = 5000: process \"locator\""
+            )),
+            "{e}"
+        );
+        let text = format!(
+            "{}\n[[standby]]\nname = \"a\"\nrole = \"locator\"\n\n[[standby]]\nname = \"b\"\nrole = \"camera\"\nrestart_window_s = nan\n",
+            Launch::DEFAULT_TEXT
+        );
+        let line = text
+            .lines()
+            .position(|l| l == "restart_window_s = nan")
+            .unwrap()
+            + 1;
+        let e = Launch::parse(&text, "f.toml").unwrap_err().to_string();
+        assert!(
+            e.starts_with(&format!("f.toml:{line}: standby.restart_window_s = NaN")),
+            "{e}"
+        );
+        // A process's own parameters are bounded alike.
+        let text = Launch::DEFAULT_TEXT.replacen(
+            "name = \"camera\"\nrole = \"camera\"",
+            "name = \"camera\"\nrole = \"camera\"\nset.display = { arm_px = 10000 }",
+            1,
+        );
+        let l = Launch::parse(&text, "f.toml").unwrap();
+        let e = l.for_process(&l.processes[2]).unwrap_err();
+        assert!(
+            e.starts_with("set: display.arm_px = 10000: must be at most 64"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn every_deploy_file_validates() {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy");
+        let mut n = 0;
+        for entry in std::fs::read_dir(&dir).unwrap() {
+            let path = entry.unwrap().path();
+            if path.extension().is_some_and(|e| e == "toml") {
+                let l = Launch::load(&path).unwrap_or_else(|e| panic!("{e}"));
+                for p in l.processes.iter().chain(&l.standby) {
+                    l.for_process(p)
+                        .unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+                }
+                n += 1;
+            }
+        }
+        assert!(n >= 10, "{n} launch files in {}", dir.display());
+    }
+
+    #[test]
+    fn validation_is_bounded_whatever_the_input() {
+        // Larger than a launch file may be: refused before it is parsed, and read no
+        // further than the limit (/dev/zero never ends).
+        let big = format!(
+            "{}#{}\n",
+            Launch::DEFAULT_TEXT,
+            "x".repeat(MAX_LAUNCH_BYTES)
+        );
+        let e = Launch::parse(&big, "f.toml").unwrap_err();
+        assert!(matches!(e, LaunchError::TooLarge { .. }), "{e}");
+        if Path::new("/dev/zero").exists() {
+            let e = Launch::load(Path::new("/dev/zero")).unwrap_err();
+            assert!(
+                e.to_string().contains("larger than the 1048576 bytes"),
+                "{e}"
+            );
+        }
+        // Nested just under the limit: the parser's recursion limit, not the stack.
+        let half = MAX_LAUNCH_BYTES / 2 - 16;
+        let nested = format!("x = {}{}\n", "[".repeat(half), "]".repeat(half));
+        let t0 = std::time::Instant::now();
+        assert!(matches!(
+            Launch::parse(&nested, "f.toml"),
+            Err(LaunchError::Syntax { .. })
+        ));
+        // Ten thousand standby entries: refused by their number (each would be
+        // checked with its own parameters, a parse of the whole file each), at the
+        // first one too many.
+        let mut many = Launch::DEFAULT_TEXT.to_string();
+        for i in 0..10_000 {
+            many += &format!("[[standby]]\nname = \"s{i}\"\nrole = \"sink\"\n");
+        }
+        let line = many
+            .lines()
+            .position(|l| l == format!("name = \"s{MAX_STANDBY}\""))
+            .unwrap();
+        let e = Launch::parse(&many, "f.toml").unwrap_err().to_string();
+        assert!(
+            e.starts_with(&format!(
+                "f.toml:{line}: standby = 10000: a launch file has at most 32"
+            )),
+            "{e}"
+        );
+        // Within the number, every name is checked.
+        let mut some = Launch::DEFAULT_TEXT.to_string();
+        for i in 0..MAX_STANDBY {
+            some += &format!("[[standby]]\nname = \"s{}\"\nrole = \"sink\"\n", i.min(30));
+        }
+        let e = Launch::parse(&some, "f.toml").unwrap_err().to_string();
+        assert!(e.contains("standby.name = \"s30\": is used twice"), "{e}");
+        assert!(t0.elapsed().as_secs_f64() < 2.0, "{:?}", t0.elapsed());
     }
 
     #[test]

@@ -333,8 +333,12 @@ impl Renderer {
         &self.signal
     }
 
+    /// Rows `a..b` of `signal` may be non-zero (clamped to the frame).
     fn mark_dirty(&mut self, a: usize, b: usize) {
-        self.dirty = (self.dirty.0.min(a), self.dirty.1.max(b));
+        let b = b.min(self.cam.height);
+        if a < b {
+            self.dirty = (self.dirty.0.min(a), self.dirty.1.max(b));
+        }
     }
 
     /// Exact separable rendering of an unrotated scene, scaled by `scale`.
@@ -406,6 +410,11 @@ impl Renderer {
             let vc = cy - (pose.y_um + ry) / upx;
             let a = ((vc - hh - reach).floor() as i64).max(0);
             let b = ((vc + hh + reach).ceil() as i64).min(h - 1);
+            if a > b {
+                // The row's image lies wholly above or below the frame (b < 0 would
+                // wrap to a huge dirty range as usize).
+                continue;
+            }
             self.mark_dirty(a as usize, b as usize + 1);
             for v in a..=b {
                 let fy = scale * c.signal_dn * pixel_box(v as f64, vc - hh, vc + hh, s);
@@ -594,6 +603,106 @@ mod tests {
     fn camera() -> Camera {
         let l = Launch::parse(Launch::DEFAULT_TEXT, "sim.toml").unwrap();
         Camera::from_launch(&l)
+    }
+
+    /// The default launch file with `key = ...` of `[section]` set to `value`.
+    fn launch_with(section: &str, key: &str, value: &str) -> Launch {
+        let mut current = "";
+        let mut found = false;
+        let text: Vec<String> = Launch::DEFAULT_TEXT
+            .lines()
+            .map(|line| {
+                let t = line.trim_start();
+                if let Some(rest) = t.strip_prefix('[') {
+                    current = rest.split(']').next().unwrap_or("");
+                } else if current == section && t.split('=').next().is_some_and(|k| k.trim() == key)
+                {
+                    found = true;
+                    return format!("{key} = {value}");
+                }
+                line.to_string()
+            })
+            .collect();
+        assert!(found, "no {section}.{key} in the default launch file");
+        Launch::parse(&text.join("\n"), "sim.toml").expect("a launch-valid value")
+    }
+
+    /// Frames of launch `l`, built as the camera process builds them (renderer from
+    /// `[camera]`, emission from `[display]`), the target shown at `at` (um on the
+    /// LCD) and the stage at each of `poses` in turn.
+    fn render_frames(l: &Launch, at: (f64, f64), poses: &[Pose]) {
+        let mut r = Renderer::new(Camera::from_launch(l));
+        let em = crate::scene::Scene::from_launch(l).emission(at.0, at.1);
+        let (w, h) = (r.cam.width, r.cam.height);
+        let mut buf = vec![MaybeUninit::<u8>::uninit(); w * h];
+        for (k, p) in poses.iter().enumerate() {
+            r.ideal(&em, std::slice::from_ref(p));
+            r.expose(k as u64, &mut buf, w);
+        }
+        // Blurred over the exposure: the first two poses at once.
+        let img = r.render_vec(&em, &poses[..2], 0);
+        assert_eq!(img.len(), w * h);
+    }
+
+    /// Stage poses that put the target at the frame's centre, on each edge, far
+    /// outside it, and rotated across an edge.
+    fn hostile_poses(l: &Launch, at: (f64, f64)) -> Vec<Pose> {
+        let cam = Camera::from_launch(l);
+        let (fw, fh) = (
+            cam.width as f64 * cam.um_per_px,
+            cam.height as f64 * cam.um_per_px,
+        );
+        let mut v: Vec<Pose> = [
+            (0.0, 0.0),
+            (0.5, 0.0),
+            (-0.5, 0.0),
+            (0.0, 0.5),
+            (0.0, -0.5),
+            (0.45, -0.45),
+            (3.0, 3.0),
+            (-3.0, -3.0),
+        ]
+        .into_iter()
+        .map(|(fx, fy)| Pose::placing(at, (fx * fw, fy * fh), 0.0))
+        .collect();
+        // Rotated (the quadrature path, about 0.1 s a frame): across an edge.
+        v.push(Pose::placing(at, (0.0, 0.5 * fh), -0.02));
+        v
+    }
+
+    /// Render the default launch file with each (section, key, value) edit alone.
+    fn renders_with(edits: &[(&str, &str, &str)]) {
+        for &(section, key, value) in edits {
+            let l = launch_with(section, key, value);
+            let at = (0.0, 0.0);
+            render_frames(&l, at, &hostile_poses(&l, at));
+        }
+    }
+
+    #[test]
+    fn long_crosshair_arms_render_without_panicking() {
+        // Regression: `[display] arm_px = 20` (and up) panicked in `ideal` ("range
+        // end index 18446744073709547136 out of range"): an emission row wholly above
+        // the frame made the dirty rows' end (-1 + 1) as usize wrap.
+        renders_with(&[
+            ("display", "arm_px", "20"),
+            ("display", "arm_px", "64"),
+            ("display", "ref_offset_px", "40"),
+        ]);
+    }
+
+    #[test]
+    fn short_and_narrow_frames_render_without_panicking() {
+        // Regression: `[camera] height = 200` panicked like `arm_px = 20`.
+        renders_with(&[
+            ("camera", "height", "200"),
+            ("camera", "height", "16"),
+            ("camera", "width", "16"),
+        ]);
+        let mut l = launch_with("camera", "height", "200");
+        l.display.pattern = pixelstage_interfaces::launch::PatternKind::Checker;
+        let at = (-l.display.pixel_w_um / 6.0, -l.display.pixel_h_um / 2.0);
+        render_frames(&l, at, &hostile_poses(&l, at));
     }
 
     #[test]
