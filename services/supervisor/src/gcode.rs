@@ -2,22 +2,35 @@
 //! pieces with their feed rates.
 //!
 //! Supported: `G0` (rapid), `G1` (line), `G2`/`G3` (arcs, cw / ccw, centre by `I J`
-//! offsets from the start or by radius `R`, negative for the long way round), `G17`
-//! (XY plane), `G20`/`G21` (inch / mm), `G90`/`G91` (absolute / incremental), `G94`
-//! (feed per minute), `F` (feed, per minute), `N` line numbers, `( )` and `;`
-//! comments, `%` lines, and the program-flow words `M0 M1 M2 M30` and spindle
-//! words `M3 M4 M5` (accepted, no effect on a stage). Motion modes and `F` are
-//! modal. The stage starts at (0, 0). Anything else, an arc whose radius is
-//! inconsistent, or a feed move before any `F`, is an error naming the line and
-//! the column of the word.
+//! offsets from the start or by radius `R`, negative for the long way round), `G4`
+//! (dwell: `P` seconds, on a line of its own words), `G17` (XY plane), `G20`/`G21`
+//! (inch / mm), `G54` (work coordinate system 1: no offsets, no effect), `G90`/`G91`
+//! (absolute / incremental), `G94` (feed per minute), `F` (feed, per minute), `N`
+//! line numbers, `( )` and `;` comments, `%` lines, and the program-flow words
+//! `M0 M1 M2 M30` and spindle words `M3 M4 M5` (accepted, no effect on a stage).
+//! Motion modes and `F` are modal. The stage starts at (0, 0). Anything else, an
+//! arc whose radius is inconsistent, or a feed move before any `F`, is an error
+//! naming the line and the column of the word.
+//!
+//! A program is hostile input: every end point and every arc must lie within the
+//! display's travel ([`Limits`]); feeds, arc offsets and radii, and dwells are
+//! bounded ([`MIN_FEED_MM_MIN`] .. [`MAX_FEED_MM_MIN`], [`MAX_ARC_UM`],
+//! [`MAX_DWELL_S`]), and so are the moves ([`crate::path::MAX_PIECES`]), the path's
+//! duration ([`crate::path::MAX_PATH_END_S`]) and the words on a line
+//! ([`MAX_WORDS`]); values echoed in errors are cut short ([`crate::path::clip`]).
+//! Parsing is linear in the text.
 //!
 //! ```
 //! use pixelstage_supervisor::gcode::parse;
-//! let moves = parse("G21 G90\nG1 X1 Y0 F60\nG3 X0 Y1 I-1 J0\n", "part.nc").unwrap();
+//! use pixelstage_supervisor::path::Limits;
+//! let travel = Limits::display([300.0, 225.0]);
+//! let moves = parse("G21 G90\nG1 X1 Y0 F60\nG3 X0 Y1 I-1 J0\n", "part.nc", &travel).unwrap();
 //! assert_eq!(moves.len(), 2);
+//! let far = parse("G0 X1000000000000000000000\n", "far.nc", &travel).unwrap_err();
+//! assert!(far.to_string().starts_with("far.nc:1:4: word X1000000000000000000000: x = "));
 //! ```
 
-use crate::path::Geom;
+use crate::path::{at_most, clip, geom_bounds, num, Builder, Geom, Limits, Trajectory, MAX_PIECES};
 
 /// A G-code program could not be used.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -33,15 +46,19 @@ pub struct GcodeError {
     pub message: String,
 }
 
-/// One move: its geometry (um) and speed (um/s).
+/// One move: its geometry (um) and speed (um/s); or a dwell.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Move {
-    /// Geometry, um.
+    /// Geometry, um (of a dwell: the point where the stage waits).
     pub geom: Geom,
-    /// Speed along it, um/s.
+    /// Speed along it, um/s (0 for a dwell).
     pub speed_um_s: f64,
+    /// Time waited (`G4`), s; 0 for a move.
+    pub dwell_s: f64,
     /// Source line.
     pub line: usize,
+    /// Column of the source word (the last coordinate, or `G4`).
+    pub col: usize,
 }
 
 /// Rapid (`G0`) speed, um/s: the nominal axis's steady speed at 60 % of the 12 V
@@ -50,6 +67,23 @@ pub struct Move {
 /// feed-forward. (At 5 mm/s, 10.9 V of the 12, a plant 0.7 or 0.8 times the model
 /// saturated the drive on the rapids: the robustness bench.)
 pub const RAPID_UM_S: f64 = 3_300.0;
+
+/// Fastest feed, mm/min (1 m/s, 300 times the rapids): a larger `F` is a mistake.
+pub const MAX_FEED_MM_MIN: f64 = 60_000.0;
+
+/// Slowest feed, mm/min (1 um/min); slow feeds are also bounded by the path's
+/// duration ([`crate::path::MAX_PATH_END_S`]).
+pub const MIN_FEED_MM_MIN: f64 = 1e-3;
+
+/// Largest arc centre offset (`I`, `J`) or radius (`R`), um (10 m): an arc within
+/// the display may have its centre outside it, not arbitrarily far.
+pub const MAX_ARC_UM: f64 = 1e7;
+
+/// Longest dwell (`G4 P`), s: an hour.
+pub const MAX_DWELL_S: f64 = 3_600.0;
+
+/// Most words on one line.
+pub const MAX_WORDS: usize = 64;
 
 /// Relative difference allowed between an arc's start and end radius (I J form),
 /// and the absolute floor, um.
@@ -64,30 +98,93 @@ enum Mode {
     Ccw,
 }
 
-/// Parse a program; `file` names it in errors.
-pub fn parse(text: &str, file: &str) -> Result<Vec<Move>, GcodeError> {
+/// Parse a program; `file` names it in errors; every point must lie within
+/// `limits`. At most [`MAX_PIECES`] moves.
+pub fn parse(text: &str, file: &str, limits: &Limits) -> Result<Vec<Move>, GcodeError> {
     let mut moves = Vec::new();
+    parse_into(text, file, limits, |m| {
+        if moves.len() >= MAX_PIECES {
+            return Err(format!("the program has more than {MAX_PIECES} moves"));
+        }
+        moves.push(m);
+        Ok(())
+    })?;
+    Ok(moves)
+}
+
+/// The path of a program (see [`parse`]): its moves one after the other from
+/// `t_start` s with trapezoidal profiles under `amax` um/s^2, bounded in pieces and
+/// duration ([`Builder`]).
+pub fn trajectory(
+    text: &str,
+    file: &str,
+    limits: &Limits,
+    amax: f64,
+    t_start: f64,
+) -> Result<Trajectory, GcodeError> {
+    let mut b = Builder::new(amax, t_start);
+    parse_into(text, file, limits, |m| {
+        match m.geom {
+            // A dwell: its geometry is the point.
+            Geom::Line { p0, .. } if m.dwell_s > 0.0 => b.push_dwell(p0, m.dwell_s),
+            g => b.push_move(g, m.speed_um_s),
+        }
+        .map_err(|e| e.to_string())
+    })?;
+    Ok(b.build())
+}
+
+/// A word of a line: letter, value, 1-based column, the number as written.
+#[derive(Debug, Clone, Copy)]
+struct Word<'a> {
+    letter: char,
+    value: f64,
+    col: usize,
+    text: &'a str,
+}
+
+impl Word<'_> {
+    /// The word as written, cut short for a message.
+    fn shown(&self) -> String {
+        format!("{}{}", self.letter, clip(self.text))
+    }
+}
+
+/// Parse, handing each move to `sink` (which may refuse it, with a message).
+fn parse_into(
+    text: &str,
+    file: &str,
+    limits: &Limits,
+    mut sink: impl FnMut(Move) -> Result<(), String>,
+) -> Result<(), GcodeError> {
+    let mut any = false;
     let mut pos = [0.0f64; 2];
     let mut mode: Option<Mode> = None;
     let mut feed_um_s: Option<f64> = None;
     let mut scale = 1000.0; // um per program unit (G21)
     let mut absolute = true;
+    let mut words = Vec::with_capacity(MAX_WORDS);
+    let mut last_line = 0;
     for (i, raw) in text.lines().enumerate() {
         let line = i + 1;
+        last_line = line;
         let err = |col: usize, message: String| GcodeError {
             file: file.to_string(),
             line,
             col,
             message,
         };
-        let words = words(raw).map_err(|(col, m)| err(col, m))?;
-        let mut target: [Option<f64>; 2] = [None, None];
-        let mut ij: [Option<f64>; 2] = [None, None];
-        let mut radius: Option<(f64, usize)> = None;
+        line_words(raw, &mut words).map_err(|(col, m)| err(col, m))?;
+        let mut target: [Option<Word>; 2] = [None, None];
+        let mut ij: [Option<Word>; 2] = [None, None];
+        let mut radius: Option<Word> = None;
+        let mut dwell: Option<Word> = None;
+        let mut p_word: Option<Word> = None;
         let mut motion_col = 0;
         let mut new_mode = None;
-        let mut feed_word = None;
-        for &(letter, value, col) in &words {
+        let mut feed_word: Option<Word> = None;
+        for w in &words {
+            let (letter, value, col) = (w.letter, w.value, w.col);
             match letter {
                 'N' => {}
                 'G' => match tenths(value) {
@@ -95,56 +192,103 @@ pub fn parse(text: &str, file: &str) -> Result<Vec<Move>, GcodeError> {
                     Some(10) => new_mode = Some(Mode::Line),
                     Some(20) => new_mode = Some(Mode::Cw),
                     Some(30) => new_mode = Some(Mode::Ccw),
-                    Some(170) | Some(940) => {}
+                    Some(40) => dwell = Some(*w),
+                    Some(170) | Some(540) | Some(940) => {}
                     Some(200) => scale = 25_400.0,
                     Some(210) => scale = 1000.0,
                     Some(900) => absolute = true,
                     Some(910) => absolute = false,
-                    _ => return Err(err(col, format!("unsupported word G{value}"))),
+                    _ => return Err(err(col, format!("unsupported word {}", w.shown()))),
                 },
                 'M' => {
                     if !matches!(tenths(value), Some(0 | 10 | 20 | 30 | 40 | 50 | 300)) {
-                        return Err(err(col, format!("unsupported word M{value}")));
+                        return Err(err(col, format!("unsupported word {}", w.shown())));
                     }
                 }
                 'F' => {
                     if value <= 0.0 {
-                        return Err(err(col, format!("feed F{value} must be > 0")));
+                        return Err(err(col, format!("feed {} must be > 0", w.shown())));
                     }
-                    feed_word = Some(value);
+                    feed_word = Some(*w);
                 }
                 'X' | 'Y' => {
-                    target[(letter == 'Y') as usize] = Some(value);
+                    target[(letter == 'Y') as usize] = Some(*w);
                     motion_col = motion_col.max(col);
                 }
-                'I' | 'J' => ij[(letter == 'J') as usize] = Some(value),
-                'R' => radius = Some((value, col)),
+                'I' | 'J' => ij[(letter == 'J') as usize] = Some(*w),
+                'R' => radius = Some(*w),
+                'P' => p_word = Some(*w),
                 other => {
                     let what = if other == 'Z' {
                         " (the stage has two axes, X and Y)"
                     } else {
                         ""
                     };
-                    return Err(err(col, format!("unsupported word {other}{value}{what}")));
+                    return Err(err(col, format!("unsupported word {}{what}", w.shown())));
                 }
             }
         }
         // Units apply to F on the same line too.
         if let Some(f) = feed_word {
-            feed_um_s = Some(f * scale / 60.0);
+            let mm_min = f.value * scale / 1000.0;
+            if !(MIN_FEED_MM_MIN..=MAX_FEED_MM_MIN).contains(&mm_min) {
+                return Err(err(
+                    f.col,
+                    format!(
+                        "feed {}: {} mm/min, beyond {MIN_FEED_MM_MIN} .. {MAX_FEED_MM_MIN} mm/min",
+                        f.shown(),
+                        num(mm_min)
+                    ),
+                ));
+            }
+            feed_um_s = Some(f.value * scale / 60.0);
         }
         if new_mode.is_some() {
             mode = new_mode;
         }
+        if let Some(g4) = dwell {
+            if let Some(w) = target.iter().chain(&ij).chain(&[radius]).flatten().next() {
+                return Err(err(
+                    w.col,
+                    format!(
+                        "{}: G4 (dwell) takes P only, on a line without X Y I J R",
+                        w.shown()
+                    ),
+                ));
+            }
+            let Some(p) = p_word else {
+                return Err(err(
+                    g4.col,
+                    "G4 (dwell) needs P, the time in seconds".to_string(),
+                ));
+            };
+            if !(0.0..=MAX_DWELL_S).contains(&p.value) {
+                return Err(err(
+                    p.col,
+                    format!("dwell {}: must be 0 to {MAX_DWELL_S} s", p.shown()),
+                ));
+            }
+            if p.value > 0.0 {
+                sink(Move {
+                    geom: Geom::Line { p0: pos, p1: pos },
+                    speed_um_s: 0.0,
+                    dwell_s: p.value,
+                    line,
+                    col: g4.col,
+                })
+                .map_err(|m| err(g4.col, m))?;
+                any = true;
+            }
+            continue;
+        }
+        if let Some(p) = p_word {
+            return Err(err(p.col, format!("{} without G4 (dwell)", p.shown())));
+        }
         let moves_here = target.iter().any(Option::is_some);
         if !moves_here {
-            if ij.iter().any(Option::is_some) || radius.is_some() {
-                let col = words
-                    .iter()
-                    .find(|w| matches!(w.0, 'I' | 'J' | 'R'))
-                    .map_or(1, |w| w.2);
+            if let Some(w) = words.iter().find(|w| matches!(w.letter, 'I' | 'J' | 'R')) {
                 return Err(err(
-                    col,
+                    w.col,
                     "arc words without an X or Y end point".to_string(),
                 ));
             }
@@ -158,12 +302,18 @@ pub fn parse(text: &str, file: &str) -> Result<Vec<Move>, GcodeError> {
         };
         let mut end = pos;
         for k in 0..2 {
-            if let Some(v) = target[k] {
+            if let Some(w) = target[k] {
                 end[k] = if absolute {
-                    v * scale
+                    w.value * scale
                 } else {
-                    pos[k] + v * scale
+                    pos[k] + w.value * scale
                 };
+                if !at_most(end[k].abs(), limits.half_travel_um[k]) {
+                    return Err(err(
+                        w.col,
+                        format!("word {}: {}", w.shown(), limits.beyond(k, end[k])),
+                    ));
+                }
             }
         }
         let speed = match m {
@@ -178,9 +328,37 @@ pub fn parse(text: &str, file: &str) -> Result<Vec<Move>, GcodeError> {
         let geom = match m {
             Mode::Rapid | Mode::Line => Geom::Line { p0: pos, p1: end },
             Mode::Cw | Mode::Ccw => {
+                for w in ij.iter().chain(&[radius]).flatten() {
+                    if !at_most((w.value * scale).abs(), MAX_ARC_UM) {
+                        return Err(err(
+                            w.col,
+                            format!(
+                                "word {}: {} mm, larger than the {} mm an arc's centre offset or radius may be",
+                                w.shown(),
+                                num(w.value * scale / 1000.0),
+                                num(MAX_ARC_UM / 1000.0)
+                            ),
+                        ));
+                    }
+                }
                 let ccw = m == Mode::Ccw;
-                arc(pos, end, ccw, ij, radius, scale)
-                    .map_err(|(c, msg)| err(c.unwrap_or(motion_col), msg))?
+                let g = arc(pos, end, ccw, ij, radius, scale)
+                    .map_err(|(c, msg)| err(c.unwrap_or(motion_col), msg))?;
+                let (lo, hi) = geom_bounds(&g);
+                if let Some((axis, v)) = limits.box_outside(lo, hi) {
+                    let col = ij
+                        .iter()
+                        .chain(&[radius])
+                        .flatten()
+                        .map(|w| w.col)
+                        .min()
+                        .unwrap_or(motion_col);
+                    return Err(err(
+                        col,
+                        format!("the arc reaches {}", limits.beyond(axis, v)),
+                    ));
+                }
+                g
             }
         };
         let zero_length = match geom {
@@ -188,23 +366,27 @@ pub fn parse(text: &str, file: &str) -> Result<Vec<Move>, GcodeError> {
             _ => false,
         };
         if !zero_length {
-            moves.push(Move {
+            sink(Move {
                 geom,
                 speed_um_s: speed,
+                dwell_s: 0.0,
                 line,
-            });
+                col: motion_col,
+            })
+            .map_err(|m| err(motion_col, m))?;
+            any = true;
         }
         pos = end;
     }
-    if moves.is_empty() {
+    if !any {
         return Err(GcodeError {
             file: file.to_string(),
-            line: text.lines().count().max(1),
+            line: last_line.max(1),
             col: 1,
             message: "the program has no move".to_string(),
         });
     }
-    Ok(moves)
+    Ok(())
 }
 
 /// A word's value in tenths when it is a whole number of tenths (G91.1 is 911).
@@ -218,15 +400,16 @@ fn arc(
     p0: [f64; 2],
     p1: [f64; 2],
     ccw: bool,
-    ij: [Option<f64>; 2],
-    r: Option<(f64, usize)>,
+    ij: [Option<Word>; 2],
+    r: Option<Word>,
     scale: f64,
 ) -> Result<Geom, (Option<usize>, String)> {
-    let center = if let Some((rv, rcol)) = r {
+    let center = if let Some(rw) = r {
+        let rcol = rw.col;
         if ij.iter().any(Option::is_some) {
             return Err((Some(rcol), "an arc takes I J or R, not both".to_string()));
         }
-        let rr = rv * scale;
+        let rr = rw.value * scale;
         let d = [p1[0] - p0[0], p1[1] - p0[1]];
         let chord = d[0].hypot(d[1]);
         if chord == 0.0 {
@@ -236,7 +419,8 @@ fn arc(
             return Err((
                 Some(rcol),
                 format!(
-                    "arc radius R{rv} is inconsistent: the end point is {:.4} apart, more than the diameter",
+                    "arc radius {} is inconsistent: the end point is {:.4} apart, more than the diameter",
+                    rw.shown(),
                     chord / scale
                 ),
             ));
@@ -248,7 +432,10 @@ fn arc(
         let side = if ccw == (rr > 0.0) { 1.0 } else { -1.0 };
         [mid[0] + side * h * n[0], mid[1] + side * h * n[1]]
     } else {
-        let (i, j) = (ij[0].unwrap_or(0.0), ij[1].unwrap_or(0.0));
+        let (i, j) = (
+            ij[0].map_or(0.0, |w| w.value),
+            ij[1].map_or(0.0, |w| w.value),
+        );
         if i == 0.0 && j == 0.0 {
             return Err((
                 None,
@@ -273,6 +460,7 @@ fn arc(
     let a1 = (p1[1] - center[1]).atan2(p1[0] - center[0]);
     let tau = std::f64::consts::TAU;
     let mut sweep = a1 - a0;
+    // a1 - a0 lies within +-2 pi: at most two turns added.
     if ccw {
         while sweep <= 1e-12 {
             sweep += tau;
@@ -294,69 +482,84 @@ fn arc(
     })
 }
 
-/// A word: letter, value, 1-based column.
-type Word = (char, f64, usize);
-
-/// The words of one line, comments removed; or the column and what is wrong.
-fn words(raw: &str) -> Result<Vec<Word>, (usize, String)> {
-    let mut out = Vec::new();
-    let chars: Vec<char> = raw.chars().collect();
-    let mut k = 0;
-    if chars.iter().collect::<String>().trim() == "%" {
-        return Ok(out);
+/// The words of one line into `out`, comments removed; or the column and what is
+/// wrong. Linear in the line, at most [`MAX_WORDS`] words.
+fn line_words<'a>(raw: &'a str, out: &mut Vec<Word<'a>>) -> Result<(), (usize, String)> {
+    out.clear();
+    if raw.trim() == "%" {
+        return Ok(());
     }
-    while k < chars.len() {
-        let c = chars[k];
-        if c.is_whitespace() {
-            k += 1;
-            continue;
-        }
-        if c == ';' {
+    let b = raw.as_bytes();
+    let mut k = 0; // byte
+    let mut col = 1; // 1-based column (characters) of byte k
+    while k < b.len() {
+        let c = b[k];
+        if c == b';' {
             break;
         }
-        if c == '(' {
-            match chars[k..].iter().position(|&x| x == ')') {
+        if c == b'(' {
+            match b[k..].iter().position(|&x| x == b')') {
                 Some(n) => {
+                    col += raw[k..k + n + 1].chars().count();
                     k += n + 1;
                     continue;
                 }
-                None => return Err((k + 1, "comment opened with ( is not closed".to_string())),
+                None => return Err((col, "comment opened with ( is not closed".to_string())),
             }
         }
         if !c.is_ascii_alphabetic() {
+            let ch = raw[k..].chars().next().unwrap_or(' ');
+            if ch.is_whitespace() {
+                k += ch.len_utf8();
+                col += 1;
+                continue;
+            }
             return Err((
-                k + 1,
-                format!("expected a word (letter and number), found {c:?}"),
+                col,
+                format!("expected a word (letter and number), found {ch:?}"),
             ));
         }
-        let letter = c.to_ascii_uppercase();
-        let col = k + 1;
+        let letter = c.to_ascii_uppercase() as char;
+        let wcol = col;
         k += 1;
+        col += 1;
         let start = k;
-        while k < chars.len()
-            && (chars[k].is_ascii_digit() || matches!(chars[k], '.' | '-' | '+' | ' '))
-        {
-            // Spaces inside a number are not allowed; stop at one after digits.
-            if chars[k] == ' ' {
-                break;
-            }
+        while k < b.len() && (b[k].is_ascii_digit() || matches!(b[k], b'.' | b'-' | b'+')) {
             k += 1;
+            col += 1;
         }
-        let num: String = chars[start..k].iter().collect();
-        let value: f64 = num
-            .parse()
-            .map_err(|_| (col, format!("word {letter}: {num:?} is not a number")))?;
+        let num = &raw[start..k];
+        let value: f64 = num.parse().map_err(|_| {
+            (
+                wcol,
+                format!("word {letter}: {:?} is not a number", clip(num)),
+            )
+        })?;
         if !value.is_finite() {
-            return Err((col, format!("word {letter}{num}: not finite")));
+            return Err((wcol, format!("word {letter}{}: not finite", clip(num))));
         }
-        out.push((letter, value, col));
+        if out.len() >= MAX_WORDS {
+            return Err((wcol, format!("more than {MAX_WORDS} words on a line")));
+        }
+        out.push(Word {
+            letter,
+            value,
+            col: wcol,
+            text: num,
+        });
     }
-    Ok(out)
+    Ok(())
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::path::{MAX_PATH_END_S, MAX_PIECES};
+
+    /// The default display's travel, +-150 x +-112.5 mm.
+    fn travel() -> Limits {
+        Limits::display([300.0, 225.0])
+    }
 
     fn end_of(g: &Geom) -> [f64; 2] {
         match *g {
@@ -377,7 +580,7 @@ mod tests {
     #[test]
     fn lines_units_modes_and_feeds() {
         let p = "%\nN10 G21 G90 (metric, absolute)\nN20 G0 X1 Y2\nN30 G1 X2 F120 ; feed 120 mm/min\nY3\nG91 X-1\nG20 G90 X0.1 Y0 F60\nM30\n%\n";
-        let m = parse(p, "a.nc").unwrap();
+        let m = parse(p, "a.nc", &travel()).unwrap();
         assert_eq!(m.len(), 5);
         assert_eq!(m[0].speed_um_s, RAPID_UM_S);
         assert_eq!(m[0].line, 3);
@@ -391,8 +594,8 @@ mod tests {
     #[test]
     fn arcs_by_centre_and_by_radius_agree() {
         // A quarter circle of radius 1 mm ccw from (1, 0) to (0, 1) about the origin.
-        let a = parse("G1 X1 F60\nG3 X0 Y1 I-1 J0\n", "a").unwrap();
-        let b = parse("G1 X1 F60\nG3 X0 Y1 R1\n", "b").unwrap();
+        let a = parse("G1 X1 F60\nG3 X0 Y1 I-1 J0\n", "a", &travel()).unwrap();
+        let b = parse("G1 X1 F60\nG3 X0 Y1 R1\n", "b", &travel()).unwrap();
         for m in [&a[1], &b[1]] {
             let Geom::Arc {
                 center, r, sweep, ..
@@ -411,19 +614,19 @@ mod tests {
             );
         }
         // Clockwise, and the long way round with a negative R.
-        let c = parse("G1 X1 F60\nG2 X0 Y1 R1\n", "c").unwrap();
+        let c = parse("G1 X1 F60\nG2 X0 Y1 R1\n", "c", &travel()).unwrap();
         let Geom::Arc { center, sweep, .. } = c[1].geom else {
             panic!()
         };
         assert!((center[0] - 1000.0).abs() < 1e-6 && (center[1] - 1000.0).abs() < 1e-6);
         assert!((sweep + std::f64::consts::FRAC_PI_2).abs() < 1e-9);
-        let d = parse("G1 X1 F60\nG3 X0 Y1 R-1\n", "d").unwrap();
+        let d = parse("G1 X1 F60\nG3 X0 Y1 R-1\n", "d", &travel()).unwrap();
         let Geom::Arc { sweep, .. } = d[1].geom else {
             panic!()
         };
         assert!((sweep - 1.5 * std::f64::consts::PI).abs() < 1e-9, "{sweep}");
         // A full circle by I J.
-        let f = parse("G1 X1 F60\nG2 X1 Y0 I-1\n", "f").unwrap();
+        let f = parse("G1 X1 F60\nG2 X1 Y0 I-1\n", "f", &travel()).unwrap();
         let Geom::Arc { sweep, .. } = f[1].geom else {
             panic!()
         };
@@ -432,7 +635,7 @@ mod tests {
 
     #[test]
     fn errors_name_line_column_and_what() {
-        let e = |p: &str| parse(p, "bad.nc").unwrap_err();
+        let e = |p: &str| parse(p, "bad.nc", &travel()).unwrap_err();
         let x = e("G1 X1 F60\nG1 X2 S1000\n");
         assert_eq!((x.line, x.col), (2, 7));
         assert!(x.message.contains("unsupported word S1000"), "{x}");
@@ -450,10 +653,225 @@ mod tests {
         assert_eq!(x.col, 7);
         let x = e("G1 X1.2.3 F60\n");
         assert!(x.message.contains("not a number"), "{x}");
-        let x = e("G54 G1 X1 F60\n");
-        assert!(x.message.contains("G54"), "{x}");
+        let x = e("G55 G1 X1 F60\n");
+        assert!(x.message.contains("unsupported word G55"), "{x}");
         assert_eq!(x.to_string(), format!("bad.nc:1:1: {}", x.message));
         let x = e("(nothing)\n");
         assert!(x.message.contains("no move"), "{x}");
+    }
+
+    /// A scratch directory of this test process.
+    fn scratch(name: &str) -> std::path::PathBuf {
+        let d =
+            std::env::temp_dir().join(format!("pixelstage-gcode-{}-{name}", std::process::id()));
+        std::fs::create_dir_all(&d).unwrap();
+        d
+    }
+
+    /// The default launch with a G-code toolpath of `text`.
+    fn launch_with(name: &str, text: &str) -> pixelstage_interfaces::launch::Launch {
+        use pixelstage_interfaces::launch::{Launch, PathKind};
+        let dir = scratch(name);
+        let f = dir.join(format!("{name}.nc"));
+        std::fs::write(&f, text).unwrap();
+        let mut l = Launch::parse(Launch::DEFAULT_TEXT, "sim.toml").unwrap();
+        l.path.kind = PathKind::Gcode;
+        l.path.file = Some(f);
+        l
+    }
+
+    #[test]
+    fn huge_coordinates_are_refused_naming_file_line_word_and_value() {
+        // Issue 13: this passed the travel check and drove the stage off the display.
+        let e = |p: &str| parse(p, "far.nc", &travel()).unwrap_err();
+        let x = e("G0 X1000000000000000000000\n");
+        assert_eq!((x.line, x.col), (1, 4));
+        assert!(
+            x.message.starts_with("word X1000000000000000000000: x = 1.000e21 mm, beyond the display's travel of +-150.000 mm"),
+            "{x}"
+        );
+        // Just beyond, on either axis; incremental; in inches; the display's size.
+        assert!(e("G0 X150.001\n").message.contains("x = 150.001 mm"));
+        let x = e("G0 X1\nG0 Y-112.6\n");
+        assert_eq!((x.line, x.col), (2, 4));
+        assert!(x.message.contains("word Y-112.6: y = -112.600 mm"), "{x}");
+        assert!(parse("G0 X150 Y-112.5\n", "ok.nc", &travel()).is_ok());
+        let x = e("G91 G0 X100\nG0 X100\n");
+        assert_eq!(x.line, 2);
+        assert!(x.message.contains("word X100: x = 200.000 mm"), "{x}");
+        assert!(e("G20 G0 X6\n").message.contains("x = 152.400 mm"));
+        let small = parse("G0 X20\n", "s.nc", &Limits::display([30.0, 30.0])).unwrap_err();
+        assert!(small.message.contains("+-15.000 mm"), "{small}");
+        // An arc whose end points are inside but which bulges out.
+        let x = e("G0 X140\nG2 X140 Y0 I10 F60\n");
+        assert_eq!((x.line, x.col), (2, 12));
+        assert!(x.message.contains("the arc reaches x = 160.000 mm"), "{x}");
+        assert!(parse("G0 X140\nG2 X140 Y0 I5 F60\n", "ok.nc", &travel()).is_ok());
+        // Arc offsets and radii, feeds.
+        let x = e("G1 X1 F60\nG2 X2 Y0 R100000\n");
+        assert!(
+            x.message
+                .contains("word R100000: 100000.000 mm, larger than"),
+            "{x}"
+        );
+        let x = e("G1 X1 F60\nG2 X1 Y0 I1000000000000\n");
+        assert!(x.message.contains("word I1000000000000"), "{x}");
+        let x = e("G1 X1 F1000000\n");
+        assert!(
+            x.message
+                .contains("feed F1000000: 1000000.000 mm/min, beyond"),
+            "{x}"
+        );
+        let x = e("G1 X1 F0.0000000001\n");
+        assert!(x.message.contains("feed F0.0000000001"), "{x}");
+        assert!(parse("G20 G1 X1 F2000\n", "ok.nc", &travel()).is_ok()); // 50800 mm/min
+        assert!(e("G20 G1 X1 F3000\n").message.contains("76200.000 mm/min"));
+    }
+
+    #[test]
+    fn huge_paths_are_refused_quickly_even_on_a_huge_display() {
+        // Issue 13: `G1 X1000000000 Y1 F60` hung validation at 100 % CPU (10 min).
+        let x = parse("G1 X1000000000 Y1 F60\n", "long.nc", &travel()).unwrap_err();
+        assert!(
+            x.message.contains("word X1000000000: x = 1.000e9 mm"),
+            "{x}"
+        );
+        // Whatever display.size_mm says, the travel checked is at most 1 m.
+        let huge = Limits::display([1e300, f64::INFINITY]);
+        assert_eq!(huge.half_travel_um, [1e6, 1e6]);
+        assert_eq!(Limits::display([f64::NAN, -1.0]).half_travel_um, [0.0, 0.0]);
+        let x = parse("G1 X1000000000 Y1 F60\n", "long.nc", &huge).unwrap_err();
+        assert!(x.message.contains("+-1000.000 mm"), "{x}");
+        // Within the travel but too slow: the duration is bounded.
+        let x = trajectory("G1 X100 F0.01\n", "slow.nc", &travel(), 20_000.0, 0.0).unwrap_err();
+        assert_eq!((x.line, x.col), (1, 4));
+        assert!(
+            x.message
+                .contains(&format!("later than {MAX_PATH_END_S} s")),
+            "{x}"
+        );
+        let x = trajectory("G4 P3600\n", "dwell.nc", &travel(), 20_000.0, 86_000.0).unwrap_err();
+        assert!(
+            x.message.contains("the path would end at 89600.000 s"),
+            "{x}"
+        );
+        let t = trajectory("G1 X100 F60\n", "ok.nc", &travel(), 20_000.0, 0.0).unwrap();
+        assert!((t.duration_s() - 100.05).abs() < 1e-9, "{}", t.duration_s());
+        // Through the launch: refused before the travel check is reached.
+        let l = launch_with("long", "G1 X1000000000 Y1 F60\n");
+        let e = crate::trajectory(&l).unwrap_err().to_string();
+        assert!(e.contains("long.nc:1:4: word X1000000000"), "{e}");
+        let l = launch_with("far", "G0 X1000000000000000000000\n");
+        let e = crate::trajectory(&l).unwrap_err().to_string();
+        assert!(
+            e.contains("far.nc:1:4: word X1000000000000000000000"),
+            "{e}"
+        );
+        let mut l = launch_with("ok", "G1 X1 F60\n");
+        let t = crate::trajectory(&l).unwrap();
+        crate::check_travel(&l, &t).unwrap();
+        // A launch path that is not a file: the travel check is exact (it used to
+        // sample the path every 1 ms, and a huge one had no sample).
+        l.path.kind = pixelstage_interfaces::launch::PathKind::Square;
+        l.path.size_mm = 1e21;
+        let t = crate::trajectory(&l).unwrap();
+        let e = crate::check_travel(&l, &t).unwrap_err().to_string();
+        assert!(e.contains("beyond the display's travel"), "{e}");
+        let _ = std::fs::remove_dir_all(scratch("long"));
+        let _ = std::fs::remove_dir_all(scratch("far"));
+        let _ = std::fs::remove_dir_all(scratch("ok"));
+    }
+
+    #[test]
+    fn moves_and_words_are_bounded() {
+        // MAX_PIECES + 1 moves (1.5 MB of text): refused at the move beyond.
+        let mut p = String::from("G1 F60\n");
+        for _ in 0..=MAX_PIECES / 2 {
+            p.push_str("X1\nX0\n");
+        }
+        let x = parse(&p, "many.nc", &travel()).unwrap_err();
+        assert_eq!(x.line, MAX_PIECES + 2, "{x}");
+        assert!(x.message.contains("more than 250000 moves"), "{x}");
+        // (Fast, so that the duration is not what refuses it.)
+        let p = p.replace("F60", "F60000");
+        let x = trajectory(&p, "many.nc", &travel(), 1e9, 0.0).unwrap_err();
+        assert_eq!(x.line, MAX_PIECES + 2, "{x}");
+        assert!(x.message.contains("more than 250000 moves"), "{x}");
+        // Words on a line.
+        let line = "N1 ".repeat(MAX_WORDS + 1);
+        let x = parse(&line, "words.nc", &travel()).unwrap_err();
+        assert_eq!(x.col, 3 * MAX_WORDS + 1);
+        assert!(x.message.contains("more than 64 words"), "{x}");
+    }
+
+    #[test]
+    fn a_10_mb_number_is_cut_short_in_the_error() {
+        // Issue 13: the whole 10 MB number was echoed in the error.
+        let digits = "1".repeat(10_000_000);
+        let texts = [
+            |d: &str| format!("G1 X{d} F60\n"),
+            |d: &str| format!("G1 X1 F60 S{d}\n"),
+            |d: &str| format!("G1 X1-{d}-1 F60\n"),
+            |d: &str| format!("G{d}.5 X1\n"),
+            |d: &str| format!("G1 X1 F60\nG1 X2 P{}\n", &d[..1000]),
+            |d: &str| format!("G1 X1 F60\nG2 X2 Y0 R0.{}1\n", d.replace('1', "0")),
+            |d: &str| format!("G1 X1 F{}\n", &d[..300]),
+        ];
+        for p in texts.iter().map(|f| f(&digits)) {
+            let x = parse(&p, "big.nc", &travel()).unwrap_err();
+            let s = x.to_string();
+            assert!(s.len() < 200, "{} bytes: {}", s.len(), &s[..300]);
+            assert!(s.contains("..."), "{s}");
+        }
+        // Long comments are fine, and columns count characters.
+        let p = format!("(´{}) G1 X1 Z1 F60\n", "c".repeat(1_000_000));
+        let x = parse(&p, "c.nc", &travel()).unwrap_err();
+        assert_eq!(x.col, 1_000_011);
+        assert!(x.message.contains("unsupported word Z1"), "{x}");
+    }
+
+    #[test]
+    fn dwell_and_g54_are_accepted() {
+        let p = "G54 G21 G90\nG1 X1 F60\nG4 P0.5\nG1 X2\nG4 P0\n";
+        let m = parse(p, "dwell.nc", &travel()).unwrap();
+        assert_eq!(m.len(), 3);
+        assert_eq!(m[1].dwell_s, 0.5);
+        assert_eq!(
+            m[1].geom,
+            Geom::Line {
+                p0: [1000.0, 0.0],
+                p1: [1000.0, 0.0]
+            }
+        );
+        assert_eq!((m[1].line, m[1].col), (3, 1));
+        let t = trajectory(p, "dwell.nc", &travel(), 20_000.0, 0.0).unwrap();
+        let one = crate::path::Trapezoid::new(1000.0, 1000.0, 20_000.0).duration();
+        assert!((t.duration_s() - (2.0 * one + 0.5)).abs() < 1e-9);
+        for k in 0..=10 {
+            let s = t.sample(one + 0.05 * k as f64);
+            assert_eq!(s.pos, [1000.0, 0.0]);
+            assert_eq!(s.vel, [0.0, 0.0]);
+        }
+        assert!((t.sample(one + 0.5 + one / 2.0).pos[0] - 1500.0).abs() < 1e-6);
+        // G4 keeps the motion mode.
+        assert_eq!(
+            parse("G1 X1 F60\nG4 P1\nX2\n", "m.nc", &travel())
+                .unwrap()
+                .len(),
+            3
+        );
+        let e = |p: &str| parse(p, "bad.nc", &travel()).unwrap_err();
+        assert!(e("G4 P7200\n")
+            .message
+            .contains("dwell P7200: must be 0 to 3600 s"));
+        assert!(e("G4 P-1\n").message.contains("dwell P-1"));
+        assert!(e("G4\n").message.contains("needs P"));
+        let x = e("G1 F60\nG4 X1 P1\n");
+        assert_eq!((x.line, x.col), (2, 4));
+        assert!(x.message.contains("X1: G4 (dwell) takes P only"), "{x}");
+        let x = e("G1 X1 P1 F60\n");
+        assert_eq!(x.col, 7);
+        assert!(x.message.contains("P1 without G4"), "{x}");
+        assert!(e("G4 P0\n").message.contains("no move"));
     }
 }

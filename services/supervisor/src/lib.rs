@@ -17,6 +17,9 @@ use crate::path::Trajectory;
 pub fn trajectory(l: &Launch) -> anyhow::Result<Trajectory> {
     let p = &l.path;
     let (v, a) = (p.speed_mm_s * 1000.0, p.accel_mm_s2 * 1000.0);
+    // Toolpath files: every point within the display's travel, read and parsed
+    // within bounds (path::read_toolpath, path::Limits).
+    let limits = path::Limits::display(l.display.size_mm);
     Ok(match p.kind {
         PathKind::Square => Trajectory::square(p.size_mm * 1000.0, v, a, p.start_s),
         PathKind::Circle => Trajectory::circle(p.size_mm * 1000.0, v, a, p.start_s),
@@ -26,19 +29,17 @@ pub fn trajectory(l: &Launch) -> anyhow::Result<Trajectory> {
                 .file
                 .as_ref()
                 .ok_or_else(|| anyhow::anyhow!("path.kind = \"csv\" needs path.file"))?;
-            path::load_csv(file, v, a, p.start_s)?
+            path::load_csv(file, v, a, p.start_s, &limits)?
         }
         PathKind::Gcode => {
             let file = p
                 .file
                 .as_ref()
                 .ok_or_else(|| anyhow::anyhow!("path.kind = \"gcode\" needs path.file"))?;
-            let text = std::fs::read_to_string(file)
-                .map_err(|e| anyhow::anyhow!("{}: cannot read: {e}", file.display()))?;
-            let moves = gcode::parse(&text, &file.display().to_string())?;
-            let pieces: Vec<(path::Geom, f64)> =
-                moves.iter().map(|m| (m.geom, m.speed_um_s)).collect();
-            Trajectory::from_moves(&pieces, a, p.start_s)
+            let name = file.display().to_string();
+            let text = path::read_toolpath(file)
+                .map_err(|e| anyhow::anyhow!("{name}: cannot read: {e}"))?;
+            gcode::trajectory(&text, &name, &limits, a, p.start_s)?
         }
     })
 }
@@ -49,12 +50,13 @@ pub fn check_travel(l: &Launch, t: &Trajectory) -> anyhow::Result<()> {
     let half = [l.display.size_mm[0] * 500.0, l.display.size_mm[1] * 500.0];
     for i in 0..2 {
         let axis = ["x", "y"][i];
-        if lo[i] < -half[i] || hi[i] > half[i] {
+        // Refused also when a bound is not a number.
+        if !(lo[i] >= -half[i] && hi[i] <= half[i]) {
             anyhow::bail!(
-                "the path spans {axis} = {:.3} .. {:.3} mm, beyond the display's travel of +-{:.3} mm (display.size_mm)",
-                lo[i] / 1000.0,
-                hi[i] / 1000.0,
-                half[i] / 1000.0
+                "the path spans {axis} = {} .. {} mm, beyond the display's travel of +-{} mm (display.size_mm)",
+                path::num(lo[i] / 1000.0),
+                path::num(hi[i] / 1000.0),
+                path::num(half[i] / 1000.0)
             );
         }
     }

@@ -11,8 +11,201 @@
 //! let end = sq.sample(sq.duration_s() + 1.0);
 //! assert!(end.pos[0].abs() < 1e-9 && end.pos[1].abs() < 1e-9);
 //! ```
+//!
+//! Toolpath files (CSV here, G-code in [`crate::gcode`]) are hostile input: they are
+//! read through [`read_toolpath`] (regular files of at most [`MAX_FILE_BYTES`]), every
+//! point must lie within the display's travel ([`Limits`]), and the path they make is
+//! bounded in pieces ([`MAX_PIECES`], [`MAX_SAMPLES`]) and in time
+//! ([`MAX_PATH_END_S`]), so that validating and sampling it is bounded in time and
+//! memory whatever the file holds.
 
+use std::io::Read;
 use std::path::Path;
+
+/// Largest toolpath file read, bytes (16 MiB): far above any part program for a
+/// stage of this size (the example part is 427 bytes), and it bounds the memory a
+/// file costs (the text, and at most [`MAX_PIECES`] pieces or [`MAX_SAMPLES`] points).
+pub const MAX_FILE_BYTES: u64 = 16 * 1024 * 1024;
+
+/// Largest half-travel a toolpath is checked against, um (1 m), whatever
+/// `display.size_mm` says: keeps the arithmetic on coordinates (squares of radii,
+/// lengths, durations) far from overflow.
+pub const MAX_HALF_TRAVEL_UM: f64 = 1e6;
+
+/// Latest time a toolpath may end, s: one day (the bound of `[run] duration_s`)
+/// less the second the orchestrator adds after a `--toolpath` path, so that the
+/// run it makes of the path stays within one day (86.4 million 1 ms ticks).
+pub const MAX_PATH_END_S: f64 = 86_400.0 - 1.0;
+
+/// Most pieces (moves, dwells) a toolpath makes: 250 000 pieces are 24 MB (a piece
+/// is 96 bytes), a small multiple of [`MAX_FILE_BYTES`].
+pub const MAX_PIECES: usize = 250_000;
+
+/// Most time-stamped points a CSV path holds: 1 000 000 (24 MB, 24 bytes each), a
+/// 16 MiB file of `t_s,x_mm,y_mm` lines holds about that many.
+pub const MAX_SAMPLES: usize = 1_000_000;
+
+/// Fastest speed between two time-stamped CSV points, um/s (1 m/s, the fastest
+/// G-code feed, `F60000`): 300 times the stage's rapids.
+pub const MAX_POINT_SPEED_UM_S: f64 = 1e6;
+
+/// Characters of a token or value echoed in an error message, before `...`.
+pub const ECHO_CHARS: usize = 40;
+
+/// `s` for an error message: at most [`ECHO_CHARS`] characters, then `...`.
+pub fn clip(s: &str) -> String {
+    match s.char_indices().nth(ECHO_CHARS) {
+        Some((i, _)) => format!("{}...", &s[..i]),
+        None => s.to_string(),
+    }
+}
+
+/// A number for an error message: three decimals, or an exponent when very large
+/// or small (never hundreds of digits).
+pub fn num(v: f64) -> String {
+    if v == 0.0 || (1e-3..1e9).contains(&v.abs()) {
+        format!("{v:.3}")
+    } else {
+        format!("{v:.3e}")
+    }
+}
+
+/// Whether `v <= max`: false when `v` is not a number.
+pub fn at_most(v: f64, max: f64) -> bool {
+    v <= max
+}
+
+/// What a toolpath file may ask of the stage.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Limits {
+    /// Half the travel per axis, um: every point of the path must lie within +-this
+    /// of the origin.
+    pub half_travel_um: [f64; 2],
+}
+
+impl Limits {
+    /// The display's travel, as `check_travel` has it: the displayable area
+    /// `size_mm` (width, height) centred on the origin; capped at
+    /// [`MAX_HALF_TRAVEL_UM`], and zero for a size that is not a number.
+    pub fn display(size_mm: [f64; 2]) -> Self {
+        let half = size_mm.map(|s| {
+            let h = s * 500.0;
+            if h.is_nan() {
+                0.0
+            } else {
+                h.clamp(0.0, MAX_HALF_TRAVEL_UM)
+            }
+        });
+        Self {
+            half_travel_um: half,
+        }
+    }
+
+    /// The first axis on which the box `lo .. hi` (um) leaves the travel, and the
+    /// coordinate that does.
+    pub fn box_outside(&self, lo: [f64; 2], hi: [f64; 2]) -> Option<(usize, f64)> {
+        (0..2).find_map(|i| {
+            if !at_most(lo[i].abs(), self.half_travel_um[i]) {
+                Some((i, lo[i]))
+            } else if !at_most(hi[i].abs(), self.half_travel_um[i]) {
+                Some((i, hi[i]))
+            } else {
+                None
+            }
+        })
+    }
+
+    /// "the display's travel of +-.. mm (display.size_mm)" on `axis`.
+    pub fn travel(&self, axis: usize) -> String {
+        format!(
+            "the display's travel of +-{} mm (display.size_mm)",
+            num(self.half_travel_um[axis] / 1000.0)
+        )
+    }
+
+    /// "x = .. mm, beyond the display's travel of +-.. mm (display.size_mm)".
+    pub fn beyond(&self, axis: usize, v_um: f64) -> String {
+        format!(
+            "{} = {} mm, beyond {}",
+            ["x", "y"][axis],
+            num(v_um / 1000.0),
+            self.travel(axis)
+        )
+    }
+}
+
+/// Read a toolpath file as text: a regular file (after symlinks) of at most
+/// [`MAX_FILE_BYTES`], in UTF-8. Devices (`/dev/zero`), FIFOs and directories are
+/// refused without being read; a file larger than the cap (or growing past it) is
+/// refused after reading at most the cap and a byte. The memory is the file's size.
+pub fn read_toolpath(path: &Path) -> std::io::Result<String> {
+    use std::io::{Error, ErrorKind};
+    let regular = |m: &std::fs::Metadata| -> std::io::Result<()> {
+        if m.is_file() {
+            return Ok(());
+        }
+        let what = {
+            #[cfg(unix)]
+            {
+                use std::os::unix::fs::FileTypeExt;
+                let t = m.file_type();
+                if t.is_char_device() || t.is_block_device() {
+                    "a device"
+                } else if t.is_fifo() {
+                    "a FIFO"
+                } else if t.is_socket() {
+                    "a socket"
+                } else if t.is_dir() {
+                    "a directory"
+                } else {
+                    "not a file"
+                }
+            }
+            #[cfg(not(unix))]
+            {
+                if m.is_dir() {
+                    "a directory"
+                } else {
+                    "not a file"
+                }
+            }
+        };
+        Err(Error::new(
+            ErrorKind::InvalidInput,
+            format!("not a regular file ({what}); a toolpath must be a file"),
+        ))
+    };
+    let too_big = |size: &str| {
+        Error::new(
+            ErrorKind::InvalidData,
+            format!("{size} larger than the {MAX_FILE_BYTES} bytes (16 MiB) a toolpath may be"),
+        )
+    };
+    // Before opening: opening a FIFO would wait for a writer.
+    let m = std::fs::metadata(path)?;
+    regular(&m)?;
+    if m.len() > MAX_FILE_BYTES {
+        return Err(too_big(&format!("{} bytes,", m.len())));
+    }
+    let f = std::fs::File::open(path)?;
+    // The file opened may not be the one looked at (replaced in between).
+    let m = f.metadata()?;
+    regular(&m)?;
+    let mut buf = Vec::with_capacity(m.len().min(MAX_FILE_BYTES) as usize + 1);
+    f.take(MAX_FILE_BYTES + 1).read_to_end(&mut buf)?;
+    if buf.len() as u64 > MAX_FILE_BYTES {
+        return Err(too_big("grew while read,"));
+    }
+    String::from_utf8(buf).map_err(|e| {
+        Error::new(
+            ErrorKind::InvalidData,
+            format!(
+                "not UTF-8 text (byte {} is not)",
+                e.utf8_error().valid_up_to()
+            ),
+        )
+    })
+}
 
 /// Position, velocity and acceleration at one time.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
@@ -137,6 +330,196 @@ fn geom_len(g: &Geom) -> f64 {
     }
 }
 
+/// A box (min, max) growing to hold points; a coordinate that is not a number makes
+/// it unbounded on that axis.
+#[derive(Debug, Clone, Copy)]
+struct Bbox {
+    lo: [f64; 2],
+    hi: [f64; 2],
+}
+
+impl Bbox {
+    const EMPTY: Self = Self {
+        lo: [f64::INFINITY; 2],
+        hi: [f64::NEG_INFINITY; 2],
+    };
+
+    fn add(&mut self, p: [f64; 2]) {
+        for (i, v) in p.into_iter().enumerate() {
+            if v.is_nan() {
+                self.lo[i] = f64::NEG_INFINITY;
+                self.hi[i] = f64::INFINITY;
+            } else {
+                self.lo[i] = self.lo[i].min(v);
+                self.hi[i] = self.hi[i].max(v);
+            }
+        }
+    }
+}
+
+/// Smallest box (min, max) in um holding a piece's geometry: the end points of a
+/// line; of an arc, its end points and the extreme points (0, 90, 180, 270 degrees)
+/// its sweep passes. Empty (min > max) for [`Geom::Samples`].
+pub fn geom_bounds(g: &Geom) -> ([f64; 2], [f64; 2]) {
+    let mut b = Bbox::EMPTY;
+    match *g {
+        Geom::Line { p0, p1 } => {
+            b.add(p0);
+            b.add(p1);
+        }
+        Geom::Arc {
+            center,
+            r,
+            a0,
+            sweep,
+        } => {
+            let at = |a: f64| [center[0] + r * a.cos(), center[1] + r * a.sin()];
+            b.add(at(a0));
+            b.add(at(a0 + sweep));
+            let (lo, hi) = if sweep >= 0.0 {
+                (a0, a0 + sweep)
+            } else {
+                (a0 + sweep, a0)
+            };
+            let q = std::f64::consts::FRAC_PI_2;
+            if !at_most(hi - lo, std::f64::consts::TAU) {
+                // A full turn (or not a number): the whole circle.
+                b.add([center[0] - r, center[1] - r]);
+                b.add([center[0] + r, center[1] + r]);
+            } else {
+                // At most four quarter-turn angles within less than a turn.
+                let k0 = (lo / q).ceil();
+                for k in 0..5 {
+                    let a = (k0 + k as f64) * q;
+                    if a > hi {
+                        break;
+                    }
+                    b.add(at(a));
+                }
+            }
+        }
+        Geom::Samples => {}
+    }
+    (b.lo, b.hi)
+}
+
+/// A path a file describes exceeds a bound.
+#[derive(Debug, Clone, PartialEq)]
+pub enum PathBound {
+    /// More than [`MAX_PIECES`] pieces.
+    TooManyPieces,
+    /// The path would end after [`MAX_PATH_END_S`] (or at a time that is not a
+    /// number), at `end_s`.
+    TooLong {
+        /// When it would end, s.
+        end_s: f64,
+    },
+}
+
+impl std::fmt::Display for PathBound {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Self::TooManyPieces => write!(f, "the path has more than {MAX_PIECES} moves"),
+            Self::TooLong { end_s } => write!(
+                f,
+                "the path would end at {} s, later than {MAX_PATH_END_S} s (a day less a second)",
+                num(*end_s)
+            ),
+        }
+    }
+}
+
+impl std::error::Error for PathBound {}
+
+/// A path built piece by piece, refusing pieces beyond [`MAX_PIECES`] or ending
+/// after [`MAX_PATH_END_S`]: what a toolpath file makes.
+#[derive(Debug, Clone)]
+pub struct Builder {
+    pieces: Vec<Piece>,
+    t: f64,
+    amax: f64,
+    checked: bool,
+}
+
+impl Builder {
+    /// An empty path starting at `t_start` s, its moves accelerating at `amax` um/s^2.
+    pub fn new(amax: f64, t_start: f64) -> Self {
+        Self {
+            pieces: Vec::new(),
+            t: t_start,
+            amax,
+            checked: true,
+        }
+    }
+
+    /// When the path built so far ends, s.
+    pub fn end_s(&self) -> f64 {
+        self.t
+    }
+
+    /// Number of pieces so far.
+    pub fn len(&self) -> usize {
+        self.pieces.len()
+    }
+
+    /// Whether no piece was added.
+    pub fn is_empty(&self) -> bool {
+        self.pieces.is_empty()
+    }
+
+    fn push(&mut self, geom: Geom, profile: Trapezoid) -> Result<(), PathBound> {
+        let end_s = self.t + profile.duration();
+        if self.checked {
+            if self.pieces.len() >= MAX_PIECES {
+                return Err(PathBound::TooManyPieces);
+            }
+            if !at_most(end_s, MAX_PATH_END_S) {
+                return Err(PathBound::TooLong { end_s });
+            }
+        }
+        self.pieces.push(Piece {
+            geom,
+            t0: self.t,
+            profile,
+        });
+        self.t = end_s;
+        Ok(())
+    }
+
+    /// Travel `geom` at up to `vmax` um/s, from and to a stop.
+    pub fn push_move(&mut self, geom: Geom, vmax: f64) -> Result<(), PathBound> {
+        let profile = Trapezoid::new(geom_len(&geom), vmax, self.amax);
+        self.push(geom, profile)
+    }
+
+    /// Hold still at `at` um for `s` seconds.
+    pub fn push_dwell(&mut self, at: [f64; 2], s: f64) -> Result<(), PathBound> {
+        let profile = Trapezoid {
+            len: 0.0,
+            v: 0.0,
+            a: 0.0,
+            t_acc: 0.0,
+            t_cruise: s,
+        };
+        self.push(Geom::Line { p0: at, p1: at }, profile)
+    }
+
+    /// The path.
+    pub fn build(self) -> Trajectory {
+        let start = self
+            .pieces
+            .first()
+            .map(|p| Trajectory::eval(&p.geom, 0.0, 0.0, 0.0).pos)
+            .unwrap_or_default();
+        Trajectory {
+            pieces: self.pieces,
+            samples: Vec::new(),
+            start,
+            end_t: self.t,
+        }
+    }
+}
+
 impl Trajectory {
     /// Pieces travelled one after the other from `t_start` s, each with its own
     /// trapezoidal profile.
@@ -147,28 +530,19 @@ impl Trajectory {
 
     /// Pieces with their own speed limits (um/s), one after the other from `t_start`
     /// s, each with a trapezoidal profile under `amax` (exact stop between pieces).
+    /// Not bounded: for paths a file describes, see [`Builder`].
     pub fn from_moves(moves: &[(Geom, f64)], amax: f64, t_start: f64) -> Self {
-        let mut t = t_start;
-        let mut pieces = Vec::with_capacity(moves.len());
+        let mut b = Builder {
+            pieces: Vec::with_capacity(moves.len()),
+            t: t_start,
+            amax,
+            checked: false,
+        };
         for (g, vmax) in moves {
-            let profile = Trapezoid::new(geom_len(g), *vmax, amax);
-            pieces.push(Piece {
-                geom: *g,
-                t0: t,
-                profile,
-            });
-            t += profile.duration();
+            // Unchecked: cannot fail.
+            let _ = b.push_move(*g, *vmax);
         }
-        let start = pieces
-            .first()
-            .map(|p| Self::eval(&p.geom, 0.0, 0.0, 0.0).pos)
-            .unwrap_or_default();
-        Self {
-            pieces,
-            samples: Vec::new(),
-            start,
-            end_t: t,
-        }
+        b.build()
     }
 
     /// Square of side `side` um from the origin, counter-clockwise.
@@ -314,25 +688,24 @@ impl Trajectory {
         }
     }
 
-    /// Smallest box (min, max) in um holding the path, sampled every 1 ms.
+    /// Smallest box (min, max) in um holding the path: from its geometry (every
+    /// piece's [`geom_bounds`], every point), exact and in time proportional to the
+    /// pieces whatever the path's duration. A coordinate that is not a number makes
+    /// the box unbounded on its axis.
     pub fn bounds(&self) -> ([f64; 2], [f64; 2]) {
-        let mut lo = [f64::INFINITY; 2];
-        let mut hi = [f64::NEG_INFINITY; 2];
-        let n = (self.end_t / 1e-3).ceil() as usize + 1;
-        let mut add = |p: [f64; 2]| {
-            for i in 0..2 {
-                lo[i] = lo[i].min(p[i]);
-                hi[i] = hi[i].max(p[i]);
+        let mut b = Bbox::EMPTY;
+        b.add(self.start);
+        for p in &self.pieces {
+            let (lo, hi) = geom_bounds(&p.geom);
+            if lo[0] <= hi[0] {
+                b.add(lo);
+                b.add(hi);
             }
-        };
-        add(self.start);
-        for k in 0..=n {
-            add(self.sample(k as f64 * 1e-3).pos);
         }
         for s in &self.samples {
-            add(s.1);
+            b.add(s.1);
         }
-        (lo, hi)
+        (b.lo, b.hi)
     }
 }
 
@@ -372,9 +745,18 @@ pub struct Feed {
 
 /// Parse a CSV path: lines `t_s,x_mm,y_mm` (time-stamped points, linear in between),
 /// or `x_mm,y_mm` (points joined by lines from the origin, travelled at `feed`); an
-/// optional header line naming the columns; `#` comments. Times must increase
-/// strictly; every value must be finite.
-pub fn parse_csv(text: &str, file: &str, feed: Feed) -> Result<Trajectory, CsvError> {
+/// optional header line naming the columns (its fields may be quoted,
+/// `"x_mm","y_mm"`); `#` comments. Times must increase strictly and end by
+/// [`MAX_PATH_END_S`]; every value must be finite, every point within `limits`'
+/// travel; time-stamped points at most [`MAX_SAMPLES`], at most
+/// [`MAX_POINT_SPEED_UM_S`] apart in speed; bare points at most [`MAX_PIECES`] moves,
+/// ending by [`MAX_PATH_END_S`].
+pub fn parse_csv(
+    text: &str,
+    file: &str,
+    feed: Feed,
+    limits: &Limits,
+) -> Result<Trajectory, CsvError> {
     const TIMED: [&str; 3] = ["t_s", "x_mm", "y_mm"];
     const POINTS: [&str; 2] = ["x_mm", "y_mm"];
     let err = |line: usize, message: String| CsvError::Line {
@@ -382,127 +764,161 @@ pub fn parse_csv(text: &str, file: &str, feed: Feed) -> Result<Trajectory, CsvEr
         line,
         message,
     };
+    fn unquote(c: &str) -> &str {
+        c.strip_prefix('"')
+            .and_then(|c| c.strip_suffix('"'))
+            .map_or(c, str::trim)
+    }
+    let text = text.strip_prefix('\u{feff}').unwrap_or(text);
     let mut fields: Option<&[&str]> = None;
-    let mut rows: Vec<(usize, Vec<f64>)> = Vec::new();
+    let mut rows = 0usize;
+    // Time-stamped points, and the line and time (as written) of the last.
+    let mut samples: Vec<(f64, [f64; 2])> = Vec::new();
+    let mut last = (0, "");
+    // Bare points: the moves, and where the last ended.
+    let mut moves = Builder::new(feed.accel_um_s2, feed.start_s);
+    let mut at = [0.0, 0.0];
     for (i, raw) in text.lines().enumerate() {
         let line = i + 1;
         let content = raw.split('#').next().unwrap_or("").trim();
         if content.is_empty() {
             continue;
         }
-        let cols: Vec<&str> = content.split(',').map(str::trim).collect();
-        if rows.is_empty()
-            && fields.is_none()
-            && cols.first().is_some_and(|c| c.parse::<f64>().is_err())
-        {
-            if cols == TIMED {
+        let n_cols = content.bytes().filter(|&c| c == b',').count() + 1;
+        let cols = || content.split(',').map(str::trim);
+        if fields.is_none() && cols().next().is_some_and(|c| c.parse::<f64>().is_err()) {
+            if cols().map(unquote).eq(TIMED) {
                 fields = Some(&TIMED);
                 continue;
             }
-            if cols == POINTS {
+            if cols().map(unquote).eq(POINTS) {
                 fields = Some(&POINTS);
                 continue;
             }
             return Err(err(
                 line,
-                format!("header must be \"t_s,x_mm,y_mm\" or \"x_mm,y_mm\", found {content:?}"),
+                format!(
+                    "header must be \"t_s,x_mm,y_mm\" or \"x_mm,y_mm\", found {:?}",
+                    clip(content)
+                ),
             ));
         }
         let names: &[&str] = match fields {
             Some(f) => f,
             None => {
-                let f: &[&str] = if cols.len() == 2 { &POINTS } else { &TIMED };
+                let f: &[&str] = if n_cols == 2 { &POINTS } else { &TIMED };
                 fields = Some(f);
                 f
             }
         };
-        if cols.len() != names.len() {
+        if n_cols != names.len() {
             return Err(err(
                 line,
                 format!(
-                    "expected {} fields ({}), found {}",
+                    "expected {} fields ({}), found {n_cols}",
                     names.len(),
                     names.join(","),
-                    cols.len()
                 ),
             ));
         }
-        let mut v = Vec::with_capacity(names.len());
-        for (j, c) in cols.iter().enumerate() {
-            let x: f64 = c.parse().map_err(|_| {
-                err(
-                    line,
-                    format!(
-                        "field {} (column {}) = {c:?}: not a number",
-                        names[j],
-                        j + 1
-                    ),
-                )
-            })?;
+        let mut v = [0.0; 3];
+        let mut text_of = [""; 3];
+        for (j, c) in cols().enumerate() {
+            let field = || format!("field {} (column {}) = {:?}", names[j], j + 1, clip(c));
+            let x: f64 = c
+                .parse()
+                .map_err(|_| err(line, format!("{}: not a number", field())))?;
             if !x.is_finite() {
-                return Err(err(
-                    line,
-                    format!("field {} (column {}) = {c:?}: not finite", names[j], j + 1),
-                ));
+                return Err(err(line, format!("{}: not finite", field())));
             }
-            v.push(x);
+            // Coordinates: within the travel.
+            if j + 2 >= names.len() {
+                let axis = j + 2 - names.len();
+                if !at_most((x * 1000.0).abs(), limits.half_travel_um[axis]) {
+                    return Err(err(
+                        line,
+                        format!("{}: beyond {}", field(), limits.travel(axis)),
+                    ));
+                }
+            }
+            v[j] = x;
+            text_of[j] = c;
         }
+        rows += 1;
         if names.len() == 3 {
-            if let Some((_, prev)) = rows.last() {
-                if v[0] <= prev[0] {
+            let (t, p) = (v[0], [v[1] * 1000.0, v[2] * 1000.0]);
+            let t_text = clip(text_of[0]);
+            if let Some(&(t0, p0)) = samples.last() {
+                if t <= t0 {
                     return Err(err(
                         line,
                         format!(
-                            "field t_s = {}: time must increase (previous {})",
-                            v[0], prev[0]
+                            "field t_s = {t_text}: time must increase (previous {})",
+                            clip(last.1)
                         ),
                     ));
                 }
-            } else if v[0] < 0.0 {
-                return Err(err(line, format!("field t_s = {}: must be >= 0", v[0])));
+                let speed = (p[0] - p0[0]).hypot(p[1] - p0[1]) / (t - t0);
+                if !at_most(speed, MAX_POINT_SPEED_UM_S) {
+                    return Err(err(
+                        line,
+                        format!(
+                            "{} mm/s from the point of line {}, faster than {} mm/s",
+                            num(speed / 1000.0),
+                            last.0,
+                            num(MAX_POINT_SPEED_UM_S / 1000.0)
+                        ),
+                    ));
+                }
+            } else if t < 0.0 {
+                return Err(err(line, format!("field t_s = {t_text}: must be >= 0")));
             }
-        }
-        rows.push((line, v));
-    }
-    if fields == Some(&POINTS) {
-        if rows.is_empty() {
-            return Err(err(0, "needs at least one point".to_string()));
-        }
-        let mut at = [0.0, 0.0];
-        let mut moves = Vec::with_capacity(rows.len());
-        for (_, v) in &rows {
+            if t > MAX_PATH_END_S {
+                return Err(err(
+                    line,
+                    format!(
+                        "field t_s = {t_text}: later than {MAX_PATH_END_S} s (a day less a second)"
+                    ),
+                ));
+            }
+            if samples.len() >= MAX_SAMPLES {
+                return Err(err(line, format!("more than {MAX_SAMPLES} points")));
+            }
+            samples.push((t, p));
+            last = (line, text_of[0]);
+        } else {
             let p = [v[0] * 1000.0, v[1] * 1000.0];
             if p != at {
-                moves.push((Geom::Line { p0: at, p1: p }, feed.speed_um_s));
+                moves
+                    .push_move(Geom::Line { p0: at, p1: p }, feed.speed_um_s)
+                    .map_err(|e| err(line, e.to_string()))?;
             }
             at = p;
         }
-        return Ok(Trajectory::from_moves(
-            &moves,
-            feed.accel_um_s2,
-            feed.start_s,
-        ));
     }
-    if rows.len() < 2 {
+    if fields == Some(&POINTS) {
+        if rows == 0 {
+            return Err(err(0, "needs at least one point".to_string()));
+        }
+        return Ok(moves.build());
+    }
+    if samples.len() < 2 {
         return Err(err(0, "needs at least two points".to_string()));
     }
-    Ok(Trajectory::from_samples(
-        rows.iter()
-            .map(|(_, v)| (v[0], [v[1] * 1000.0, v[2] * 1000.0]))
-            .collect(),
-    ))
+    Ok(Trajectory::from_samples(samples))
 }
 
-/// Read and parse a CSV path file; bare points are travelled at `speed_um_s` under
-/// `accel_um_s2` from `start_s`.
+/// Read ([`read_toolpath`]) and parse ([`parse_csv`]) a CSV path file; bare points
+/// are travelled at `speed_um_s` under `accel_um_s2` from `start_s`.
 pub fn load_csv(
     path: &Path,
     speed_um_s: f64,
     accel_um_s2: f64,
     start_s: f64,
+    limits: &Limits,
 ) -> Result<Trajectory, CsvError> {
     let file = path.display().to_string();
-    let text = std::fs::read_to_string(path).map_err(|source| CsvError::Read {
+    let text = read_toolpath(path).map_err(|source| CsvError::Read {
         file: file.clone(),
         source,
     })?;
@@ -514,6 +930,7 @@ pub fn load_csv(
             accel_um_s2,
             start_s,
         },
+        limits,
     )
 }
 
@@ -568,6 +985,11 @@ mod tests {
         assert!((a - 1000.0).abs() < 1e-6, "{a}");
     }
 
+    /// The default display's travel, +-150 x +-112.5 mm.
+    const TRAVEL: Limits = Limits {
+        half_travel_um: [150_000.0, 112_500.0],
+    };
+
     const FEED: Feed = Feed {
         speed_um_s: 1000.0,
         accel_um_s2: 20_000.0,
@@ -576,13 +998,13 @@ mod tests {
 
     #[test]
     fn csv_of_points_is_travelled_at_the_feed() {
-        let t = parse_csv("x_mm,y_mm\n1,0\n1,1\n", "p.csv", FEED).unwrap();
+        let t = parse_csv("x_mm,y_mm\n1,0\n1,1\n", "p.csv", FEED, &TRAVEL).unwrap();
         // Two 1 mm lines at 1 mm/s with 20 mm/s^2: 1.05 s each.
         assert!((t.duration_s() - 2.1).abs() < 1e-9, "{}", t.duration_s());
         assert_eq!(t.sample(10.0).pos, [1000.0, 1000.0]);
         let mid = t.sample(0.525);
         assert!((mid.pos[0] - 500.0).abs() < 1e-6 && (mid.vel[0] - 1000.0).abs() < 1e-6);
-        let e = parse_csv("x_mm,y_mm\n1,0\n2,inf\n", "p.csv", FEED)
+        let e = parse_csv("x_mm,y_mm\n1,0\n2,inf\n", "p.csv", FEED, &TRAVEL)
             .unwrap_err()
             .to_string();
         assert!(e.starts_with("p.csv:3: field y_mm (column 2)"), "{e}");
@@ -590,25 +1012,314 @@ mod tests {
 
     #[test]
     fn csv_interpolates_and_names_bad_lines() {
-        let t = parse_csv("t_s,x_mm,y_mm\n0,0,0\n1,1,2\n", "p.csv", FEED).unwrap();
+        let t = parse_csv("t_s,x_mm,y_mm\n0,0,0\n1,1,2\n", "p.csv", FEED, &TRAVEL).unwrap();
         let s = t.sample(0.5);
         assert_eq!(s.pos, [500.0, 1000.0]);
         assert_eq!(s.vel, [1000.0, 2000.0]);
-        let e = parse_csv("0,0,0\n1,abc,2\n", "p.csv", FEED)
+        let e = parse_csv("0,0,0\n1,abc,2\n", "p.csv", FEED, &TRAVEL)
             .unwrap_err()
             .to_string();
         assert_eq!(e, "p.csv:2: field x_mm (column 2) = \"abc\": not a number");
-        let e = parse_csv("0,0,0\n1,1,1\n1,2,2\n", "p.csv", FEED)
+        let e = parse_csv("0,0,0\n1,1,1\n1,2,2\n", "p.csv", FEED, &TRAVEL)
             .unwrap_err()
             .to_string();
         assert!(e.starts_with("p.csv:3: field t_s = 1"), "{e}");
-        let e = parse_csv("0,0,0\n1,NaN,1\n", "p.csv", FEED)
+        let e = parse_csv("0,0,0\n1,NaN,1\n", "p.csv", FEED, &TRAVEL)
             .unwrap_err()
             .to_string();
         assert!(e.starts_with("p.csv:2: field x_mm"), "{e}");
-        let e = parse_csv("0,0,0\n1,1\n", "p.csv", FEED)
+        let e = parse_csv("0,0,0\n1,1\n", "p.csv", FEED, &TRAVEL)
             .unwrap_err()
             .to_string();
         assert!(e.starts_with("p.csv:2: expected 3 fields"), "{e}");
+    }
+
+    /// A scratch directory of this test process.
+    fn scratch(name: &str) -> std::path::PathBuf {
+        let d = std::env::temp_dir().join(format!("pixelstage-path-{}-{name}", std::process::id()));
+        std::fs::create_dir_all(&d).unwrap();
+        d
+    }
+
+    fn csv_err(text: &str) -> String {
+        parse_csv(text, "p.csv", FEED, &TRAVEL)
+            .unwrap_err()
+            .to_string()
+    }
+
+    #[test]
+    fn bounds_come_from_the_geometry_whatever_the_duration() {
+        // Issue 13: sampled every 1 ms, a path of 3e20 s had no sample but its start
+        // (the sample count overflowed), and one of 3e8 s took hours.
+        let far = Trajectory::from_pieces(
+            &[Geom::Line {
+                p0: [0.0, 0.0],
+                p1: [1e24, -5.0],
+            }],
+            3300.0,
+            20_000.0,
+            0.0,
+        );
+        assert_eq!(far.bounds(), ([0.0, -5.0], [1e24, 0.0]));
+        // Exact on arcs: the circle through the origin of diameter 2 mm.
+        let (lo, hi) = Trajectory::circle(2000.0, 1000.0, 20_000.0, 0.0).bounds();
+        for (a, b) in lo.iter().chain(&hi).zip([0.0, -1000.0, 2000.0, 1000.0]) {
+            assert!((a - b).abs() < 1e-9, "{lo:?} {hi:?}");
+        }
+        // A quarter from 10 to 100 degrees passes 90 degrees only.
+        let g = Geom::Arc {
+            center: [0.0, 0.0],
+            r: 1.0,
+            a0: 10f64.to_radians(),
+            sweep: 90f64.to_radians(),
+        };
+        let (lo, hi) = geom_bounds(&g);
+        assert!((hi[1] - 1.0).abs() < 1e-12 && (hi[0] - 10f64.to_radians().cos()).abs() < 1e-12);
+        assert!((lo[0] - 100f64.to_radians().cos()).abs() < 1e-12);
+        assert!((lo[1] - 10f64.to_radians().sin()).abs() < 1e-12);
+        // Not a number: unbounded, so the travel check refuses it.
+        let nan = Trajectory::from_pieces(
+            &[Geom::Line {
+                p0: [0.0, 0.0],
+                p1: [f64::NAN, 1.0],
+            }],
+            1.0,
+            1.0,
+            0.0,
+        );
+        assert_eq!(
+            nan.bounds(),
+            ([f64::NEG_INFINITY, 0.0], [f64::INFINITY, 1.0])
+        );
+        // Huge angles do not loop.
+        let g = Geom::Arc {
+            center: [0.0, 0.0],
+            r: 1.0,
+            a0: 1e300,
+            sweep: 1.0,
+        };
+        let (lo, hi) = geom_bounds(&g);
+        assert!(lo[0] <= hi[0]);
+    }
+
+    #[test]
+    fn csv_points_beyond_the_travel_are_refused() {
+        // Issue 13: a point at 1e300 passed the travel check.
+        let e = csv_err("x_mm,y_mm\n1,0\n1e300,0\n");
+        assert_eq!(
+            e,
+            "p.csv:3: field x_mm (column 1) = \"1e300\": beyond the display's travel of +-150.000 mm (display.size_mm)"
+        );
+        let e = csv_err("t_s,x_mm,y_mm\n0,0,0\n1,0,-112.6\n");
+        assert!(e.starts_with("p.csv:3: field y_mm (column 3) = \"-112.6\": beyond the display's travel of +-112.500 mm"), "{e}");
+        assert!(parse_csv("150,-112.5\n", "p.csv", FEED, &TRAVEL).is_ok());
+        // Through the launch, also with a huge display (checked at most 1 m).
+        use pixelstage_interfaces::launch::{Launch, PathKind};
+        let dir = scratch("far");
+        let f = dir.join("far.csv");
+        std::fs::write(&f, "x_mm,y_mm\n1e300,0\n").unwrap();
+        let mut l = Launch::parse(Launch::DEFAULT_TEXT, "sim.toml").unwrap();
+        l.path.kind = PathKind::Csv;
+        l.path.file = Some(f);
+        let e = crate::trajectory(&l).unwrap_err().to_string();
+        assert!(
+            e.contains("far.csv:2: field x_mm (column 1) = \"1e300\": beyond"),
+            "{e}"
+        );
+        l.display.size_mm = [1e300, 1e300];
+        let e = crate::trajectory(&l).unwrap_err().to_string();
+        assert!(e.contains("+-1000.000 mm"), "{e}");
+        let _ = std::fs::remove_dir_all(dir);
+    }
+
+    #[test]
+    fn csv_nan_and_infinity_are_refused() {
+        for (v, what) in [
+            ("NaN", "not finite"),
+            ("nan", "not finite"),
+            ("inf", "not finite"),
+            ("-inf", "not finite"),
+            ("infinity", "not finite"),
+            ("1e400", "not finite"),
+            ("0x10", "not a number"),
+            ("", "not a number"),
+        ] {
+            let e = csv_err(&format!("x_mm,y_mm\n1,{v}\n"));
+            assert_eq!(e, format!("p.csv:2: field y_mm (column 2) = {v:?}: {what}"));
+            let e = csv_err(&format!("0,0,0\n{v},1,1\n"));
+            assert!(e.starts_with("p.csv:2: field t_s (column 1)"), "{e}");
+        }
+    }
+
+    #[test]
+    fn csv_paths_are_bounded_in_time_speed_and_points() {
+        let e = csv_err("0,0,0\n1000000000,1,1\n");
+        assert!(
+            e.contains("field t_s = 1000000000: later than 86399 s"),
+            "{e}"
+        );
+        // Bare points too slow to end within a day.
+        let slow = Feed {
+            speed_um_s: 1.0,
+            ..FEED
+        };
+        let e = parse_csv("x_mm,y_mm\n1,0\n100,0\n", "p.csv", slow, &TRAVEL)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.starts_with("p.csv:3: the path would end at 100000.000 s, later than 86399 s"),
+            "{e}"
+        );
+        // Time-stamped points: speed.
+        let e = csv_err("0,0,0\n0.000001,100,0\n");
+        assert!(
+            e.starts_with(
+                "p.csv:2: 100000000.000 mm/s from the point of line 1, faster than 1000.000 mm/s"
+            ),
+            "{e}"
+        );
+        // Bare points: at most MAX_PIECES moves (2 MB of text).
+        let mut text = String::with_capacity(2_100_000);
+        for _ in 0..=MAX_PIECES / 2 {
+            text.push_str("1,0\n0,0\n");
+        }
+        let fast = Feed {
+            speed_um_s: 1e6,
+            accel_um_s2: 1e9,
+            start_s: 0.0,
+        };
+        let e = parse_csv(&text, "p.csv", fast, &TRAVEL)
+            .unwrap_err()
+            .to_string();
+        assert_eq!(
+            e,
+            format!(
+                "p.csv:{}: the path has more than {MAX_PIECES} moves",
+                MAX_PIECES + 1
+            )
+        );
+    }
+
+    #[test]
+    fn csv_time_stamped_points_are_bounded_in_number() {
+        // At most MAX_SAMPLES (12 MB of text).
+        use std::fmt::Write;
+        let mut text = String::with_capacity(13_000_000);
+        for k in 0..=MAX_SAMPLES {
+            writeln!(text, "{}.{:03},0,0", k / 1000, k % 1000).unwrap();
+        }
+        let e = csv_err(&text);
+        assert_eq!(
+            e,
+            format!("p.csv:{}: more than {MAX_SAMPLES} points", MAX_SAMPLES + 1)
+        );
+    }
+
+    #[test]
+    fn a_10_mb_number_in_a_csv_is_cut_short_in_the_error() {
+        // Issue 13: the whole 10 MB number was echoed in the error.
+        let digits = "1".repeat(10_000_000);
+        let texts = [
+            |d: &str| format!("x_mm,y_mm\n{d},0\n"),
+            |d: &str| format!("x_mm,y_mm\n0,{d}x\n"),
+            |d: &str| format!("t_s,x_mm,y_mm\n2,0,0\n1{d},0,0\n"),
+            |d: &str| format!("t_s,x_mm,y_mm\n0.{d},0,0\n0.1,0,0\n"),
+            |d: &str| format!("{d}a,b\n"),
+            |d: &str| format!("x_mm,y_mm,{d}\n"),
+            |d: &str| format!("1,{}\n", d.replace('1', ",")),
+        ];
+        for text in texts.iter().map(|f| f(&digits)) {
+            let e = csv_err(&text);
+            assert!(e.len() < 200, "{} bytes: {}", e.len(), &e[..300]);
+        }
+    }
+
+    #[test]
+    fn quoted_csv_headers_are_accepted() {
+        let t = parse_csv("\"x_mm\",\"y_mm\"\n1,0\n", "p.csv", FEED, &TRAVEL).unwrap();
+        assert_eq!(t.sample(10.0).pos, [1000.0, 0.0]);
+        let t = parse_csv(
+            "\u{feff}\"t_s\", \"x_mm\" ,\"y_mm\"\r\n0,0,0\r\n1,1,1\r\n",
+            "p.csv",
+            FEED,
+            &TRAVEL,
+        )
+        .unwrap();
+        assert_eq!(t.sample(0.5).pos, [500.0, 500.0]);
+        let e = csv_err("\"x_mm\",\"z_mm\"\n1,0\n");
+        assert!(e.starts_with("p.csv:1: header must be"), "{e}");
+    }
+
+    #[test]
+    fn a_symlink_to_dev_zero_is_refused_unread() {
+        // Issue 13: read whole, it grew to 6.7 GB within 5 s.
+        let dir = scratch("zero");
+        let f = dir.join("zero.csv");
+        let _ = std::fs::remove_file(&f);
+        std::os::unix::fs::symlink("/dev/zero", &f).unwrap();
+        let e = read_toolpath(&f).unwrap_err().to_string();
+        assert!(e.contains("not a regular file (a device)"), "{e}");
+        let e = load_csv(&f, 1000.0, 20_000.0, 0.0, &TRAVEL)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.starts_with(&format!("{}: cannot read: not a regular file", f.display())),
+            "{e}"
+        );
+        let e = read_toolpath(&dir).unwrap_err().to_string();
+        assert!(e.contains("(a directory)"), "{e}");
+        let _ = std::fs::remove_dir_all(dir);
+    }
+
+    #[test]
+    fn a_fifo_is_refused_without_waiting_for_a_writer() {
+        let dir = scratch("fifo");
+        let f = dir.join("fifo.nc");
+        let _ = std::fs::remove_file(&f);
+        match std::process::Command::new("mkfifo").arg(&f).status() {
+            Ok(s) if s.success() => {}
+            _ => {
+                eprintln!("no mkfifo: skipped");
+                return;
+            }
+        }
+        // A writer, so that a regression (opening the FIFO) reads a program and
+        // fails the test instead of waiting for ever.
+        let w = f.clone();
+        let writer = std::thread::spawn(move || {
+            use std::io::Write;
+            let mut o = std::fs::OpenOptions::new().write(true).open(w).unwrap();
+            let _ = o.write_all(b"G1 X1 F60\n");
+        });
+        let r = read_toolpath(&f);
+        if r.is_err() {
+            // Not opened: release the writer.
+            drop(std::fs::File::open(&f).unwrap());
+        }
+        writer.join().unwrap();
+        let e = r.unwrap_err().to_string();
+        assert!(e.contains("not a regular file (a FIFO)"), "{e}");
+        let _ = std::fs::remove_dir_all(dir);
+    }
+
+    #[test]
+    fn oversized_and_binary_files_are_refused() {
+        // Issue 13: a 50 MB G-code file took 678 MB.
+        let dir = scratch("big");
+        let f = dir.join("big.csv");
+        std::fs::write(&f, vec![b'\n'; 17_000_000]).unwrap();
+        let e = read_toolpath(&f).unwrap_err().to_string();
+        assert_eq!(
+            e,
+            "17000000 bytes, larger than the 16777216 bytes (16 MiB) a toolpath may be"
+        );
+        std::fs::write(&f, b"x_mm,y_mm\n1,\xff\n").unwrap();
+        let e = read_toolpath(&f).unwrap_err().to_string();
+        assert_eq!(e, "not UTF-8 text (byte 12 is not)");
+        std::fs::write(&f, b"x_mm,y_mm\n1,0\n").unwrap();
+        assert_eq!(read_toolpath(&f).unwrap(), "x_mm,y_mm\n1,0\n");
+        let e = read_toolpath(&dir.join("none.csv")).unwrap_err();
+        assert_eq!(e.kind(), std::io::ErrorKind::NotFound);
+        let _ = std::fs::remove_dir_all(dir);
     }
 }
