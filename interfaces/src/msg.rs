@@ -283,6 +283,8 @@ pub struct Telemetry {
     pub meas_generation: u64,
     /// Measurements dropped because a newer generation had already spoken.
     pub stale_generation: u64,
+    /// Setpoints dropped (for a time before the one held, or not finite).
+    pub bad_setpoints: u64,
 }
 
 /// `pixelstage swap` -> orchestrator: replace the running process of `role` by the

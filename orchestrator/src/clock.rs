@@ -502,8 +502,14 @@ impl Master {
         spawn: &mut impl FnMut(&procs::Plan, usize, u64, usize) -> Result<Running>,
     ) -> Result<()> {
         let detected = monotonic_ns();
+        // Anything the dead process started goes with it.
+        procs::signal_group(&procs[i], libc::SIGKILL);
         if !may_restart(&procs[i], detected) {
-            bail!("{}", procs::describe_exit(&procs[i]));
+            bail!(
+                "{}{}",
+                procs::describe_exit(&procs[i]),
+                not_restarted_because(&procs[i], detected)
+            );
         }
         let old = &procs[i];
         let e = &old.plan.entry;
@@ -869,8 +875,7 @@ impl Master {
                     launch.run.heartbeat_timeout_ms
                 );
                 eprintln!("pixelstage: process {:?}: {why}", p.plan.entry.name);
-                // SAFETY: kill with a pid we started and have not reaped.
-                unsafe { libc::kill(p.child.id() as libc::pid_t, libc::SIGKILL) };
+                procs::signal_group(p, libc::SIGKILL);
                 p.hung = Some(why);
             }
         }
@@ -1103,6 +1108,27 @@ fn may_restart(p: &Running, now_ns: u64) -> bool {
         RestartPolicy::Always => true,
     };
     allowed && recent_restarts(p, now_ns) < e.restart_limit
+}
+
+/// Why the exited process `p` is not restarted at `now_ns`, as a sentence to append
+/// to its exit (empty when its policy does not restart it at all).
+fn not_restarted_because(p: &Running, now_ns: u64) -> String {
+    use pixelstage_interfaces::launch::RestartPolicy;
+    let e = &p.plan.entry;
+    let failed = p.exited.is_some_and(|s| !s.success());
+    match e.restart {
+        RestartPolicy::Never => "\n    not restarted: its restart policy is \"never\"".to_string(),
+        RestartPolicy::OnFailure if !failed => {
+            "\n    not restarted: it exited successfully and its restart policy is \"on-failure\""
+                .to_string()
+        }
+        _ => format!(
+            "\n    not restarted: restart limit reached ({} restarts within {} s, restart_limit = {})",
+            recent_restarts(p, now_ns),
+            e.restart_window_s,
+            e.restart_limit
+        ),
+    }
 }
 
 /// How often `p`'s process was restarted within its policy's window before `now_ns`.

@@ -14,6 +14,7 @@ pub mod locate_eval;
 pub mod procs;
 pub mod record;
 pub mod report;
+pub mod secure;
 pub mod status;
 pub mod vision_cli;
 
@@ -418,6 +419,9 @@ struct Summary {
     run_id: String,
     launch: String,
     status: &'static str,
+    /// Why a failed run stopped (a child's exit, a protocol error).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    cause: Option<String>,
     clock: ClockMode,
     tick_us: u64,
     duration_s: f64,
@@ -430,6 +434,8 @@ struct Summary {
     processes: Vec<ProcessInfo>,
     measurements_received: u64,
     measurements_rejected: u64,
+    /// Setpoints the servo loop dropped (older than the one it held, not finite).
+    setpoints_dropped: u64,
     missed_ticks: u64,
     /// Realtime mode: how late the servo loop woke for its ticks.
     tick_jitter: record::Percentiles,
@@ -489,10 +495,7 @@ fn utc_stamp() -> String {
 
 fn load_launch(args: &RunArgs) -> Result<(Launch, String, String)> {
     let (text, name) = match &args.launch {
-        Some(p) => (
-            std::fs::read_to_string(p).with_context(|| format!("{}: cannot read", p.display()))?,
-            p.display().to_string(),
-        ),
+        Some(p) => (Launch::read_text(p)?, p.display().to_string()),
         None => (
             Launch::DEFAULT_TEXT.to_string(),
             "deploy/sim.toml (built in)".to_string(),
@@ -568,6 +571,9 @@ fn run_launch(
         }
         None => new_run_id(),
     };
+    // One run per id at a time: a second would share the first's iceoryx2 domain.
+    let _lock = secure::RunLock::acquire(&run_id)?;
+    secure::check_domain_before(&names::domain_prefix(&run_id))?;
     let out = match &args.out {
         Some(o) => o.clone(),
         None => PathBuf::from("out").join(format!("{}-{run_id}", utc_stamp())),
@@ -610,8 +616,16 @@ fn run_started(
 ) -> Result<(Outcome, Vec<record::Row>)> {
     let spec_json = serde_json::to_string(launch)?;
     let mut master = Master::new(run_id, launch)?;
+    // The node management segment iceoryx2 made is everyone's; make it ours alone.
+    secure::restrict_domain_files(&names::domain_prefix(run_id))?;
     let mut procs = procs::spawn_all(plans, run_id, &spec_json, &out.join("logs"))?;
-    let mut rec = match Recorder::create(out, launch.total_ticks(), launch.run.duration_s) {
+    let mut rec = match Recorder::create(out, launch.total_ticks(), launch.run.duration_s).and_then(
+        |mut r| {
+            r.run_label = (run_id.to_string(), launch_name.clone());
+            r.write_partial()?;
+            Ok(r)
+        },
+    ) {
         Ok(r) => r,
         Err(e) => {
             procs::stop_all(&mut procs, Duration::from_secs(2));
@@ -670,10 +684,11 @@ fn run_started(
     rec.finish()?;
     drop(master);
 
-    let stop = result?;
-    let status = match stop {
-        Stop::Done => "completed",
-        Stop::Interrupted => "interrupted",
+    // A run that failed still leaves its summary, naming the cause.
+    let (status, cause, failure) = match result {
+        Ok(Stop::Done) => ("completed", None, None),
+        Ok(Stop::Interrupted) => ("interrupted", None, None),
+        Err(e) => ("failed", Some(format!("{e:#}")), Some(e)),
     };
     let mut outputs = vec!["trace.csv".to_string(), "summary.json".to_string()];
     if !rec.rows.is_empty() {
@@ -697,6 +712,7 @@ fn run_started(
         run_id: run_id.to_string(),
         launch: launch_name,
         status,
+        cause,
         clock: launch.run.clock,
         tick_us: launch.run.tick_us,
         duration_s: launch.run.duration_s,
@@ -718,6 +734,7 @@ fn run_started(
             .collect(),
         measurements_received: rec.measurements,
         measurements_rejected: rec.rejected,
+        setpoints_dropped: rec.bad_setpoints,
         missed_ticks: rec.missed_ticks,
         tick_jitter: record::Percentiles::of(&rec.tick_late),
         models_adopted: rec.models_adopted,
@@ -738,14 +755,18 @@ fn run_started(
             .collect(),
         outputs,
     };
-    std::fs::write(
-        out.join("summary.json"),
-        serde_json::to_string_pretty(&summary)?,
+    record::write_atomic(
+        &out.join("summary.json"),
+        &serde_json::to_string_pretty(&summary)?,
     )?;
     print_summary(&summary, out);
-    let outcome = match stop {
-        Stop::Done => Outcome::Completed,
-        Stop::Interrupted => Outcome::Interrupted,
+    if let Some(e) = failure {
+        return Err(e);
+    }
+    let outcome = if status == "interrupted" {
+        Outcome::Interrupted
+    } else {
+        Outcome::Completed
     };
     Ok((outcome, std::mem::take(&mut rec.rows)))
 }
@@ -758,10 +779,7 @@ fn compare_feedback(
     quiet: bool,
 ) -> Result<Outcome> {
     let (text, name) = match &launch_path {
-        Some(p) => (
-            std::fs::read_to_string(p).with_context(|| format!("{}: cannot read", p.display()))?,
-            p.display().to_string(),
-        ),
+        Some(p) => (Launch::read_text(p)?, p.display().to_string()),
         None => (
             COMPARE_FEEDBACK_TEXT.to_string(),
             "deploy/compare-feedback.toml (built in)".to_string(),

@@ -350,7 +350,7 @@ pub fn check_exited(procs: &mut [Running]) -> Option<usize> {
 
 /// Describe a child's exit with the tail of its log.
 pub fn describe_exit(p: &Running) -> String {
-    let tail = std::fs::read_to_string(&p.log)
+    let tail = log_tail(&p.log)
         .map(|s| {
             let lines: Vec<&str> = s.lines().collect();
             lines[lines.len().saturating_sub(8)..].join("\n    ")
@@ -366,6 +366,18 @@ pub fn describe_exit(p: &Running) -> String {
     )
 }
 
+/// The last 64 kB of a log, however long the log grew.
+fn log_tail(path: &Path) -> std::io::Result<String> {
+    use std::io::{Read, Seek, SeekFrom};
+    const TAIL: u64 = 64 * 1024;
+    let mut f = File::open(path)?;
+    let len = f.metadata()?.len();
+    f.seek(SeekFrom::Start(len.saturating_sub(TAIL)))?;
+    let mut buf = Vec::with_capacity(TAIL as usize);
+    f.take(TAIL).read_to_end(&mut buf)?;
+    Ok(String::from_utf8_lossy(&buf).into_owned())
+}
+
 /// How a child ended, in words: its exit status, and why it was killed if it was.
 pub fn exit_text(p: &Running) -> String {
     let st = p.exited.map_or("is still running".to_string(), |s| {
@@ -377,11 +389,22 @@ pub fn exit_text(p: &Running) -> String {
     }
 }
 
+/// Send `sig` to the process group of child `p` (each child leads its own group,
+/// `setpgid(0, 0)` before exec), so that what a launched program started itself
+/// gets it too. After the child was reaped its group may still hold such
+/// grandchildren; the group id is not reused while it does.
+pub fn signal_group(p: &Running, sig: libc::c_int) {
+    let pgid = p.child.id() as libc::pid_t;
+    if pgid > 1 {
+        // SAFETY: kill has no memory preconditions; the group is one we created.
+        unsafe { libc::kill(-pgid, sig) };
+    }
+}
+
 /// Stop one process now: SIGTERM, then SIGKILL after 2 s.
 pub fn terminate(p: &mut Running) {
     if p.exited.is_none() {
-        // SAFETY: kill with a pid we started and have not reaped.
-        unsafe { libc::kill(p.child.id() as libc::pid_t, libc::SIGTERM) };
+        signal_group(p, libc::SIGTERM);
     }
     stop_all(std::slice::from_mut(p), Duration::from_secs(2));
 }
@@ -407,20 +430,29 @@ pub fn stop_all(procs: &mut [Running], grace: Duration) {
             std::thread::sleep(Duration::from_millis(5));
         }
     };
+    let kill_leftovers = |procs: &[Running]| {
+        // Whatever a child left behind in its group.
+        for p in procs {
+            signal_group(p, libc::SIGKILL);
+        }
+    };
     if wait_all(procs, grace) == 0 {
+        kill_leftovers(procs);
         return;
     }
     for p in procs.iter().filter(|p| p.exited.is_none()) {
-        // SAFETY: kill with a pid we started and have not reaped.
-        unsafe { libc::kill(p.child.id() as libc::pid_t, libc::SIGTERM) };
+        signal_group(p, libc::SIGTERM);
     }
     if wait_all(procs, Duration::from_secs(2)) == 0 {
+        kill_leftovers(procs);
         return;
     }
     for p in procs.iter_mut().filter(|p| p.exited.is_none()) {
+        signal_group(p, libc::SIGKILL);
         let _ = p.child.kill();
         if let Ok(st) = p.child.wait() {
             p.exited = Some(st);
         }
     }
+    kill_leftovers(procs);
 }

@@ -2,7 +2,7 @@
 
 use std::fs::File;
 use std::io::{BufWriter, Write};
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
 use pixelstage_interfaces::msg::Telemetry;
@@ -59,6 +59,12 @@ pub struct Row {
     pub u: [f64; 2],
 }
 
+/// Buckets of the measurement-gap record, at most (about 80 kB whatever the run's
+/// length).
+pub const GAP_BUCKETS: usize = 20_000;
+/// The finest bucket of the measurement-gap record, ticks (100 ms at 1 ms ticks).
+const GAP_BUCKET_MIN_TICKS: u64 = 100;
+
 /// Writes trace.csv as telemetry arrives and keeps what the report needs.
 pub struct Recorder {
     out: BufWriter<File>,
@@ -73,6 +79,8 @@ pub struct Recorder {
     pub measurements: u64,
     /// Measurements it rejected.
     pub rejected: u64,
+    /// Setpoints it dropped (older than the one it held, not finite).
+    pub bad_setpoints: u64,
     /// Servo ticks the loop missed (realtime mode).
     pub missed_ticks: u64,
     /// Identified plant models the servo loop adopted (modified Smith predictor).
@@ -83,13 +91,58 @@ pub struct Recorder {
     pub swaps: Vec<SwapEvent>,
     /// Generation of the vision process the servo loop acts on (latest tick).
     pub meas_generation: u64,
-    /// Ticks at which the servo loop's measurement count rose.
-    pub measurement_ticks: Vec<u64>,
+    /// The longest gap between the servo loop's measurements that ended in each
+    /// bucket of `gap_bucket_ticks` ticks, ticks: at most [`GAP_BUCKETS`] buckets
+    /// whatever the run's length (not one entry per measurement).
+    gap_buckets: Vec<u32>,
+    gap_bucket_ticks: u64,
+    /// Tick of the servo loop's last new measurement.
+    last_measurement_tick: Option<u64>,
     /// Realtime runs: CLOCK_MONOTONIC of t = 0, ns.
     pub epoch_mono_ns: u64,
     /// How late the servo loop woke for each tick, ns (realtime mode).
     pub tick_late: hdrhistogram::Histogram<u64>,
     last_second_from_s: f64,
+    /// Rows written since trace.csv was last flushed.
+    unflushed: u32,
+    /// summary.json, rewritten as a partial summary while the run goes on.
+    summary_path: PathBuf,
+    partial_at: std::time::Instant,
+    /// The run's id and launch file, for the partial summary.
+    pub run_label: (String, String),
+}
+
+/// Rows between flushes of trace.csv: a crash of the orchestrator loses at most
+/// these (100 ms at 1 ms ticks), and never leaves half a row (the buffer holds many
+/// more, so only a flush writes, and it writes whole rows).
+const FLUSH_ROWS: u32 = 100;
+/// How often the partial summary is rewritten, wall-clock.
+const PARTIAL_EVERY: std::time::Duration = std::time::Duration::from_secs(1);
+
+/// The partial summary written while a run goes on (summary.json; replaced by the
+/// final one at its end, so a crash leaves this, marked `"partial": true`).
+#[derive(Debug, Serialize)]
+struct PartialSummary<'a> {
+    run_id: &'a str,
+    launch: &'a str,
+    status: &'static str,
+    partial: bool,
+    ticks_run: u64,
+    measurements_received: u64,
+    measurements_rejected: u64,
+    missed_ticks: u64,
+    restarts: usize,
+    tracking_error_um: Tracking,
+}
+
+/// Write `text` to `path` so that a reader (or a crash) sees either the old
+/// contents or the new, never a part: a temporary file beside it, then a rename.
+pub fn write_atomic(path: &Path, text: &str) -> Result<()> {
+    let mut tmp = path.as_os_str().to_owned();
+    tmp.push(".tmp");
+    let tmp = PathBuf::from(tmp);
+    std::fs::write(&tmp, text).with_context(|| format!("cannot write {}", tmp.display()))?;
+    std::fs::rename(&tmp, path).with_context(|| format!("cannot write {}", path.display()))
 }
 
 /// A process that exited during a run and was restarted.
@@ -160,15 +213,7 @@ impl SwapSummary {
     /// Summarise `e` from what `rec` recorded (`tick_ns` the servo tick).
     pub fn of(e: &SwapEvent, rec: &Recorder, tick_ns: u64) -> Self {
         let (t0, t1) = (e.requested_tick, e.done_tick + 1_000_000_000 / tick_ns);
-        let (mut gap, mut outside) = (0u64, 0u64);
-        for w in rec.measurement_ticks.windows(2) {
-            if w[1] >= t0 && w[0] <= t1 {
-                gap = gap.max(w[1] - w[0]);
-            } else if w[0] > 500 {
-                // Outside the window, after the first half second (start-up).
-                outside = outside.max(w[1] - w[0]);
-            }
-        }
+        let (gap, outside) = rec.measurement_gaps(t0, t1);
         let (s0, s1) = (
             t0 as f64 * tick_ns as f64 * 1e-9,
             t1 as f64 * tick_ns as f64 * 1e-9,
@@ -241,17 +286,24 @@ impl Recorder {
             ticks: 0,
             measurements: 0,
             rejected: 0,
+            bad_setpoints: 0,
             missed_ticks: 0,
             models_adopted: 0,
             restarts: Vec::new(),
             swaps: Vec::new(),
             meas_generation: 0,
-            measurement_ticks: Vec::new(),
+            gap_buckets: Vec::new(),
+            gap_bucket_ticks: (total_ticks / GAP_BUCKETS as u64).max(GAP_BUCKET_MIN_TICKS),
+            last_measurement_tick: None,
             epoch_mono_ns: 0,
             // 1 ns to 100 s at three significant digits.
             tick_late: hdrhistogram::Histogram::new_with_bounds(1, 100_000_000_000, 3)
                 .context("latency histogram")?,
             last_second_from_s: duration_s - 1.0,
+            unflushed: 0,
+            summary_path: dir.join("summary.json"),
+            partial_at: std::time::Instant::now(),
+            run_label: (String::new(), String::new()),
         })
     }
 
@@ -294,17 +346,75 @@ impl Recorder {
         }
         self.ticks += 1;
         if t.measurements > self.measurements {
-            self.measurement_ticks.push(t.stamp.seq);
+            self.note_measurement(t.stamp.seq);
         }
         self.measurements = t.measurements;
         self.rejected = t.rejected;
+        self.bad_setpoints = t.bad_setpoints;
         self.meas_generation = t.meas_generation;
         self.missed_ticks = t.missed_ticks;
         self.models_adopted = t.models_adopted;
         if t.tick_late_ns > 0 {
             self.tick_late.saturating_record(t.tick_late_ns);
         }
+        self.unflushed += 1;
+        if self.unflushed >= FLUSH_ROWS {
+            self.unflushed = 0;
+            self.out.flush().context("cannot write trace.csv")?;
+            if self.partial_at.elapsed() >= PARTIAL_EVERY {
+                self.write_partial()?;
+            }
+        }
         Ok(())
+    }
+
+    /// Write the partial summary now.
+    pub fn write_partial(&mut self) -> Result<()> {
+        self.partial_at = std::time::Instant::now();
+        let p = PartialSummary {
+            run_id: &self.run_label.0,
+            launch: &self.run_label.1,
+            status: "running",
+            partial: true,
+            ticks_run: self.ticks,
+            measurements_received: self.measurements,
+            measurements_rejected: self.rejected,
+            missed_ticks: self.missed_ticks,
+            restarts: self.restarts.len(),
+            tracking_error_um: self.tracking,
+        };
+        write_atomic(&self.summary_path, &serde_json::to_string_pretty(&p)?)
+    }
+
+    /// The servo loop had a new measurement at tick `k`.
+    fn note_measurement(&mut self, k: u64) {
+        if let Some(prev) = self.last_measurement_tick {
+            let gap = u32::try_from(k.saturating_sub(prev)).unwrap_or(u32::MAX);
+            let b = ((k / self.gap_bucket_ticks) as usize).min(GAP_BUCKETS);
+            if self.gap_buckets.len() <= b {
+                self.gap_buckets.resize(b + 1, 0);
+            }
+            self.gap_buckets[b] = self.gap_buckets[b].max(gap);
+        }
+        self.last_measurement_tick = Some(k);
+    }
+
+    /// The longest gap between measurements ending within ticks `t0..=t1` (to the
+    /// buckets' resolution), and the longest ending outside it after the first 500
+    /// ticks (start-up), ticks.
+    pub fn measurement_gaps(&self, t0: u64, t1: u64) -> (u64, u64) {
+        let bt = self.gap_bucket_ticks;
+        let (b0, b1) = (t0 / bt, t1 / bt + 1);
+        let (mut inside, mut outside) = (0u64, 0u64);
+        for (b, &g) in self.gap_buckets.iter().enumerate() {
+            let b = b as u64;
+            if (b0..=b1).contains(&b) {
+                inside = inside.max(g.into());
+            } else if (b + 1) * bt > 500 {
+                outside = outside.max(g.into());
+            }
+        }
+        (inside, outside)
     }
 
     /// Flush trace.csv.

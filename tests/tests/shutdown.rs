@@ -80,13 +80,30 @@ fn ctrl_c_to_the_orchestrator_stops_every_process_and_frees_shared_memory() {
 }
 
 #[test]
-fn sigkill_of_the_orchestrator_leaves_no_child_and_no_shared_memory() {
-    let (mut child, id) = start_long_run("kill");
+fn sigkill_of_the_orchestrator_leaves_no_child_no_shared_memory_and_readable_records() {
+    let (mut child, id, out) = start_long_run_in("kill");
+    // Long enough for a partial summary to be rewritten (every second).
+    std::thread::sleep(Duration::from_millis(1500));
     signal(&child, libc::SIGKILL);
     let _ = child.wait();
     // The children get SIGTERM from the kernel when their parent dies, exit, and
     // the last one removes what the orchestrator left.
     assert_nothing_left(&id);
+    // What was recorded up to the kill is there in whole rows (flushed every 100
+    // ticks; before, a SIGKILL left trace.csv at 0 bytes).
+    let trace = std::fs::read_to_string(out.join("trace.csv")).expect("trace.csv");
+    let lines: Vec<&str> = trace.lines().collect();
+    assert!(lines.len() > 100, "{} lines", lines.len());
+    assert!(trace.ends_with('\n'), "the last row is cut");
+    let fields = lines[0].split(',').count();
+    for (i, l) in lines.iter().enumerate() {
+        assert_eq!(l.split(',').count(), fields, "row {i}: {l:?}");
+    }
+    // The summary is valid JSON, marked partial.
+    let s = summary(&out);
+    assert_eq!(s["partial"], true, "{s}");
+    assert_eq!(s["status"], "running", "{s}");
+    assert!(s["ticks_run"].as_u64().unwrap() > 0, "{s}");
 }
 
 #[test]

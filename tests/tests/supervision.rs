@@ -17,56 +17,6 @@ fn swap_ok(id: &str, role: &str, entry: &str) {
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
 }
 
-/// Wait for a run to end; its output and its stdout and stderr as text.
-fn finish(child: std::process::Child) -> (std::process::Output, String) {
-    let o = child.wait_with_output().unwrap();
-    let text = format!(
-        "{}{}",
-        String::from_utf8_lossy(&o.stdout),
-        String::from_utf8_lossy(&o.stderr)
-    );
-    (o, text)
-}
-
-/// The pid of run `run_id`'s process `worker`.
-fn worker_pid(run_id: &str, worker: &str) -> Option<u32> {
-    let needle = format!("PIXELSTAGE_WORKER={worker}");
-    processes_of_run(run_id).into_iter().find(|pid| {
-        std::fs::read(format!("/proc/{pid}/environ"))
-            .map(|env| env.split(|&b| b == 0).any(|kv| kv == needle.as_bytes()))
-            .unwrap_or(false)
-    })
-}
-
-/// Start a realtime run of `secs` as `id` (with `launch` if given) into `out`.
-fn start_realtime(
-    id: &str,
-    secs: &str,
-    launch: Option<&std::path::Path>,
-    out: &std::path::Path,
-) -> std::process::Child {
-    let mut c = pixelstage();
-    c.args([
-        "run",
-        "--quiet",
-        "--clock",
-        "realtime",
-        "--duration",
-        secs,
-        "--run-id",
-        id,
-    ]);
-    if let Some(l) = launch {
-        c.arg("--launch").arg(l);
-    }
-    c.arg("--out")
-        .arg(out)
-        .stdout(std::process::Stdio::piped())
-        .stderr(std::process::Stdio::piped())
-        .spawn()
-        .unwrap()
-}
-
 /// Start a 4 s realtime run with the locator's `restart` policy, SIGKILL the
 /// locator 1.5 s in; returns (exit success, stdout + stderr, summary if any, the
 /// kill's CLOCK_MONOTONIC time).

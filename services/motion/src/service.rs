@@ -18,6 +18,8 @@ struct Motion<'a> {
     setpoints: Inbox<Setpoint>,
     models: Inbox<PlantModel>,
     setpoint: Option<Setpoint>,
+    /// Setpoints dropped (older than the one held, not finite).
+    bad_setpoints: u64,
     last_tick: Option<u64>,
     telemetry: Pub<Telemetry>,
     truth: Pub<StageTruth>,
@@ -57,7 +59,39 @@ impl Worker for Motion<'_> {
             }
         })?;
         if let Some(sp) = self.setpoints.latest(now)? {
-            self.setpoint = Some(sp);
+            // A setpoint for a time before the one held (a replacement supervisor's
+            // start-up, a replayed or hostile message) or not finite is never acted
+            // on: the one held goes on.
+            let older = self
+                .setpoint
+                .is_some_and(|held| sp.stamp.t_ns < held.stamp.t_ns);
+            let finite = [
+                sp.x_um,
+                sp.y_um,
+                sp.vx_um_s,
+                sp.vy_um_s,
+                sp.end_x_um,
+                sp.end_y_um,
+                sp.end_vx_um_s,
+                sp.end_vy_um_s,
+            ]
+            .iter()
+            .all(|v| v.is_finite());
+            if older || !finite || sp.end_ns < sp.stamp.t_ns {
+                self.bad_setpoints += 1;
+                tracing::warn!(
+                    t_ns = sp.stamp.t_ns,
+                    generation = sp.stamp.generation,
+                    "setpoint dropped: {}",
+                    if older {
+                        "older than the one held"
+                    } else {
+                        "not finite or ends before it starts"
+                    }
+                );
+            } else {
+                self.setpoint = Some(sp);
+            }
         }
         let d = self
             .setpoint
@@ -97,6 +131,7 @@ impl Worker for Motion<'_> {
                 models_adopted: self.servo.models_adopted,
                 meas_generation: self.servo.meas_generation,
                 stale_generation: self.servo.stale_generation,
+                bad_setpoints: self.bad_setpoints,
             },
         )?;
         let t_next = now.t_ns + self.ctx.spec.tick_ns();
@@ -133,18 +168,12 @@ pub fn run(ctx: &Ctx) -> Result<()> {
         setpoints: Inbox::new(ctx, Channel::Setpoint, |s: &Setpoint| &s.stamp)?,
         models: Inbox::new(ctx, Channel::PlantModel, |m: &PlantModel| &m.stamp)?,
         setpoint: None,
+        bad_setpoints: 0,
         last_tick: None,
         telemetry: ctx.publisher(Channel::Telemetry)?,
         truth: ctx.publisher(Channel::StageTruth)?,
     };
     // The pose at t = 0, before the first tick.
-    let start = Now {
-        tick: 0,
-        t_ns: 0,
-        lockstep: true,
-        epoch_ns: 0,
-        late_ns: 0,
-    };
-    m.send_truth(&start, 0, 0)?;
+    m.send_truth(&Now::START, 0, 0)?;
     pixelstage_node::run(ctx, &mut m)
 }

@@ -174,6 +174,16 @@ pub struct Now {
 }
 
 impl Now {
+    /// The moment before the first tick (t = 0, stamped as in lockstep), for what a
+    /// worker publishes before its loop starts.
+    pub const START: Now = Now {
+        tick: 0,
+        t_ns: 0,
+        lockstep: true,
+        epoch_ns: 0,
+        late_ns: 0,
+    };
+
     /// Publication stamp for a message written now: the tick time in lockstep mode,
     /// the current run time in realtime mode.
     pub fn pub_ns(&self) -> u64 {

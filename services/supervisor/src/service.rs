@@ -240,14 +240,11 @@ pub fn run(ctx: &Ctx) -> Result<()> {
             }
         },
     };
-    // What the LCD shows at t = 0, before the first tick.
-    let start = Now {
-        tick: 0,
-        t_ns: 0,
-        lockstep: true,
-        epoch_ns: 0,
-        late_ns: 0,
-    };
-    s.publish(&start)?;
+    // What the LCD shows at t = 0, before the first tick; a restarted supervisor
+    // (generation > 0) joins a run under way, where t = 0 is long past (its
+    // setpoint would send the stage back to the path's start).
+    if ctx.generation == 0 {
+        s.publish(&Now::START)?;
+    }
     pixelstage_node::run(ctx, &mut s)
 }

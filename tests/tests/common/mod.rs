@@ -36,6 +36,14 @@ pub fn launch_text(edits: &[(&str, &str)]) -> String {
     t
 }
 
+/// The default launch file with `extra` lines (`restart = "on-failure"`, ...)
+/// added to the `[[process]]` entry of `role`, written as `dir/name`.
+pub fn launch_with_entry(dir: &Path, name: &str, role: &str, extra: &str) -> PathBuf {
+    let entry = format!("name = \"{role}\"\nrole = \"{role}\"");
+    let text = launch_text(&[(&entry, &format!("{entry}\n{extra}"))]);
+    write_launch(dir, name, &text)
+}
+
 /// Write a launch file into `dir`.
 pub fn write_launch(dir: &Path, name: &str, text: &str) -> PathBuf {
     let p = dir.join(name);
@@ -111,6 +119,56 @@ pub fn shm_files_of_run(run_id: &str) -> Vec<PathBuf> {
                 .is_some_and(|n| n.to_string_lossy().starts_with(&prefix))
         })
         .collect()
+}
+
+/// Wait for a run to end; its output and its stdout and stderr as text.
+pub fn finish(child: std::process::Child) -> (std::process::Output, String) {
+    let o = child.wait_with_output().unwrap();
+    let text = format!(
+        "{}{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    );
+    (o, text)
+}
+
+/// The pid of run `run_id`'s process `worker`.
+pub fn worker_pid(run_id: &str, worker: &str) -> Option<u32> {
+    let needle = format!("PIXELSTAGE_WORKER={worker}");
+    processes_of_run(run_id).into_iter().find(|pid| {
+        std::fs::read(format!("/proc/{pid}/environ"))
+            .map(|env| env.split(|&b| b == 0).any(|kv| kv == needle.as_bytes()))
+            .unwrap_or(false)
+    })
+}
+
+/// Start a realtime run of `secs` as `id` (with `launch` if given) into `out`.
+pub fn start_realtime(
+    id: &str,
+    secs: &str,
+    launch: Option<&std::path::Path>,
+    out: &std::path::Path,
+) -> std::process::Child {
+    let mut c = pixelstage();
+    c.args([
+        "run",
+        "--quiet",
+        "--clock",
+        "realtime",
+        "--duration",
+        secs,
+        "--run-id",
+        id,
+    ]);
+    if let Some(l) = launch {
+        c.arg("--launch").arg(l);
+    }
+    c.arg("--out")
+        .arg(out)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap()
 }
 
 /// Poll `f` until it is true or `timeout` passes.

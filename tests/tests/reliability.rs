@@ -1,0 +1,265 @@
+//! End to end, issue 13's regressions: a run id taken twice at once, iceoryx2 files
+//! another user could read, replace or pre-create, a restarted supervisor sending
+//! the stage back to the path's start, a program's own children left running, and a
+//! run stopped by a child without its summary or the cause named.
+
+mod common;
+
+use std::os::unix::fs::{MetadataExt, PermissionsExt};
+use std::time::Duration;
+
+use common::*;
+
+/// This process's effective user id.
+fn euid() -> u32 {
+    // SAFETY: geteuid has no preconditions.
+    unsafe { libc::geteuid() }
+}
+
+#[test]
+fn the_same_run_id_twice_at_once_is_refused_and_the_first_run_is_untouched() {
+    let _serial = serial();
+    let dir = scratch("dup");
+    let id = run_id("dup");
+    let a = start_realtime(&id, "3", None, &dir.join("a"));
+    assert!(
+        wait_until(Duration::from_secs(10), || worker_pid(&id, "motion")
+            .is_some()),
+        "the first run never started"
+    );
+    let b = pixelstage()
+        .args(["run", "--quiet", "--clock", "realtime", "--duration", "2"])
+        .args(["--run-id", &id, "--out"])
+        .arg(dir.join("b"))
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&b.stderr);
+    assert!(
+        !b.status.success(),
+        "the second run was not refused: {text}"
+    );
+    assert!(
+        text.contains("already running") && text.contains(&id),
+        "{text}"
+    );
+    assert!(
+        !dir.join("b").join("trace.csv").exists(),
+        "the refused run recorded"
+    );
+    let (o, text) = finish(a);
+    assert!(o.status.success(), "{text}");
+    let s = summary(&dir.join("a"));
+    assert_eq!(s["status"], "completed");
+    // Its trace is its own: about 3000 ticks of one square, never beyond it.
+    let max = s["tracking_error_um"]["radial"]["max_um"].as_f64().unwrap();
+    assert!(max < 100.0, "largest error {max} um");
+    assert!(processes_of_run(&id).is_empty() && shm_files_of_run(&id).is_empty());
+    // The id is free again.
+    let c_out = dir.join("c");
+    let c = run(&[
+        "--duration",
+        "0.2",
+        "--run-id",
+        &id,
+        "--out",
+        c_out.to_str().unwrap(),
+    ]);
+    assert!(c.status.success(), "{}", String::from_utf8_lossy(&c.stderr));
+}
+
+#[test]
+fn a_runs_iceoryx2_files_are_readable_and_writable_by_its_user_alone() {
+    let _serial = serial();
+    let dir = scratch("modes");
+    let id = run_id("modes");
+    let a = start_realtime(&id, "2", None, &dir.join("out"));
+    assert!(
+        wait_until(Duration::from_secs(10), || worker_pid(&id, "locator")
+            .is_some()),
+        "the run never started"
+    );
+    std::thread::sleep(Duration::from_millis(500));
+    let files = shm_files_of_run(&id);
+    assert!(files.len() > 10, "{files:?}");
+    let open: Vec<String> = files
+        .iter()
+        .filter_map(|p| {
+            let m = std::fs::symlink_metadata(p).ok()?;
+            (m.is_file() && (m.mode() & 0o077 != 0 || m.uid() != euid()))
+                .then(|| format!("{} {:o} uid {}", p.display(), m.mode() & 0o7777, m.uid()))
+        })
+        .collect();
+    let (o, text) = finish(a);
+    assert!(o.status.success(), "{text}");
+    // Before: the node management segment was 0666, and another user who overwrote
+    // it broke every later restart of the run.
+    assert!(open.is_empty(), "files open to others: {open:?}");
+}
+
+#[test]
+fn a_domain_file_made_before_the_run_by_another_user_is_refused_with_its_name() {
+    if euid() != 0 {
+        // Only root can make a file that belongs to another user.
+        eprintln!("skipped: needs root to chown a file to another user");
+        return;
+    }
+    let id = run_id("precr");
+    let planted = std::path::PathBuf::from(format!(
+        "/dev/shm/{}planted",
+        pixelstage::domain_prefix(&id)
+    ));
+    std::fs::write(&planted, b"x").unwrap();
+    std::fs::set_permissions(&planted, std::fs::Permissions::from_mode(0o666)).unwrap();
+    std::os::unix::fs::chown(&planted, Some(65534), Some(65534)).unwrap();
+    let dir = scratch("precr");
+    let o = run(&[
+        "--duration",
+        "0.2",
+        "--run-id",
+        &id,
+        "--out",
+        dir.join("out").to_str().unwrap(),
+    ]);
+    let _ = std::fs::remove_file(&planted);
+    let text = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success(), "{text}");
+    assert!(
+        text.contains(&planted.display().to_string()) && text.contains("uid 65534"),
+        "{text}"
+    );
+    assert!(processes_of_run(&id).is_empty(), "processes started");
+}
+
+#[test]
+fn a_restarted_supervisor_does_not_send_the_stage_back_to_the_paths_start() {
+    let _serial = serial();
+    let dir = scratch("suprs");
+    let launch = launch_with_entry(&dir, "suprs.toml", "supervisor", "restart = \"on-failure\"");
+    let id = run_id("suprs");
+    let out = dir.join("out");
+    let child = start_realtime(&id, "4", Some(&launch), &out);
+    assert!(
+        wait_until(Duration::from_secs(10), || worker_pid(&id, "supervisor")
+            .is_some()),
+        "the supervisor never started"
+    );
+    // Mid-side of the square (1.6 mm from the start at 1.8 s).
+    std::thread::sleep(Duration::from_millis(1800));
+    let pid = worker_pid(&id, "supervisor").expect("supervisor running");
+    // SAFETY: kill sends a signal to a process of this test's run.
+    unsafe { libc::kill(pid as i32, libc::SIGKILL) };
+    let (o, text) = finish(child);
+    assert!(o.status.success(), "{text}");
+    let s = summary(&out);
+    assert_eq!(s["restarts"].as_array().unwrap().len(), 1, "{s}");
+    // Before: the replacement's start-up setpoint (the path at t = 0) commanded
+    // (0, 0) until its first tick, and the error reached 1.6-1.8 mm.
+    let trace = std::fs::read_to_string(out.join("trace.csv")).unwrap();
+    let mut worst: f64 = 0.0;
+    for row in trace.lines().skip(1) {
+        let v: Vec<f64> = row
+            .split(',')
+            .take(5)
+            .map(|x| x.parse().unwrap_or(f64::NAN))
+            .collect();
+        if v[0] > 0.5 && v[1].is_finite() {
+            worst = worst.max((v[1] - v[3]).hypot(v[2] - v[4]));
+        }
+    }
+    assert!(worst < 100.0, "largest error around the restart {worst} um");
+    assert!(processes_of_run(&id).is_empty(), "processes left");
+}
+
+#[test]
+fn a_programs_own_children_are_stopped_with_it() {
+    let _serial = serial();
+    let dir = scratch("pgrp");
+    let pidfile = dir.join("grandchild.pid");
+    let script = dir.join("locator.sh");
+    std::fs::write(
+        &script,
+        format!(
+            "#!/bin/sh\nsleep 300 &\necho $! > {}\nexec {} service locator\n",
+            pidfile.display(),
+            env!("CARGO_BIN_EXE_pixelstage-under-test")
+        ),
+    )
+    .unwrap();
+    std::fs::set_permissions(&script, std::fs::Permissions::from_mode(0o755)).unwrap();
+    let text = launch_text(&[(
+        "name = \"locator\"\nrole = \"locator\"",
+        &format!(
+            "name = \"locator\"\nrole = \"locator\"\nbinary = \"{}\"",
+            script.display()
+        ),
+    )]);
+    let s = run_text(
+        &dir,
+        "pgrp",
+        &text.replace("duration_s = 10.0", "duration_s = 0.5"),
+    );
+    assert_eq!(s["status"], "completed");
+    let pid: i32 = std::fs::read_to_string(&pidfile)
+        .expect("the program started its child")
+        .trim()
+        .parse()
+        .unwrap();
+    // Before: the orchestrator stopped the program and not its group, and the
+    // program's own `sleep 300` ran on.
+    let gone = wait_until(Duration::from_secs(5), || {
+        std::fs::read_to_string(format!("/proc/{pid}/stat"))
+            .map(|st| st.split(' ').nth(2) == Some("Z"))
+            .unwrap_or(true)
+    });
+    assert!(gone, "the program's child {pid} is still running");
+}
+
+#[test]
+fn a_run_stopped_by_a_childs_failure_writes_its_summary_and_names_the_restart_limit() {
+    let _serial = serial();
+    let dir = scratch("limit");
+    let launch = launch_with_entry(
+        &dir,
+        "limit.toml",
+        "locator",
+        "restart = \"on-failure\"\nrestart_limit = 1",
+    );
+    let id = run_id("limit");
+    let out = dir.join("out");
+    let child = start_realtime(&id, "6", Some(&launch), &out);
+    let kill = |what: &str| {
+        let mut first = None;
+        assert!(
+            wait_until(Duration::from_secs(10), || {
+                first = worker_pid(&id, "locator");
+                first.is_some()
+            }),
+            "no locator to kill ({what})"
+        );
+        std::thread::sleep(Duration::from_millis(700));
+        let pid = worker_pid(&id, "locator").expect("locator");
+        // SAFETY: kill sends a signal to a process of this test's run.
+        unsafe { libc::kill(pid as i32, libc::SIGKILL) };
+        pid
+    };
+    let first = kill("first");
+    assert!(
+        wait_until(Duration::from_secs(5), || worker_pid(&id, "locator")
+            .is_some_and(|p| p != first)),
+        "the locator was not restarted"
+    );
+    kill("second");
+    let (o, text) = finish(child);
+    assert!(!o.status.success(), "{text}");
+    assert!(text.contains("restart limit reached"), "{text}");
+    // Before: a run stopped by a child's failure wrote no summary.json.
+    let s = summary(&out);
+    assert_eq!(s["status"], "failed", "{s}");
+    let cause = s["cause"].as_str().unwrap();
+    assert!(
+        cause.contains("locator") && cause.contains("restart limit reached"),
+        "{cause}"
+    );
+    assert_eq!(s["restarts"].as_array().unwrap().len(), 1, "{s}");
+    assert!(processes_of_run(&id).is_empty() && shm_files_of_run(&id).is_empty());
+}
