@@ -460,6 +460,240 @@ pub struct Heartbeat {
     pub late_ns: u64,
     /// Per [`series`]: the latency over the last interval (realtime runs).
     pub latency: [SeriesLatency; series::COUNT],
+    /// Messages dropped so far per data channel (in `names::Channel::ALL`'s order):
+    /// they failed their [`check::Check`] or went back in sequence or time.
+    pub bad_messages: [u64; 7],
     /// Its name in the launch file, NUL-padded.
     pub name: [u8; 32],
+}
+
+/// Checks of a message's own fields, applied by every receiver before it acts on
+/// one (`pixelstage_node::Inbox`): a message that fails is counted and dropped.
+pub mod check {
+    use super::{
+        pattern, status, Display, Measurement, PlantModel, Setpoint, StageTruth, Telemetry,
+    };
+
+    /// The largest position a message may carry, um (1 m: beyond any display).
+    pub const MAX_POS_UM: f64 = 1e6;
+    /// The largest speed a message may carry, um/s (10 m/s).
+    pub const MAX_SPEED_UM_S: f64 = 1e7;
+    /// The longest setpoint segment, ns (a display update is at most 10 s).
+    pub const MAX_SEGMENT_NS: u64 = 10_000_000_000;
+
+    /// What is wrong with a message, if anything.
+    pub trait Check {
+        /// The first problem found, as a short reason.
+        fn problem(&self) -> Option<&'static str>;
+        /// The stream of the message within its channel whose sequence numbers
+        /// increase (the axis of a plant model; 0 otherwise).
+        fn stream(&self) -> u64 {
+            0
+        }
+    }
+
+    fn positions(v: &[f64]) -> bool {
+        v.iter().all(|x| x.is_finite() && x.abs() <= MAX_POS_UM)
+    }
+
+    fn speeds(v: &[f64]) -> bool {
+        v.iter().all(|x| x.is_finite() && x.abs() <= MAX_SPEED_UM_S)
+    }
+
+    impl Check for Setpoint {
+        fn problem(&self) -> Option<&'static str> {
+            if !positions(&[self.x_um, self.y_um, self.end_x_um, self.end_y_um]) {
+                return Some("a position that is not finite or beyond 1 m");
+            }
+            if !speeds(&[
+                self.vx_um_s,
+                self.vy_um_s,
+                self.end_vx_um_s,
+                self.end_vy_um_s,
+            ]) {
+                return Some("a velocity that is not finite or beyond 10 m/s");
+            }
+            if self.end_ns < self.stamp.t_ns || self.end_ns - self.stamp.t_ns > MAX_SEGMENT_NS {
+                return Some("a segment that ends before it starts or lasts over 10 s");
+            }
+            None
+        }
+    }
+
+    impl Check for Measurement {
+        fn problem(&self) -> Option<&'static str> {
+            if self.status > status::AMBIGUOUS {
+                return Some("an unknown status");
+            }
+            if self.release_ns < self.stamp.t_ns {
+                return Some("released before its exposure");
+            }
+            if self.status == status::OK {
+                if !positions(&[self.err_x_um, self.err_y_um, self.pos_x_um, self.pos_y_um]) {
+                    return Some("a position that is not finite or beyond 1 m");
+                }
+                let [xx, xy, yy] = self.cov_um2;
+                if !(xx.is_finite() && xy.is_finite() && yy.is_finite() && xx >= 0.0 && yy >= 0.0) {
+                    return Some("a covariance that is not finite or negative");
+                }
+                if !(self.x_px.is_finite() && self.y_px.is_finite() && self.theta_rad.is_finite()) {
+                    return Some("an image position or angle that is not finite");
+                }
+            }
+            None
+        }
+    }
+
+    impl Check for PlantModel {
+        fn problem(&self) -> Option<&'static str> {
+            if self.axis > 1 {
+                return Some("an axis other than 0 (x) or 1 (y)");
+            }
+            if !self.a.iter().chain(&self.b).all(|v| v.is_finite()) {
+                return Some("coefficients that are not finite");
+            }
+            None
+        }
+        fn stream(&self) -> u64 {
+            self.axis
+        }
+    }
+
+    impl Check for StageTruth {
+        fn problem(&self) -> Option<&'static str> {
+            if !positions(&[self.x_um, self.y_um]) || !self.theta_rad.is_finite() {
+                return Some("a pose that is not finite or beyond 1 m");
+            }
+            None
+        }
+    }
+
+    impl Check for Display {
+        fn problem(&self) -> Option<&'static str> {
+            if !positions(&[self.target_x_um, self.target_y_um]) {
+                return Some("a target position that is not finite or beyond 1 m");
+            }
+            if self.pattern > pattern::CHECKER {
+                return Some("an unknown pattern");
+            }
+            None
+        }
+    }
+
+    impl Check for Telemetry {
+        fn problem(&self) -> Option<&'static str> {
+            if !positions(&[self.cmd_x_um, self.cmd_y_um]) {
+                return Some("a commanded position that is not finite or beyond 1 m");
+            }
+            if !(self.u_x_v.is_finite() && self.u_y_v.is_finite()) {
+                return Some("a drive command that is not finite");
+            }
+            None
+        }
+    }
+
+    #[cfg(test)]
+    mod tests {
+        use super::*;
+
+        #[test]
+        fn hostile_messages_are_named_and_good_ones_pass() {
+            let good = Setpoint {
+                end_ns: 10_000_000,
+                ..Setpoint::default()
+            };
+            assert_eq!(good.problem(), None);
+            for bad in [
+                Setpoint {
+                    x_um: f64::NAN,
+                    ..good
+                },
+                Setpoint {
+                    end_y_um: 1e300,
+                    ..good
+                },
+                Setpoint {
+                    vx_um_s: f64::INFINITY,
+                    ..good
+                },
+                Setpoint {
+                    end_ns: 0,
+                    stamp: super::super::Stamp {
+                        t_ns: 5,
+                        ..Default::default()
+                    },
+                    ..good
+                },
+                Setpoint {
+                    end_ns: u64::MAX,
+                    ..good
+                },
+            ] {
+                assert!(bad.problem().is_some(), "{bad:?}");
+            }
+            let m = Measurement {
+                release_ns: 1,
+                ..Measurement::default()
+            };
+            assert_eq!(m.problem(), None);
+            assert!(Measurement { status: 99, ..m }.problem().is_some());
+            assert!(Measurement {
+                pos_x_um: f64::NAN,
+                ..m
+            }
+            .problem()
+            .is_some());
+            assert!(Measurement {
+                cov_um2: [-1.0, 0.0, 1.0],
+                ..m
+            }
+            .problem()
+            .is_some());
+            // A measurement without a target may carry NaN positions.
+            let lost = Measurement {
+                status: status::NOT_FOUND,
+                pos_x_um: f64::NAN,
+                ..m
+            };
+            assert_eq!(lost.problem(), None);
+            assert!(PlantModel {
+                axis: 2,
+                ..PlantModel::default()
+            }
+            .problem()
+            .is_some());
+            assert!(PlantModel {
+                a: [f64::NAN, 0.0, 0.0],
+                ..PlantModel::default()
+            }
+            .problem()
+            .is_some());
+            assert_eq!(
+                PlantModel {
+                    axis: 1,
+                    ..PlantModel::default()
+                }
+                .stream(),
+                1
+            );
+            assert!(StageTruth {
+                theta_rad: f64::NAN,
+                ..StageTruth::default()
+            }
+            .problem()
+            .is_some());
+            assert!(Display {
+                pattern: 7,
+                ..Display::default()
+            }
+            .problem()
+            .is_some());
+            assert!(Telemetry {
+                u_x_v: f64::NAN,
+                ..Telemetry::default()
+            }
+            .problem()
+            .is_some());
+        }
+    }
 }

@@ -9,6 +9,7 @@ pub mod bench_latency;
 pub mod clock;
 pub mod control_cli;
 pub mod floor;
+pub mod fuzz;
 pub mod latency;
 pub mod locate_eval;
 pub mod procs;
@@ -42,6 +43,23 @@ pub struct Cli {
 
 #[derive(Debug, Subcommand)]
 enum Command {
+    /// Fuzz a parser, the PNG decoder and locators, or the message checks with
+    /// mutated inputs (stable Rust; findings saved in --out): prints what it ran and
+    /// found, exits 1 on a crash or hang.
+    Fuzz {
+        /// What to fuzz (all: every target in turn).
+        #[arg(value_enum)]
+        target: Option<fuzz::Target>,
+        /// Inputs per target.
+        #[arg(long, default_value_t = 10_000)]
+        iters: u64,
+        /// Seed of the mutations (a run is reproducible from it).
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Folder for crashing or hanging inputs.
+        #[arg(long, default_value = "out/fuzz")]
+        out: PathBuf,
+    },
     /// Run an experiment: start every process of the launch file, drive the clock,
     /// record trace.csv, summary.json and plots into the output folder.
     Run(RunArgs),
@@ -289,6 +307,47 @@ pub fn main_entry() -> ExitCode {
                 }
             }
         }
+        Command::Fuzz {
+            target,
+            iters,
+            seed,
+            out,
+        } => {
+            let targets = target.map_or(fuzz::Target::ALL.to_vec(), |t| vec![t]);
+            let mut found = false;
+            for t in targets {
+                match fuzz::run(t, iters.min(100_000_000), seed, &out) {
+                    Ok(r) => {
+                        println!(
+                            "fuzz {:?}: {} inputs in {:.1} s ({:.0}/s), slowest {:.3} s, {} crashes, {} hangs",
+                            r.target,
+                            r.execs,
+                            r.wall_s,
+                            r.execs as f64 / r.wall_s.max(1e-9),
+                            r.slowest_s,
+                            r.crashes.len(),
+                            r.hangs.len()
+                        );
+                        for (p, msg) in &r.crashes {
+                            println!("  crash {}: {msg}", p.display());
+                        }
+                        for (p, s) in &r.hangs {
+                            println!("  hang {}: {s:.2} s", p.display());
+                        }
+                        found |= !r.crashes.is_empty() || !r.hangs.is_empty();
+                    }
+                    Err(e) => {
+                        eprintln!("error: {e:#}");
+                        return ExitCode::FAILURE;
+                    }
+                }
+            }
+            if found {
+                ExitCode::FAILURE
+            } else {
+                ExitCode::SUCCESS
+            }
+        }
         Command::Burn { seconds } => {
             floor::burn(seconds);
             ExitCode::SUCCESS
@@ -436,6 +495,12 @@ struct Summary {
     measurements_rejected: u64,
     /// Setpoints the servo loop dropped (older than the one it held, not finite).
     setpoints_dropped: u64,
+    /// Ticks the servo loop ran that are missing from trace.csv (the recorder's
+    /// queue overflowed); 0 in a healthy run.
+    telemetry_dropped: u64,
+    /// Messages each process dropped, per channel ("motion supervisor/setpoint":
+    /// count): they failed their checks or went back in sequence or time.
+    bad_messages: std::collections::BTreeMap<String, u64>,
     missed_ticks: u64,
     /// Realtime mode: how late the servo loop woke for its ticks.
     tick_jitter: record::Percentiles,
@@ -735,6 +800,8 @@ fn run_started(
         measurements_received: rec.measurements,
         measurements_rejected: rec.rejected,
         setpoints_dropped: rec.bad_setpoints,
+        telemetry_dropped: rec.telemetry_dropped,
+        bad_messages: bad_messages(&out.join("logs")),
         missed_ticks: rec.missed_ticks,
         tick_jitter: record::Percentiles::of(&rec.tick_late),
         models_adopted: rec.models_adopted,
@@ -886,6 +953,33 @@ fn error_vs_path(launch: &Launch, rows: &[record::Row]) -> Option<record::ErrSta
     Some(e)
 }
 
+/// The messages each process dropped, from the `bad-<process>-<generation>.json`
+/// files they leave in `logs` at exit.
+fn bad_messages(logs: &Path) -> std::collections::BTreeMap<String, u64> {
+    let mut out = std::collections::BTreeMap::new();
+    let Ok(rd) = std::fs::read_dir(logs) else {
+        return out;
+    };
+    for e in rd.flatten() {
+        let name = e.file_name().to_string_lossy().into_owned();
+        let Some(stem) = name
+            .strip_prefix("bad-")
+            .and_then(|n| n.strip_suffix(".json"))
+        else {
+            continue;
+        };
+        let process = stem.rsplit_once('-').map_or(stem, |(p, _)| p).to_string();
+        let per: std::collections::BTreeMap<String, u64> = std::fs::read(e.path())
+            .ok()
+            .and_then(|b| serde_json::from_slice(&b).ok())
+            .unwrap_or_default();
+        for (channel, n) in per {
+            *out.entry(format!("{process} {channel}")).or_insert(0) += n;
+        }
+    }
+    out
+}
+
 fn print_summary(s: &Summary, out: &Path) {
     let t = &s.tracking_error_um;
     println!(
@@ -905,9 +999,19 @@ fn print_summary(s: &Summary, out: &Path) {
             .join(", ")
     );
     println!(
-        "  measurements: {} received, {} rejected; servo ticks missed: {}",
-        s.measurements_received, s.measurements_rejected, s.missed_ticks
+        "  measurements: {} received, {} rejected; servo ticks missed: {}; telemetry rows lost: {}",
+        s.measurements_received, s.measurements_rejected, s.missed_ticks, s.telemetry_dropped
     );
+    if !s.bad_messages.is_empty() {
+        println!(
+            "  messages dropped: {}",
+            s.bad_messages
+                .iter()
+                .map(|(k, n)| format!("{n} on {k}"))
+                .collect::<Vec<_>>()
+                .join(", ")
+        );
+    }
     for w in &s.swaps {
         println!(
             "  swapped {} -> {} ({}): {:.1} ms; longest gap between measurements {:.1} ms, largest error {:.3} um",

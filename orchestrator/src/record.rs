@@ -81,6 +81,12 @@ pub struct Recorder {
     pub rejected: u64,
     /// Setpoints it dropped (older than the one it held, not finite).
     pub bad_setpoints: u64,
+    /// Ticks the servo loop ran whose telemetry never reached the recorder (its
+    /// subscriber's queue overflowed): sequence gaps not explained by missed ticks.
+    pub telemetry_dropped: u64,
+    /// The last tick recorded, the servo loop's missed ticks then, and its
+    /// generation.
+    last_seq: Option<(u64, u64, u32)>,
     /// Servo ticks the loop missed (realtime mode).
     pub missed_ticks: u64,
     /// Identified plant models the servo loop adopted (modified Smith predictor).
@@ -287,6 +293,8 @@ impl Recorder {
             measurements: 0,
             rejected: 0,
             bad_setpoints: 0,
+            telemetry_dropped: 0,
+            last_seq: None,
             missed_ticks: 0,
             models_adopted: 0,
             restarts: Vec::new(),
@@ -345,6 +353,16 @@ impl Recorder {
             });
         }
         self.ticks += 1;
+        if let Some((seq, missed, generation)) = self.last_seq {
+            // Ticks the loop coasted through (missed) have no telemetry by design,
+            // nor have those while a motion process was replaced.
+            if generation == t.stamp.generation {
+                let gap = t.stamp.seq.saturating_sub(seq + 1);
+                let coasted = t.missed_ticks.saturating_sub(missed);
+                self.telemetry_dropped += gap.saturating_sub(coasted);
+            }
+        }
+        self.last_seq = Some((t.stamp.seq, t.missed_ticks, t.stamp.generation));
         if t.measurements > self.measurements {
             self.note_measurement(t.stamp.seq);
         }

@@ -17,7 +17,7 @@ use pixelstage_vision::scene::Scene;
 /// Where the target sits on the LCD in frames made by `render`: the crosshair's
 /// centre on a pixel centre, the checker's corner on a stripe and row boundary, so
 /// that no sub-pixel command is needed and the ground truth is exact.
-fn target_on_lcd(l: &Launch) -> (f64, f64) {
+pub fn target_on_lcd(l: &Launch) -> (f64, f64) {
     match l.display.pattern {
         PatternKind::Crosshair => (0.0, 0.0),
         PatternKind::Checker => (-l.display.pixel_w_um / 6.0, -l.display.pixel_h_um / 2.0),

@@ -263,3 +263,78 @@ fn a_run_stopped_by_a_childs_failure_writes_its_summary_and_names_the_restart_li
     assert_eq!(s["restarts"].as_array().unwrap().len(), 1, "{s}");
     assert!(processes_of_run(&id).is_empty() && shm_files_of_run(&id).is_empty());
 }
+
+#[test]
+fn hostile_setpoints_from_another_process_are_counted_and_never_acted_on() {
+    use pixelstage_interfaces::msg::{Setpoint, Stamp};
+    use pixelstage_interfaces::names::Channel;
+    let _serial = serial();
+    let dir = scratch("hostile");
+    let id = run_id("hostile");
+    let out = dir.join("out");
+    let child = start_realtime(&id, "3", None, &out);
+    assert!(
+        wait_until(Duration::from_secs(10), || worker_pid(&id, "motion")
+            .is_some()),
+        "the run never started"
+    );
+    std::thread::sleep(Duration::from_millis(500));
+    // A process of the same user that joins the run's domain and publishes on the
+    // setpoint channel: not finite, off any display, back in time.
+    let node = pixelstage_interfaces::ipc::node(&id, "hostile").expect("node");
+    let publisher = pixelstage_interfaces::ipc::pubsub::<Setpoint>(&node, &id, Channel::Setpoint)
+        .expect("setpoint service")
+        .publisher_builder()
+        .create()
+        .expect("publisher");
+    let mut sent = 0;
+    for k in 0..150u64 {
+        let stamp = Stamp {
+            t_ns: 0,
+            pub_ns: 0,
+            seq: 0,
+            generation: 0,
+            reserved: 0,
+        };
+        let good = Setpoint {
+            stamp,
+            end_ns: 10_000_000,
+            ..Setpoint::default()
+        };
+        let bad = match k % 3 {
+            0 => Setpoint {
+                x_um: f64::NAN,
+                ..good
+            },
+            1 => Setpoint {
+                end_x_um: 1e300,
+                ..good
+            },
+            // Well-formed, but for t = 0: before what the supervisor has sent.
+            _ => good,
+        };
+        pixelstage_interfaces::ipc::send(&publisher, bad).expect("send");
+        sent += 1;
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    drop(publisher);
+    drop(node);
+    let (o, text) = finish(child);
+    assert!(o.status.success(), "{text}");
+    let s = summary(&out);
+    let dropped = s["bad_messages"]["motion supervisor/setpoint"]
+        .as_u64()
+        .unwrap_or(0);
+    // Each hostile message is dropped once by motion (the servo loop's inbox); a
+    // few may have been overwritten in its queue before it read them.
+    assert!(
+        dropped >= sent * 9 / 10 && dropped <= sent,
+        "{dropped} of {sent} dropped: {s}"
+    );
+    let max = s["tracking_error_um"]["radial"]["max_um"].as_f64().unwrap();
+    assert!(
+        max < 100.0,
+        "largest error {max} um: the stage acted on them"
+    );
+    assert!(processes_of_run(&id).is_empty() && shm_files_of_run(&id).is_empty());
+}

@@ -15,13 +15,14 @@ pub mod latency;
 
 use std::collections::VecDeque;
 use std::fmt::Debug;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context as _, Result};
 use iceoryx2::prelude::*;
 use pixelstage_interfaces::ipc::{self, Pub, Sub};
 use pixelstage_interfaces::launch::{ClockMode, Launch, WaitKind};
+use pixelstage_interfaces::msg::check::Check;
 use pixelstage_interfaces::msg::{Ack, Control, Heartbeat, Stamp, Tick};
 use pixelstage_interfaces::names::{self, Channel};
 use pixelstage_interfaces::time::monotonic_ns;
@@ -223,16 +224,48 @@ pub trait Worker {
     fn tick(&mut self, now: &Now) -> Result<Outcome>;
 }
 
+/// Messages this process dropped per channel (in [`Channel::ALL`]'s order): they
+/// failed their [`Check`] or went back in sequence or time.
+static BAD: [AtomicU64; Channel::ALL.len()] = [const { AtomicU64::new(0) }; Channel::ALL.len()];
+
+/// The messages this process dropped so far, per channel in [`Channel::ALL`]'s order.
+pub fn bad_messages() -> [u64; Channel::ALL.len()] {
+    std::array::from_fn(|i| BAD[i].load(Ordering::Relaxed))
+}
+
+/// Count a message of `channel` (stamped `stamp`) dropped for `why`; the first few
+/// of each channel are logged, then every thousandth.
+pub fn note_bad(channel: Channel, stamp: &Stamp, why: &str) {
+    let i = Channel::ALL.iter().position(|c| *c == channel).unwrap_or(0);
+    let n = BAD[i].fetch_add(1, Ordering::Relaxed);
+    if n < 5 || n.is_multiple_of(1000) {
+        tracing::warn!(
+            ?channel,
+            ?stamp,
+            "message dropped ({} so far): {why}",
+            n + 1
+        );
+    }
+}
+
+/// Where each stream of a channel stands: (generation, stream, sequence, time).
+/// A few streams at most (two generations during a swap, two plant-model axes).
+const STREAMS: usize = 8;
+
 /// Messages of one channel, received in order and released to the worker only when
-/// it may act on them (see [`Now::may_use`]).
-pub struct Inbox<T: Debug + ZeroCopySend + Copy + 'static> {
+/// it may act on them (see [`Now::may_use`]). A message that fails its [`Check`], or
+/// whose sequence number or time is below the last of its stream (the same
+/// publisher generation and [`Check::stream`]), is dropped and counted
+/// ([`bad_messages`]), never handed to the worker.
+pub struct Inbox<T: Debug + ZeroCopySend + Copy + Check + 'static> {
     sub: Sub<T>,
     held: VecDeque<T>,
     stamp_of: fn(&T) -> &Stamp,
     channel: Channel,
+    streams: Vec<(u32, u64, u64, u64)>,
 }
 
-impl<T: Debug + ZeroCopySend + Copy + 'static> Inbox<T> {
+impl<T: Debug + ZeroCopySend + Copy + Check + 'static> Inbox<T> {
     /// Subscribe to `channel`; `stamp_of` finds a message's stamp.
     pub fn new(ctx: &Ctx, channel: Channel, stamp_of: fn(&T) -> &Stamp) -> Result<Self> {
         Ok(Self {
@@ -240,7 +273,29 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> Inbox<T> {
             held: VecDeque::with_capacity(ipc::qos(channel).buffer),
             stamp_of,
             channel,
+            streams: Vec::with_capacity(STREAMS),
         })
+    }
+
+    /// Why `m` must be dropped, if it must; otherwise its stream moves on to it.
+    fn reject(&mut self, m: &T) -> Option<&'static str> {
+        if let Some(why) = m.problem() {
+            return Some(why);
+        }
+        let st = (self.stamp_of)(m);
+        let key = (st.generation, m.stream());
+        match self.streams.iter_mut().find(|s| (s.0, s.1) == key) {
+            Some(s) if st.seq < s.2 => return Some("a sequence number below its stream's last"),
+            Some(s) if st.t_ns < s.3 => return Some("a time before its stream's last"),
+            Some(s) => (s.2, s.3) = (st.seq, st.t_ns),
+            None => {
+                if self.streams.len() == STREAMS {
+                    self.streams.remove(0);
+                }
+                self.streams.push((key.0, key.1, st.seq, st.t_ns));
+            }
+        }
+        None
     }
 
     /// Call `f` on every message that may be used at `now`, oldest first. In a
@@ -255,7 +310,13 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> Inbox<T> {
                 let pub_ns = (self.stamp_of)(&s).pub_ns;
                 latency::record_channel(self.channel, now.pub_ns().saturating_sub(pub_ns));
             }
-            self.held.push_back(*s);
+            let m = *s;
+            drop(s);
+            if let Some(why) = self.reject(&m) {
+                note_bad(self.channel, (self.stamp_of)(&m), why);
+                continue;
+            }
+            self.held.push_back(m);
         }
         while let Some(front) = self.held.front() {
             if !now.may_use((self.stamp_of)(front)) {
@@ -522,6 +583,7 @@ impl Beat {
                 rate_hz,
                 late_ns: self.late_ns,
                 latency: latency::interval(),
+                bad_messages: bad_messages(),
                 name: pixelstage_interfaces::msg::to_field(&ctx.worker),
             },
         )?;
@@ -827,6 +889,22 @@ pub fn service_main(f: impl FnOnce(&Ctx) -> Result<()>) -> std::process::ExitCod
             let p = dir.join(format!("latency-{}-{}.json", ctx.worker, ctx.generation));
             if let Err(e) = latency::write(&p, &ctx.worker, ctx.generation) {
                 eprintln!("warning: cannot write {}: {e}", p.display());
+            }
+            let bad = bad_messages();
+            if bad.iter().any(|&n| n > 0) {
+                let p = dir.join(format!("bad-{}-{}.json", ctx.worker, ctx.generation));
+                let per: std::collections::BTreeMap<&str, u64> = Channel::ALL
+                    .iter()
+                    .zip(bad)
+                    .filter(|(_, n)| *n > 0)
+                    .map(|(c, n)| (c.path(), n))
+                    .collect();
+                if let Err(e) = serde_json::to_vec(&per)
+                    .map_err(std::io::Error::other)
+                    .and_then(|b| std::fs::write(&p, b))
+                {
+                    eprintln!("warning: cannot write {}: {e}", p.display());
+                }
             }
         }
         let run = ctx.run_id.clone();

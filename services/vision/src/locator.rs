@@ -32,6 +32,30 @@ struct LocatorWorker<'a> {
     fit: Option<(Scene, Model)>,
 }
 
+/// What is wrong with a frame's header against its payload of `len` bytes, if
+/// anything: a frame that fails is counted and dropped, not measured.
+pub fn frame_problem(hdr: &FrameHeader, len: usize) -> Option<&'static str> {
+    use pixelstage_interfaces::msg::{check::MAX_POS_UM, pixel_format};
+    if hdr.format != pixel_format::MONO8 {
+        return Some("an unknown pixel format");
+    }
+    if hdr.width == 0 || hdr.height == 0 || hdr.stride < hdr.width {
+        return Some("a size of zero or a stride shorter than a row");
+    }
+    let need = (hdr.stride as u64) * u64::from(hdr.height - 1) + u64::from(hdr.width);
+    if need > len as u64 {
+        return Some("more pixels than its payload holds");
+    }
+    if !(hdr.display_x_um.is_finite()
+        && hdr.display_y_um.is_finite()
+        && hdr.display_x_um.abs() <= MAX_POS_UM
+        && hdr.display_y_um.abs() <= MAX_POS_UM)
+    {
+        return Some("a display position that is not finite or beyond 1 m");
+    }
+    None
+}
+
 impl LocatorWorker<'_> {
     fn measure(&mut self, now: &Now, hdr: &FrameHeader, pixels: &[u8]) -> Measurement {
         let mut m = Measurement {
@@ -132,6 +156,10 @@ impl Worker for LocatorWorker<'_> {
                 let lat = now.pub_ns().saturating_sub(hdr.stamp.pub_ns);
                 pixelstage_node::latency::record_channel(Channel::Frames, lat);
             }
+            if let Some(why) = frame_problem(&hdr, sample.payload().len()) {
+                pixelstage_node::note_bad(Channel::Frames, &hdr.stamp, why);
+                continue;
+            }
             let m = self.measure(now, &hdr, sample.payload());
             if self.pending.len() == self.pending.capacity() {
                 self.pending.pop_front();
@@ -192,4 +220,38 @@ pub fn run(ctx: &Ctx) -> Result<()> {
             .then(|| (Scene::from_launch(l), Model::default())),
     };
     pixelstage_node::run(ctx, &mut w)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn frame_headers_that_disagree_with_their_payload_are_named() {
+        let good = FrameHeader {
+            width: 4,
+            height: 3,
+            stride: 5,
+            ..FrameHeader::default()
+        };
+        assert_eq!(frame_problem(&good, 14), None);
+        assert!(frame_problem(&good, 13).is_some(), "one byte short");
+        for bad in [
+            FrameHeader { format: 9, ..good },
+            FrameHeader { stride: 3, ..good },
+            FrameHeader { height: 0, ..good },
+            FrameHeader {
+                width: u32::MAX,
+                stride: u32::MAX,
+                height: u32::MAX,
+                ..good
+            },
+            FrameHeader {
+                display_x_um: f64::NAN,
+                ..good
+            },
+        ] {
+            assert!(frame_problem(&bad, 14).is_some(), "{bad:?}");
+        }
+    }
 }
