@@ -132,6 +132,13 @@ pub const ENV_WORKER_INDEX: &str = "PIXELSTAGE_WORKER_INDEX";
 pub const ENV_GENERATION: &str = "PIXELSTAGE_GENERATION";
 /// Environment variable carrying the resolved launch spec as JSON.
 pub const ENV_SPEC: &str = "PIXELSTAGE_SPEC";
+/// A restarted motion process (simulation): where its axes are, `x_um,y_um` (the
+/// orchestrator sets it from the last telemetry of the process it replaces).
+pub const ENV_RESUME_AXES_UM: &str = "PIXELSTAGE_RESUME_AXES_UM";
+/// Fault injection for the fault matrix (`pixelstage_node::Fault`): what this
+/// process does wrong and at which tick, e.g. `hang@1500`, `exit0@1500`,
+/// `exit1@0/gen1` (only in generation 1: a replacement that dies at once).
+pub const ENV_FAULT: &str = "PIXELSTAGE_FAULT";
 
 #[cfg(test)]
 mod tests {

@@ -519,12 +519,15 @@ impl Master {
             e.restart_backoff_ms.saturating_mul(1u64 << recent.min(10)),
         ));
         let _ = ipc::cleanup_dead_nodes(&self.run_id);
-        let mut new = spawn(
-            &old.plan,
-            old.index,
-            old.generation + 1,
-            old.restarts.len() + 1,
-        )?;
+        // A simulated stage does not jump when its servo process dies: the new
+        // motion process starts with the axes where the old one's drive left them.
+        let mut plan = old.plan.clone();
+        if let (Role::Motion, Some([x, y])) = (e.role, rec.last_axes_um) {
+            plan.entry
+                .env
+                .insert(names::ENV_RESUME_AXES_UM.to_string(), format!("{x},{y}"));
+        }
+        let mut new = spawn(&plan, old.index, old.generation + 1, old.restarts.len() + 1)?;
         let restarted = monotonic_ns();
         new.restarts = old.restarts.clone();
         new.restarts.push(restarted);
@@ -544,7 +547,12 @@ impl Master {
             detected_mono_ns: detected,
             restarted_mono_ns: restarted,
             first_measurement_mono_ns: 0,
-            measurements_at_exit: rec.measurements,
+            // A new servo loop counts its measurements from zero.
+            measurements_at_exit: if e.role == Role::Motion {
+                0
+            } else {
+                rec.measurements
+            },
         });
         procs[i] = new;
         Ok(())

@@ -8,6 +8,7 @@
 pub mod bench_latency;
 pub mod clock;
 pub mod control_cli;
+pub mod faults;
 pub mod floor;
 pub mod fuzz;
 pub mod latency;
@@ -801,7 +802,16 @@ fn run_started(
         measurements_rejected: rec.rejected,
         setpoints_dropped: rec.bad_setpoints,
         telemetry_dropped: rec.telemetry_dropped,
-        bad_messages: bad_messages(&out.join("logs")),
+        bad_messages: {
+            let mut b = bad_messages(&out.join("logs"));
+            if rec.bad_telemetry > 0 {
+                b.insert(
+                    "orchestrator motion/telemetry".to_string(),
+                    rec.bad_telemetry,
+                );
+            }
+            b
+        },
         missed_ticks: rec.missed_ticks,
         tick_jitter: record::Percentiles::of(&rec.tick_late),
         models_adopted: rec.models_adopted,

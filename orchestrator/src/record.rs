@@ -84,6 +84,11 @@ pub struct Recorder {
     /// Ticks the servo loop ran whose telemetry never reached the recorder (its
     /// subscriber's queue overflowed): sequence gaps not explained by missed ticks.
     pub telemetry_dropped: u64,
+    /// Telemetry messages refused (failed their check or did not move on).
+    pub bad_telemetry: u64,
+    /// The axes' encoder positions at the last tick recorded, um (where a
+    /// restarted motion process resumes).
+    pub last_axes_um: Option<[f64; 2]>,
     /// The last tick recorded, the servo loop's missed ticks then, and its
     /// generation.
     last_seq: Option<(u64, u64, u32)>,
@@ -294,6 +299,8 @@ impl Recorder {
             rejected: 0,
             bad_setpoints: 0,
             telemetry_dropped: 0,
+            last_axes_um: None,
+            bad_telemetry: 0,
             last_seq: None,
             missed_ticks: 0,
             models_adopted: 0,
@@ -315,8 +322,18 @@ impl Recorder {
         })
     }
 
-    /// Record one tick.
+    /// Record one tick. Telemetry that fails its check, or that does not move on
+    /// from the last tick of its generation (a stale copy, another process's
+    /// flood), is counted in `bad_telemetry` and not recorded.
     pub fn add(&mut self, t: &Telemetry) -> Result<()> {
+        use pixelstage_interfaces::msg::check::Check;
+        let stale = self
+            .last_seq
+            .is_some_and(|(seq, _, g)| g == t.stamp.generation && t.stamp.seq <= seq);
+        if stale || t.problem().is_some() {
+            self.bad_telemetry += 1;
+            return Ok(());
+        }
         let t_s = t.stamp.t_ns as f64 * 1e-9;
         let ex = t.cmd_x_um - t.true_x_um;
         let ey = t.cmd_y_um - t.true_y_um;
@@ -363,6 +380,9 @@ impl Recorder {
             }
         }
         self.last_seq = Some((t.stamp.seq, t.missed_ticks, t.stamp.generation));
+        if t.enc_x_um.is_finite() && t.enc_y_um.is_finite() {
+            self.last_axes_um = Some([t.enc_x_um, t.enc_y_um]);
+        }
         if t.measurements > self.measurements {
             self.note_measurement(t.stamp.seq);
         }

@@ -319,6 +319,8 @@ fn hostile_setpoints_from_another_process_are_counted_and_never_acted_on() {
     }
     drop(publisher);
     drop(node);
+    // If the run ended first, this node was the last of the domain.
+    let _ = pixelstage_interfaces::ipc::remove_domain_if_empty(&id);
     let (o, text) = finish(child);
     assert!(o.status.success(), "{text}");
     let s = summary(&out);
@@ -336,5 +338,38 @@ fn hostile_setpoints_from_another_process_are_counted_and_never_acted_on() {
         max < 100.0,
         "largest error {max} um: the stage acted on them"
     );
+    assert!(processes_of_run(&id).is_empty() && shm_files_of_run(&id).is_empty());
+}
+
+#[test]
+fn a_restarted_motion_process_finds_the_stage_where_the_old_one_left_it() {
+    let _serial = serial();
+    let dir = scratch("motrs");
+    let launch = launch_with_entry(&dir, "motrs.toml", "motion", "restart = \"on-failure\"");
+    let id = run_id("motrs");
+    let out = dir.join("out");
+    let child = start_realtime(&id, "4", Some(&launch), &out);
+    assert!(
+        wait_until(Duration::from_secs(10), || worker_pid(&id, "motion")
+            .is_some()),
+        "motion never started"
+    );
+    // 1.8 mm along the square's first side.
+    std::thread::sleep(Duration::from_millis(1800));
+    let pid = worker_pid(&id, "motion").expect("motion running");
+    // SAFETY: kill sends a signal to a process of this test's run.
+    unsafe { libc::kill(pid as i32, libc::SIGKILL) };
+    let (o, text) = finish(child);
+    assert!(o.status.success(), "{text}");
+    let s = summary(&out);
+    let r = &s["restarts"][0];
+    assert_eq!(r["process"], "motion", "{s}");
+    // The new servo loop counts its own measurements: its first one is found.
+    assert!(r["first_measurement_mono_ns"].as_u64().unwrap() > 0, "{r}");
+    // Before: the replacement's simulated plant started at the origin, 1.6-1.8 mm
+    // from where the stage was. Now the error is the path's run-ahead during the
+    // 0.1 s outage and the recovery (about 0.1-0.2 mm).
+    let max = s["tracking_error_um"]["radial"]["max_um"].as_f64().unwrap();
+    assert!(max < 600.0, "largest error {max} um: the stage jumped");
     assert!(processes_of_run(&id).is_empty() && shm_files_of_run(&id).is_empty());
 }

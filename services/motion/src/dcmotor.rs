@@ -598,6 +598,15 @@ impl AxisPlant for DcMotor {
         self.omega_rad_s * self.mm_per_rad
     }
 
+    fn place_at_rest(&mut self, position_mm: f64) {
+        if position_mm.is_finite() {
+            self.theta_rad = position_mm / self.mm_per_rad;
+            self.omega_rad_s = 0.0;
+            self.current_a = 0.0;
+            self.stuck = true;
+        }
+    }
+
     /// The rotor plus load inertia `J` scaled; current, speed and angle carry on.
     fn scale_inertia(&mut self, factor: f64, _dt_s: f64) -> bool {
         if !(factor.is_finite() && factor > 0.0) {

@@ -36,6 +36,10 @@ pub trait AxisPlant: Send + std::fmt::Debug {
     /// from now on, the motion continuing from its present state (a load picked
     /// up). `dt_s` is the tick. False if this plant cannot (it has no mass).
     fn scale_inertia(&mut self, factor: f64, dt_s: f64) -> bool;
+    /// Put the axis at rest at `position_mm` (no drive history, no velocity): where
+    /// a restarted servo loop finds a stage whose drive held it (a non-finite
+    /// position is ignored).
+    fn place_at_rest(&mut self, position_mm: f64);
 }
 
 /// Numerator of Eq. 12 (coefficients of z^2, z, 1).
@@ -170,6 +174,13 @@ impl AxisPlant for Tf3 {
         (self.y[0] - self.y[1]) / 1e-3
     }
 
+    fn place_at_rest(&mut self, position_mm: f64) {
+        if position_mm.is_finite() {
+            self.y = [position_mm; 3];
+            self.u = [0.0; 2];
+        }
+    }
+
     /// The mechanical time constant scaled by `factor` (it is `J R / (Kt Ke)` for a
     /// motor whose electrical one is much shorter), the velocity gain and the
     /// electrical time constant kept, resampled by [`Tf3::motor`]; the input and
@@ -244,6 +255,33 @@ impl MotorModel {
 
 #[cfg(test)]
 mod tests {
+
+    #[test]
+    fn a_plant_placed_at_rest_stays_there_without_drive() {
+        let mut plants: Vec<Box<dyn AxisPlant>> = vec![
+            Box::new(Tf3::eq12_corrected()),
+            Box::new(
+                crate::dcmotor::DcMotor::new(
+                    crate::dcmotor::DcMotorParams::matching_eq12().with_default_friction(),
+                )
+                .unwrap(),
+            ),
+        ];
+        for p in &mut plants {
+            for _ in 0..200 {
+                p.step(3.0, 1e-3);
+            }
+            assert!(p.velocity_mm_s() > 0.1, "{p:?}");
+            p.place_at_rest(1.75);
+            p.place_at_rest(f64::NAN);
+            for _ in 0..100 {
+                p.step(0.0, 1e-3);
+            }
+            assert!((p.position_mm() - 1.75).abs() < 1e-9, "{p:?}");
+            assert!(p.velocity_mm_s().abs() < 1e-9, "{p:?}");
+        }
+    }
+
     use super::*;
 
     fn eval(a: [f64; 3], z: f64) -> f64 {

@@ -159,11 +159,43 @@ impl Motion<'_> {
     }
 }
 
+/// Where a restarted motion process finds its axes (`PIXELSTAGE_RESUME_AXES_UM`),
+/// um; None when not set. Two finite numbers within 1 m, or an error naming it.
+pub fn resume_axes(text: Option<&str>) -> Result<Option<[f64; 2]>> {
+    use pixelstage_interfaces::msg::check::MAX_POS_UM;
+    let Some(text) = text else { return Ok(None) };
+    let name = pixelstage_interfaces::names::ENV_RESUME_AXES_UM;
+    let v: Vec<f64> = text
+        .split(',')
+        .map(|p| p.trim().parse::<f64>())
+        .collect::<Result<_, _>>()
+        .map_err(|e| anyhow::anyhow!("{name}={text:?}: {e}"))?;
+    match v[..] {
+        [x, y]
+            if [x, y]
+                .iter()
+                .all(|v| v.is_finite() && v.abs() <= MAX_POS_UM) =>
+        {
+            Ok(Some([x, y]))
+        }
+        _ => anyhow::bail!("{name}={text:?}: expected x_um,y_um, each finite and within 1 m"),
+    }
+}
+
 /// Run the motion process until the run stops.
 pub fn run(ctx: &Ctx) -> Result<()> {
+    let mut servo = ServoLoop::from_launch(&ctx.spec);
+    let resume = std::env::var(pixelstage_interfaces::names::ENV_RESUME_AXES_UM).ok();
+    if let Some(axes) = resume_axes(resume.as_deref())? {
+        tracing::info!(
+            ?axes,
+            "resuming with the axes where the last motion process left them"
+        );
+        servo.resume_at(axes);
+    }
     let mut m = Motion {
         ctx,
-        servo: ServoLoop::from_launch(&ctx.spec),
+        servo,
         measurements: Inbox::new(ctx, Channel::Measurement, |m: &Measurement| &m.stamp)?,
         setpoints: Inbox::new(ctx, Channel::Setpoint, |s: &Setpoint| &s.stamp)?,
         models: Inbox::new(ctx, Channel::PlantModel, |m: &PlantModel| &m.stamp)?,
@@ -176,4 +208,25 @@ pub fn run(ctx: &Ctx) -> Result<()> {
     // The pose at t = 0, before the first tick.
     m.send_truth(&Now::START, 0, 0)?;
     pixelstage_node::run(ctx, &mut m)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_resume_position_is_two_finite_numbers_within_a_metre() {
+        assert_eq!(resume_axes(None).unwrap(), None);
+        assert_eq!(
+            resume_axes(Some("1500.5, -2")).unwrap(),
+            Some([1500.5, -2.0])
+        );
+        for bad in ["1", "1,2,3", "nan,0", "1e300,0", "x,y", ""] {
+            let e = resume_axes(Some(bad)).unwrap_err();
+            assert!(
+                format!("{e:#}").contains("PIXELSTAGE_RESUME_AXES_UM"),
+                "{e:#}"
+            );
+        }
+    }
 }

@@ -275,16 +275,27 @@ pub struct Desired {
     pub ay_um_s2: f64,
 }
 
+/// How long past its segment's end a setpoint is extrapolated before the servo
+/// loop holds its end point, s: longer than a supervisor's restart (about 0.12 s),
+/// so that a restart goes on smoothly, and short enough that a hung supervisor
+/// moves the stage at most this far along a stale direction.
+pub const SETPOINT_COAST_S: f64 = 0.2;
+
 impl Desired {
     /// The setpoint segment evaluated at `t_ns`: its cubic Hermite interpolant inside
     /// it and up to one segment length beyond its end (the next segment is normally
-    /// there by then), constant velocity from its end after that.
+    /// there by then), constant velocity from its end after that for at most
+    /// [`SETPOINT_COAST_S`], then held: a supervisor that stopped sending (hung,
+    /// restarting) never drives the stage along a stale direction for long.
     pub fn from_setpoint(sp: &Setpoint, t_ns: u64) -> Self {
         let (t0, t1) = (sp.stamp.t_ns, sp.end_ns.max(sp.stamp.t_ns + 1));
         let h = (t1 - t0) as f64 * 1e-9;
         let axis = |p0: f64, v0: f64, p1: f64, v1: f64| -> (f64, f64, f64) {
             if t_ns > t1 + (t1 - t0) {
                 let dt = (t_ns - t1) as f64 * 1e-9;
+                if dt >= SETPOINT_COAST_S {
+                    return (p1 + v1 * SETPOINT_COAST_S, 0.0, 0.0);
+                }
                 return (p1 + v1 * dt, v1, 0.0);
             }
             let s = (t_ns.max(t0) - t0) as f64 * 1e-9 / h;
@@ -756,6 +767,14 @@ impl ServoLoop {
         self.missed_ticks += ticks;
     }
 
+    /// A restarted servo loop (simulation): the axes at rest at `axes_um`, where the
+    /// drive of the process it replaces left them, instead of at the origin.
+    pub fn resume_at(&mut self, axes_um: [f64; 2]) {
+        for (axis, um) in self.axes.iter_mut().zip(axes_um) {
+            axis.plant.place_at_rest(um * 1e-3);
+        }
+    }
+
     /// True world pose of the LCD after the last tick's step (um, um, rad).
     pub fn truth_now(&self) -> (f64, f64, f64) {
         let t = (self.now_tick + 1) as f64 * self.tick_s;
@@ -978,6 +997,29 @@ mod tests {
         );
         let (_, lag) = settle(0.0);
         assert!(lag > 100.0, "without the observer: {lag} um at the end");
+    }
+
+    #[test]
+    fn a_stale_setpoint_is_extrapolated_briefly_then_held() {
+        let sp = Setpoint {
+            end_ns: 10_000_000,
+            x_um: 0.0,
+            vx_um_s: 1000.0,
+            end_x_um: 10.0,
+            end_vx_um_s: 1000.0,
+            ..Setpoint::default()
+        };
+        // Past twice the segment: constant velocity from its end...
+        let d = Desired::from_setpoint(&sp, 50_000_000);
+        assert!((d.x_um - 50.0).abs() < 1e-9 && d.vx_um_s == 1000.0, "{d:?}");
+        // ... for SETPOINT_COAST_S, then held where that left it.
+        for t in [210_000_000, 1_000_000_000, u64::MAX / 2] {
+            let d = Desired::from_setpoint(&sp, t);
+            assert!(
+                (d.x_um - 210.0).abs() < 1e-9 && d.vx_um_s == 0.0,
+                "{t}: {d:?}"
+            );
+        }
     }
 
     #[test]

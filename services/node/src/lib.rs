@@ -482,6 +482,7 @@ pub fn run<W: Worker>(ctx: &Ctx, worker: &mut W) -> Result<()> {
         next_due: worker.first_due(),
         published: 0,
     };
+    let fault = Fault::from_env(ctx.generation)?;
     ports.send_ack(ctx, Ack::READY, ready, worker.wake_on())?;
     match ctx.spec.run.clock {
         ClockMode::Lockstep => {
@@ -499,6 +500,7 @@ pub fn run<W: Worker>(ctx: &Ctx, worker: &mut W) -> Result<()> {
                     epoch_ns: 0,
                     late_ns: 0,
                 };
+                Fault::strike(fault, t.tick);
                 let out = worker
                     .tick(&now)
                     .with_context(|| format!("{} at tick {}", ctx.worker, t.tick))?;
@@ -506,7 +508,92 @@ pub fn run<W: Worker>(ctx: &Ctx, worker: &mut W) -> Result<()> {
             }
             Ok(())
         }
-        ClockMode::Realtime => run_realtime(ctx, &ports, &mut beat, worker),
+        ClockMode::Realtime => run_realtime(ctx, &ports, &mut beat, worker, fault),
+    }
+}
+
+/// A fault to inject (`PIXELSTAGE_FAULT`, set per process in a launch file's
+/// `env`): the fault matrix's hangs and early exits, from inside the process.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum FaultKind {
+    /// Stop returning from the tick (heartbeats stop too): a deadlock.
+    Hang,
+    /// Exit with status 0 as if done, long before the run ends.
+    Exit0,
+    /// Exit with status 1 (a crash).
+    Exit1,
+}
+
+/// A fault and the tick from which it strikes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Fault {
+    /// What happens.
+    pub kind: FaultKind,
+    /// From which tick.
+    pub at_tick: u64,
+}
+
+impl Fault {
+    /// Parse `kind@tick[/genN]`; None for no fault, or one meant for another
+    /// generation than `generation`. A malformed value is an error naming it.
+    pub fn parse(text: &str, generation: u32) -> Result<Option<Fault>> {
+        let text = text.trim();
+        if text.is_empty() {
+            return Ok(None);
+        }
+        let (spec, only) = match text.split_once('/') {
+            Some((s, g)) => {
+                let g: u32 = g
+                    .strip_prefix("gen")
+                    .and_then(|g| g.parse().ok())
+                    .with_context(|| format!("{}={text:?}: expected /genN", names::ENV_FAULT))?;
+                (s, Some(g))
+            }
+            None => (text, None),
+        };
+        if only.is_some_and(|g| g != generation) || (only.is_none() && generation != 0) {
+            return Ok(None);
+        }
+        let (kind, at) = spec
+            .split_once('@')
+            .with_context(|| format!("{}={text:?}: expected kind@tick", names::ENV_FAULT))?;
+        let kind = match kind {
+            "hang" => FaultKind::Hang,
+            "exit0" => FaultKind::Exit0,
+            "exit1" => FaultKind::Exit1,
+            k => bail!(
+                "{}={text:?}: unknown fault {k:?} (hang, exit0, exit1)",
+                names::ENV_FAULT
+            ),
+        };
+        let at_tick = at
+            .parse()
+            .with_context(|| format!("{}={text:?}: the tick is not a number", names::ENV_FAULT))?;
+        Ok(Some(Fault { kind, at_tick }))
+    }
+
+    /// The fault of this process, from its environment.
+    fn from_env(generation: u32) -> Result<Option<Fault>> {
+        Fault::parse(
+            &std::env::var(names::ENV_FAULT).unwrap_or_default(),
+            generation,
+        )
+    }
+
+    /// Strike if tick `tick` is due.
+    fn strike(fault: Option<Fault>, tick: u64) {
+        let Some(f) = fault else { return };
+        if tick < f.at_tick {
+            return;
+        }
+        tracing::warn!(?f, tick, "injected fault");
+        match f.kind {
+            FaultKind::Hang => loop {
+                std::thread::sleep(Duration::from_secs(3600));
+            },
+            FaultKind::Exit0 => std::process::exit(0),
+            FaultKind::Exit1 => std::process::exit(1),
+        }
     }
 }
 
@@ -628,6 +715,7 @@ fn run_realtime<W: Worker>(
     ports: &ClockPorts,
     beat: &mut Beat,
     worker: &mut W,
+    fault: Option<Fault>,
 ) -> Result<()> {
     let tick_ns = ctx.spec.tick_ns();
     // Wait for the start message with the epoch.
@@ -723,6 +811,7 @@ fn run_realtime<W: Worker>(
                 woke.saturating_sub(target)
             },
         };
+        Fault::strike(fault, tick);
         let out = worker
             .tick(&now)
             .with_context(|| format!("{} at tick {tick}", ctx.worker))?;
@@ -919,6 +1008,27 @@ pub fn service_main(f: impl FnOnce(&Ctx) -> Result<()>) -> std::process::ExitCod
         Err(e) => {
             eprintln!("error: {e:#}");
             std::process::ExitCode::FAILURE
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn faults_parse_for_their_generation_and_bad_ones_are_named() {
+        let f = Fault::parse("hang@1500", 0).unwrap().unwrap();
+        assert_eq!((f.kind, f.at_tick), (FaultKind::Hang, 1500));
+        // A plain fault strikes the first generation only (not its replacement).
+        assert_eq!(Fault::parse("hang@1500", 1).unwrap(), None);
+        assert_eq!(Fault::parse("exit1@0/gen1", 0).unwrap(), None);
+        let g = Fault::parse("exit1@0/gen1", 1).unwrap().unwrap();
+        assert_eq!((g.kind, g.at_tick), (FaultKind::Exit1, 0));
+        assert_eq!(Fault::parse("", 0).unwrap(), None);
+        for bad in ["hang", "boom@3", "exit0@x", "exit0@1/g2"] {
+            let e = Fault::parse(bad, 0).unwrap_err();
+            assert!(format!("{e:#}").contains(bad), "{e:#}");
         }
     }
 }
