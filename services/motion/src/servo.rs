@@ -275,6 +275,10 @@ pub struct Desired {
     pub ay_um_s2: f64,
 }
 
+/// Ticks a drive holds its last command without a new one (the H-bridge's
+/// watchdog, 10 ms at 1 ms ticks); after that it puts out 0 V.
+pub const DRIVE_WATCHDOG_TICKS: u64 = 10;
+
 /// How long past its segment's end a setpoint is extrapolated before the servo
 /// loop holds its end point, s: longer than a supervisor's restart (about 0.12 s),
 /// so that a restart goes on smoothly, and short enough that a hung supervisor
@@ -751,18 +755,25 @@ impl ServoLoop {
         Ok(motor)
     }
 
-    /// The loop was not run for `ticks` ticks (realtime mode, woken late): the plant
-    /// moves on under the drive commands held from the last tick, as a real one would.
+    /// The loop was not run for `ticks` ticks (realtime mode, woken late, or the
+    /// process stopped): the plant moves on under the drive commands held from the
+    /// last tick, as a real one would, for at most [`DRIVE_WATCHDOG_TICKS`]; then
+    /// the drive's own watchdog zeroes its command and the axis brakes to rest.
     pub fn coast(&mut self, ticks: u64) {
         for (axis, &u) in self.axes.iter_mut().zip(&self.last_u) {
             let dist = axis.dob.as_mut().map_or(0.0, |o| {
                 o.restart_history();
                 o.estimate()
             });
-            for _ in 0..ticks {
-                axis.plant.step(u * self.plant_gain, self.tick_s);
-                axis.model.step(u + dist);
+            for k in 0..ticks {
+                let held = if k < DRIVE_WATCHDOG_TICKS { u } else { 0.0 };
+                axis.plant.step(held * self.plant_gain, self.tick_s);
+                axis.model
+                    .step(held + if k < DRIVE_WATCHDOG_TICKS { dist } else { 0.0 });
             }
+        }
+        if ticks > DRIVE_WATCHDOG_TICKS {
+            self.last_u = [0.0; 2];
         }
         self.missed_ticks += ticks;
     }
@@ -997,6 +1008,24 @@ mod tests {
         );
         let (_, lag) = settle(0.0);
         assert!(lag > 100.0, "without the observer: {lag} um at the end");
+    }
+
+    #[test]
+    fn a_servo_loop_stopped_for_long_leaves_its_axis_braked_not_driven() {
+        // Full drive, then the loop is not run for a second (SIGSTOP): the drive's
+        // watchdog zeroes the command after 10 ms and the axis stops near where it
+        // was, instead of running on under 12 V for the whole second.
+        let l = launch();
+        let mut s = ServoLoop::from_launch(&l);
+        s.last_u = [12.0, 0.0];
+        let x0 = s.axis_um()[0];
+        s.coast(1000);
+        let moved = s.axis_um()[0] - x0;
+        assert!(moved > 0.0 && moved < 300.0, "moved {moved} um");
+        assert_eq!(s.last_u, [0.0; 2]);
+        let v = s.axes[0].plant.velocity_mm_s();
+        assert!(v.abs() < 1e-3, "still moving at {v} mm/s");
+        assert_eq!(s.missed_ticks, 1000);
     }
 
     #[test]
