@@ -77,3 +77,15 @@ fn a_flood_of_stale_setpoints_is_dropped_and_the_stage_tracks_on() {
     assert!(r.bad_messages > 1000, "{r:?}");
     assert!(r.max_error_um < 50.0, "{r:?}");
 }
+
+#[test]
+fn a_motion_process_killed_in_lockstep_is_replaced_without_commanding_the_origin() {
+    let r = cell("lockstep", "motion", Fault::Kill, 250, 0);
+    assert_eq!(r.outcome, "recovered", "{r:?}");
+    assert_eq!(r.restarts, 1, "{r:?}");
+    // Before: the replacement commanded (0, 0) until the supervisor's next setpoint
+    // reached it, and its plant started at the origin (0.8-2.4 mm of error). Now the
+    // error is its start from rest while the path moves on (0.14-0.29 mm).
+    assert!(r.max_error_um < 600.0, "{r:?}");
+    assert!(r.excursion_um < 50.0, "{r:?}");
+}

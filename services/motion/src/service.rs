@@ -93,10 +93,19 @@ impl Worker for Motion<'_> {
                 self.setpoint = Some(sp);
             }
         }
-        let d = self
-            .setpoint
-            .map(|sp| Desired::from_setpoint(&sp, now.t_ns))
-            .unwrap_or_default();
+        // No setpoint yet (a restarted motion process before the supervisor's next
+        // one reaches it): hold the axes where they are, never command the origin.
+        let d = self.setpoint.map_or_else(
+            || {
+                let [x_um, y_um] = self.servo.encoders_now();
+                Desired {
+                    x_um,
+                    y_um,
+                    ..Desired::default()
+                }
+            },
+            |sp| Desired::from_setpoint(&sp, now.t_ns),
+        );
         let o = self.servo.tick(now.tick, &d);
         if let (false, true, Some(t)) = (now.lockstep, took, exposed) {
             // The drive command computed from it is applied now.
