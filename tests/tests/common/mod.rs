@@ -88,25 +88,10 @@ pub fn summary(out: &Path) -> serde_json::Value {
 
 /// Pids of live processes whose environment names run `run_id`.
 pub fn processes_of_run(run_id: &str) -> Vec<u32> {
-    let needle = format!("PIXELSTAGE_RUN_ID={run_id}");
-    let mut pids = Vec::new();
-    let Ok(entries) = std::fs::read_dir("/proc") else {
-        return pids;
-    };
-    for e in entries.flatten() {
-        let Ok(pid) = e.file_name().to_string_lossy().parse::<u32>() else {
-            continue;
-        };
-        let Ok(env) = std::fs::read(e.path().join("environ")) else {
-            continue;
-        };
-        let is_ours = env.split(|&b| b == 0).any(|kv| kv == needle.as_bytes());
-        // A zombie has no environment left to read, so a match is alive.
-        if is_ours {
-            pids.push(pid);
-        }
-    }
-    pids
+    pixelstage::faults::processes_of_run(run_id)
+        .into_iter()
+        .map(|(pid, _)| pid)
+        .collect()
 }
 
 /// Files of run `run_id`'s iceoryx2 domain in /dev/shm and /tmp/iceoryx2.
@@ -134,12 +119,7 @@ pub fn finish(child: std::process::Child) -> (std::process::Output, String) {
 
 /// The pid of run `run_id`'s process `worker`.
 pub fn worker_pid(run_id: &str, worker: &str) -> Option<u32> {
-    let needle = format!("PIXELSTAGE_WORKER={worker}");
-    processes_of_run(run_id).into_iter().find(|pid| {
-        std::fs::read(format!("/proc/{pid}/environ"))
-            .map(|env| env.split(|&b| b == 0).any(|kv| kv == needle.as_bytes()))
-            .unwrap_or(false)
-    })
+    pixelstage::faults::worker_pid(run_id, worker)
 }
 
 /// Start a realtime run of `secs` as `id` (with `launch` if given) into `out`.
