@@ -130,27 +130,38 @@ fn a_domain_file_made_before_the_run_by_another_user_is_refused_with_its_name() 
     assert!(processes_of_run(&id).is_empty(), "processes started");
 }
 
-#[test]
-fn a_restarted_supervisor_does_not_send_the_stage_back_to_the_paths_start() {
-    let _serial = serial();
-    let dir = scratch("suprs");
-    let launch = launch_with_entry(&dir, "suprs.toml", "supervisor", "restart = \"on-failure\"");
-    let id = run_id("suprs");
+/// A 4 s realtime run with `role` restarted on failure, that process SIGKILLed
+/// `after_ms` after it started; the run must complete. Returns the run id, its
+/// output folder and its summary.
+fn kill_in_a_realtime_run(
+    tag: &str,
+    role: &str,
+    after_ms: u64,
+) -> (String, std::path::PathBuf, serde_json::Value) {
+    let dir = scratch(tag);
+    let launch = launch_with_entry(&dir, "launch.toml", role, "restart = \"on-failure\"");
+    let id = run_id(tag);
     let out = dir.join("out");
     let child = start_realtime(&id, "4", Some(&launch), &out);
     assert!(
-        wait_until(Duration::from_secs(10), || worker_pid(&id, "supervisor")
-            .is_some()),
-        "the supervisor never started"
+        wait_until(Duration::from_secs(10), || worker_pid(&id, role).is_some()),
+        "{role} never started"
     );
-    // Mid-side of the square (1.6 mm from the start at 1.8 s).
-    std::thread::sleep(Duration::from_millis(1800));
-    let pid = worker_pid(&id, "supervisor").expect("supervisor running");
+    std::thread::sleep(Duration::from_millis(after_ms));
+    let pid = worker_pid(&id, role).expect("running");
     // SAFETY: kill sends a signal to a process of this test's run.
     unsafe { libc::kill(pid as i32, libc::SIGKILL) };
     let (o, text) = finish(child);
     assert!(o.status.success(), "{text}");
     let s = summary(&out);
+    (id, out, s)
+}
+
+#[test]
+fn a_restarted_supervisor_does_not_send_the_stage_back_to_the_paths_start() {
+    let _serial = serial();
+    // Mid-side of the square (1.6 mm from the start at 1.8 s).
+    let (id, out, s) = kill_in_a_realtime_run("suprs", "supervisor", 1800);
     assert_eq!(s["restarts"].as_array().unwrap().len(), 1, "{s}");
     // Before: the replacement's start-up setpoint (the path at t = 0) commanded
     // (0, 0) until its first tick, and the error reached 1.6-1.8 mm.
@@ -344,24 +355,8 @@ fn hostile_setpoints_from_another_process_are_counted_and_never_acted_on() {
 #[test]
 fn a_restarted_motion_process_finds_the_stage_where_the_old_one_left_it() {
     let _serial = serial();
-    let dir = scratch("motrs");
-    let launch = launch_with_entry(&dir, "motrs.toml", "motion", "restart = \"on-failure\"");
-    let id = run_id("motrs");
-    let out = dir.join("out");
-    let child = start_realtime(&id, "4", Some(&launch), &out);
-    assert!(
-        wait_until(Duration::from_secs(10), || worker_pid(&id, "motion")
-            .is_some()),
-        "motion never started"
-    );
     // 1.8 mm along the square's first side.
-    std::thread::sleep(Duration::from_millis(1800));
-    let pid = worker_pid(&id, "motion").expect("motion running");
-    // SAFETY: kill sends a signal to a process of this test's run.
-    unsafe { libc::kill(pid as i32, libc::SIGKILL) };
-    let (o, text) = finish(child);
-    assert!(o.status.success(), "{text}");
-    let s = summary(&out);
+    let (id, _, s) = kill_in_a_realtime_run("motrs", "motion", 1800);
     let r = &s["restarts"][0];
     assert_eq!(r["process"], "motion", "{s}");
     // The new servo loop counts its own measurements: its first one is found.
