@@ -145,7 +145,14 @@ pub struct RunSection {
     /// Realtime runs: a process whose heartbeats stop for this long is taken as hung,
     /// killed, and restarted by its policy; 0: never.
     pub heartbeat_timeout_ms: u64,
+    /// Programs other than those beside the pixelstage executable that a process
+    /// `binary` or `pixelstage swap --binary` may start: paths of programs, or of
+    /// folders (ending in `/`) whose programs may all run. Anything else is refused.
+    pub allow_programs: Vec<String>,
 }
+
+/// Most entries of `[run] allow_programs`.
+pub const MAX_ALLOWED_PROGRAMS: usize = 64;
 
 /// How a process woken by data waits for it in a realtime run.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -173,6 +180,7 @@ impl Default for RunSection {
             wait: WaitKind::Event,
             heartbeat_ms: 100,
             heartbeat_timeout_ms: 1000,
+            allow_programs: Vec::new(),
         }
     }
 }
@@ -656,6 +664,20 @@ impl Role {
             Role::Locator => "locator",
             Role::Supervisor => "supervisor",
             Role::Sink => "sink",
+        }
+    }
+
+    /// The data channels a process of this role publishes on (a channel mask).
+    pub const fn outputs(self) -> u64 {
+        use crate::names::Channel;
+        match self {
+            Role::Motion => Channel::Telemetry.bit() | Channel::StageTruth.bit(),
+            Role::Camera => Channel::Frames.bit(),
+            Role::Locator => Channel::Measurement.bit(),
+            Role::Supervisor => {
+                Channel::Display.bit() | Channel::Setpoint.bit() | Channel::PlantModel.bit()
+            }
+            Role::Sink => 0,
         }
     }
 }
@@ -1197,6 +1219,26 @@ impl Launch {
                 "heartbeat_timeout_ms",
                 r.heartbeat_timeout_ms,
                 "must be 0 (off) or at least three heartbeat periods (run.heartbeat_ms) and at most one hour (3600000 ms)",
+            ));
+        }
+        if r.allow_programs.len() > MAX_ALLOWED_PROGRAMS {
+            return Err(c.fail(
+                "run",
+                "allow_programs",
+                r.allow_programs.len(),
+                &format!("at most {MAX_ALLOWED_PROGRAMS} entries"),
+            ));
+        }
+        if let Some(p) = r
+            .allow_programs
+            .iter()
+            .find(|p| p.is_empty() || p.len() > 4096 || p.contains('\0'))
+        {
+            return Err(c.fail(
+                "run",
+                "allow_programs",
+                format!("{:?}", p.chars().take(40).collect::<String>()),
+                "each entry is the path of a program, or of a folder ending in /, of 1 to 4096 bytes",
             ));
         }
         Ok(())

@@ -9,4 +9,5 @@ pub mod ipc;
 pub mod launch;
 pub mod msg;
 pub mod names;
+pub mod recording;
 pub mod time;

@@ -14,7 +14,9 @@
 use iceoryx2::prelude::ZeroCopySend;
 
 /// Header carried by every message.
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[derive(
+    Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable,
+)]
 #[repr(C)]
 pub struct Stamp {
     /// Time the content is valid for, ns on the run's time base (exposure time for a
@@ -101,7 +103,9 @@ pub mod pattern {
 }
 
 /// Supervisor -> vision: what the LCD shows from `stamp.t_ns` on.
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[derive(
+    Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable,
+)]
 #[type_name("pixelstage::Display")]
 #[repr(C)]
 pub struct Display {
@@ -122,7 +126,9 @@ pub struct Display {
 /// positions and velocities at its two ends (`stamp.t_ns` and `end_ns`); the servo
 /// loop interpolates between them (cubic Hermite) every tick and feeds forward the
 /// interpolant's velocity and acceleration.
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[derive(
+    Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable,
+)]
 #[type_name("pixelstage::Setpoint")]
 #[repr(C)]
 pub struct Setpoint {
@@ -156,7 +162,9 @@ pub mod pixel_format {
 
 /// Camera -> locator, recorder: header of a frame; the pixels follow as the `[u8]`
 /// payload of the same sample (`stride * height` bytes).
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[derive(
+    Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable,
+)]
 #[type_name("pixelstage::FrameHeader")]
 #[repr(C)]
 pub struct FrameHeader {
@@ -196,7 +204,9 @@ pub mod status {
 }
 
 /// Vision -> motion, supervisor: where the camera saw the target.
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[derive(
+    Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable,
+)]
 #[type_name("pixelstage::Measurement")]
 #[repr(C)]
 pub struct Measurement {
@@ -233,7 +243,9 @@ pub struct Measurement {
 }
 
 /// Motion -> supervisor, recorder: one servo tick.
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[derive(
+    Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable,
+)]
 #[type_name("pixelstage::Telemetry")]
 #[repr(C)]
 pub struct Telemetry {
@@ -363,7 +375,9 @@ pub fn from_field(f: &[u8]) -> String {
 
 /// Supervisor -> motion: a plant model identified online for one axis, in the form
 /// of Eq. 12 (u in V, y in mm, 1 ms samples).
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[derive(
+    Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable,
+)]
 #[type_name("pixelstage::PlantModel")]
 #[repr(C)]
 pub struct PlantModel {
@@ -383,7 +397,9 @@ pub struct PlantModel {
 }
 
 /// Motion (plant) -> camera: the true stage pose (simulation only).
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[derive(
+    Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable,
+)]
 #[type_name("pixelstage::StageTruth")]
 #[repr(C)]
 pub struct StageTruth {

@@ -238,13 +238,9 @@ pub fn run(exe: &Path, args: &BenchLatencyArgs) -> Result<()> {
         let dir = out.join(&sc.name);
         let _burn = sc.load.then(|| floor::Burners::start(exe));
         let run_args = crate::RunArgs {
-            launch: None,
-            duration: None,
             out: Some(dir.clone()),
-            clock: None,
-            toolpath: None,
-            run_id: None,
             quiet: true,
+            ..crate::RunArgs::default()
         };
         crate::run_launch(&launch, &text, format!("{}.toml", sc.name), &run_args)
             .with_context(|| format!("scenario {}", sc.name))?;

@@ -47,6 +47,11 @@ pub struct Master {
     heartbeats: Sub<Heartbeat>,
     /// Newest heartbeat per (process index, generation): CLOCK_MONOTONIC ns.
     last_beat: std::collections::HashMap<(u32, u32), u64>,
+    /// `run --record`: the subscribers that write the run's record.
+    pub tap: Option<crate::tap::Tap>,
+    /// `[run] allow_programs`: what `swap --binary` may start besides the programs
+    /// beside pixelstage.
+    allow: Vec<String>,
 }
 
 /// Lockstep: ticks a replacement locator has to get its measurements acted on.
@@ -166,6 +171,8 @@ impl Master {
             swap_requests,
             swap_replies,
             swap_ids: Default::default(),
+            tap: None,
+            allow: launch.run.allow_programs.clone(),
         })
     }
 
@@ -302,9 +309,20 @@ impl Master {
         Ok(())
     }
 
-    fn drain_telemetry(&self, rec: &mut Recorder) -> Result<()> {
+    /// Record the telemetry, and with `--record` every message: those of lockstep
+    /// tick `tick` (with the channels its processes `published` on), or in realtime
+    /// (`None`) whatever arrived since the last call.
+    fn drain_telemetry(
+        &mut self,
+        rec: &mut Recorder,
+        tick: Option<u64>,
+        published: u64,
+    ) -> Result<()> {
         while let Some(s) = self.telemetry.receive().map_err(err("receive telemetry"))? {
             rec.add(&s)?;
+        }
+        if let Some(tap) = &mut self.tap {
+            tap.drain(tick, published)?;
         }
         Ok(())
     }
@@ -433,7 +451,7 @@ impl Master {
                     }
                 }
             }
-            self.drain_telemetry(rec)?;
+            self.drain_telemetry(rec, Some(k), published)?;
             if let Some(sw) = shadow.take() {
                 shadow = self.finish_lockstep_swap(sw, k, procs, rec)?;
             }
@@ -760,7 +778,7 @@ impl Master {
         standby: &[procs::Plan],
     ) -> Result<Option<(SwapRequest, usize, procs::Plan)>> {
         while let Some(r) = self.next_swap_request()? {
-            match resolve_swap(&r, procs, standby) {
+            match resolve_swap(&r, procs, standby, &self.allow) {
                 Ok((i, plan)) => return Ok(Some((r, i, plan))),
                 Err(why) => self.reply(r.id, false, &why),
             }
@@ -796,7 +814,7 @@ impl Master {
             if now >= end {
                 break;
             }
-            self.drain_telemetry(rec)?;
+            self.drain_telemetry(rec, None, 0)?;
             self.watch_heartbeats(launch, procs)?;
             if let Some(i) = procs::check_exited(procs) {
                 match swapping.take_if(|sw| sw.i == i) {
@@ -843,7 +861,7 @@ impl Master {
         self.abandon_swap(swapping.take(), "the run ended");
         // Let the last ticks' telemetry arrive.
         std::thread::sleep(Duration::from_millis(5));
-        self.drain_telemetry(rec)?;
+        self.drain_telemetry(rec, None, 0)?;
         progress(launch.total_ticks());
         Ok(Stop::Done)
     }
@@ -1014,6 +1032,7 @@ fn resolve_swap(
     r: &SwapRequest,
     procs: &[Running],
     standby: &[procs::Plan],
+    allow: &[String],
 ) -> Result<(usize, procs::Plan), String> {
     let (role, entry) = (from_field(&r.role), from_field(&r.entry));
     let Some(i) = procs
@@ -1031,7 +1050,7 @@ fn resolve_swap(
             .map(str::to_string)
             .collect();
         let name = format!("{role}-{}", procs[i].generation + 1);
-        return procs::ad_hoc(&procs[i].plan, &name, &binary, args)
+        return procs::ad_hoc(&procs[i].plan, &name, &binary, args, allow)
             .map(|p| (i, p))
             .map_err(|e| format!("{e:#}"));
     }

@@ -38,17 +38,20 @@ pub enum Target {
     Locate,
     /// The checks of every received message and of frame headers.
     Messages,
+    /// A run's record (`run --record`) as `replay` reads and compares it.
+    Record,
 }
 
 impl Target {
     /// Every target.
-    pub const ALL: [Target; 6] = [
+    pub const ALL: [Target; 7] = [
         Target::Launch,
         Target::Gcode,
         Target::Csv,
         Target::Png,
         Target::Locate,
         Target::Messages,
+        Target::Record,
     ];
 }
 
@@ -110,6 +113,7 @@ fn seeds(target: Target) -> Result<Vec<Vec<u8>>> {
                 .collect(),
         )?,
         Target::Messages => vec![vec![0u8; 256]],
+        Target::Record => vec![seed_record()?],
     };
     match target {
         Target::Gcode => {
@@ -119,6 +123,59 @@ fn seeds(target: Target) -> Result<Vec<Vec<u8>>> {
         _ => {}
     }
     Ok(out)
+}
+
+/// A small record of every kind of entry (its messages.bin), written by the real
+/// writer.
+fn seed_record() -> Result<Vec<u8>> {
+    use pixelstage_interfaces::names::Channel;
+    use pixelstage_interfaces::recording::{Kind, Meta, Writer};
+    let dir = std::env::temp_dir().join(format!("pxs-fuzz-seed-{}", std::process::id()));
+    let meta = Meta::new("seed", serde_json::Value::Null, 1_000_000, true);
+    let mut w = Writer::create(&dir, &meta)?;
+    let hdr = FrameHeader {
+        width: 4,
+        height: 2,
+        stride: 4,
+        ..FrameHeader::default()
+    };
+    for k in 0..3u64 {
+        let stamp = pixelstage_interfaces::msg::Stamp {
+            t_ns: k * 1_000_000,
+            pub_ns: k * 1_000_000,
+            seq: k,
+            ..Default::default()
+        };
+        let sp = Setpoint {
+            stamp,
+            ..Default::default()
+        };
+        let m = Measurement {
+            stamp,
+            ..Default::default()
+        };
+        w.write(
+            k,
+            Kind::Message(Channel::Setpoint),
+            &[bytemuck::bytes_of(&sp)],
+        )?;
+        w.write(
+            k,
+            Kind::Message(Channel::Measurement),
+            &[bytemuck::bytes_of(&m)],
+        )?;
+        w.write(
+            k,
+            Kind::Message(Channel::Frames),
+            &[bytemuck::bytes_of(&FrameHeader { stamp, ..hdr }), &[7u8; 8]],
+        )?;
+        w.write(k, Kind::Published, &[&Channel::Frames.bit().to_le_bytes()])?;
+    }
+    w.flush()?;
+    drop(w);
+    let b = std::fs::read(dir.join("messages.bin"))?;
+    let _ = std::fs::remove_dir_all(&dir);
+    Ok(b)
 }
 
 /// Tokens that break parsers: extremes, non-numbers, separators.
@@ -299,6 +356,34 @@ fn exec(target: Target, input: &[u8], scratch: &Path, rng: &mut Xoshiro256PlusPl
                 };
                 locate_frame(&f, method);
             }
+        }
+        Target::Record => {
+            use pixelstage_interfaces::recording::{Kind, Meta, Reader};
+            let dir = scratch.join("record");
+            let meta = Meta::new("fuzz", serde_json::Value::Null, 1_000_000, true);
+            if std::fs::create_dir_all(&dir).is_err()
+                || std::fs::write(dir.join("messages.bin"), input).is_err()
+                || std::fs::write(
+                    dir.join("meta.json"),
+                    serde_json::to_string(&meta).unwrap_or_default(),
+                )
+                .is_err()
+            {
+                return;
+            }
+            if let Ok(mut r) = Reader::open(&dir) {
+                while let Ok(Some(e)) = r.next_entry() {
+                    let _ = e.stamp();
+                    let _ = e.mask();
+                    if let Kind::Message(pixelstage_interfaces::names::Channel::Measurement) =
+                        e.kind
+                    {
+                        let m: Measurement = bytemuck::pod_read_unaligned(&e.bytes);
+                        let _ = m.problem();
+                    }
+                }
+            }
+            let _ = crate::replay::compare(&dir, &dir, u64::MAX);
         }
         Target::Messages => {
             let mut words = [0u64; 32];

@@ -15,9 +15,11 @@ pub mod latency;
 pub mod locate_eval;
 pub mod procs;
 pub mod record;
+pub mod replay;
 pub mod report;
 pub mod secure;
 pub mod status;
+pub mod tap;
 pub mod vision_cli;
 
 use std::io::IsTerminal;
@@ -175,6 +177,10 @@ enum Command {
         #[arg(default_value_t = 600.0)]
         seconds: f64,
     },
+    /// Run some of a recorded run's processes again against the recorded messages
+    /// of the others (lockstep) and check they publish the same, bit for bit: prints
+    /// each channel and the first difference, exits 1 when the replay diverged.
+    Replay(replay::ReplayArgs),
     /// Run one service in this process (used by `run` for builtin processes).
     #[command(hide = true)]
     Service {
@@ -195,7 +201,7 @@ enum BenchCommand {
 }
 
 /// Arguments of `pixelstage run`.
-#[derive(Debug, clap::Args)]
+#[derive(Debug, Default, clap::Args)]
 pub struct RunArgs {
     /// Launch file (TOML); default: the built-in deploy/sim.toml.
     #[arg(long)]
@@ -220,6 +226,13 @@ pub struct RunArgs {
     /// Print no progress.
     #[arg(long, short)]
     quiet: bool,
+    /// Record every message of every channel but the frames in OUT/record (see
+    /// `pixelstage replay` and docs/replay.md).
+    #[arg(long)]
+    record: bool,
+    /// Record the frames too (about 15 MB per simulated second of the default run).
+    #[arg(long)]
+    record_frames: bool,
 }
 
 #[derive(Debug, Clone, Copy, clap::ValueEnum)]
@@ -273,6 +286,7 @@ pub fn main_entry() -> ExitCode {
                 "locator" => pixelstage_vision::locator::run,
                 "supervisor" => pixelstage_supervisor::service::run,
                 "sink" => pixelstage_vision::sink::run,
+                replay::FEEDER => replay::feeder_main,
                 other => {
                     eprintln!("error: unknown service role {other:?} (motion, camera, locator, supervisor, sink)");
                     return ExitCode::from(2);
@@ -443,6 +457,41 @@ pub fn main_entry() -> ExitCode {
                 }
             }
         }
+        Command::Replay(args) => {
+            pixelstage_node::init_logging();
+            pixelstage_node::install_termination_handler();
+            let out = std::cell::RefCell::new(PathBuf::new());
+            let r = replay::replay(&args, |launch, text, dir| {
+                *out.borrow_mut() = dir.to_path_buf();
+                let a = RunArgs {
+                    out: Some(dir.to_path_buf()),
+                    quiet: args.quiet,
+                    record: true,
+                    // A replayed camera's frames are its output, compared too.
+                    record_frames: args.role.contains(&replay::RoleArg::Camera),
+                    ..RunArgs::default()
+                };
+                let name = format!("{} (replay)", args.run_dir.join("launch.toml").display());
+                match run_launch(launch, text, name, &a)?.0 {
+                    Outcome::Completed => Ok(()),
+                    Outcome::Interrupted => bail!("the replay was interrupted"),
+                }
+            });
+            match r {
+                Ok(report) => {
+                    replay::print(&report, &out.borrow());
+                    if report.bit_exact {
+                        ExitCode::SUCCESS
+                    } else {
+                        ExitCode::FAILURE
+                    }
+                }
+                Err(e) => {
+                    eprintln!("error: {e:#}");
+                    ExitCode::from(2)
+                }
+            }
+        }
         Command::Run(args) => {
             pixelstage_node::init_logging();
             pixelstage_node::install_termination_handler();
@@ -522,7 +571,23 @@ struct Summary {
     /// publish to receive of the frame channel at the locator; "exposure-to-drive":
     /// frame exposure to the drive command computed from it applied).
     latency: std::collections::BTreeMap<String, latency::Quantiles>,
+    /// `--record`: what the record holds.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    record: Option<RecordInfo>,
     outputs: Vec<String>,
+}
+
+/// What a run's record holds (`--record`).
+#[derive(Serialize)]
+struct RecordInfo {
+    /// Entries written (messages and per-tick channel masks).
+    entries: u64,
+    /// Size of messages.bin, bytes.
+    bytes: u64,
+    /// Messages missing (gaps in sequence numbers; 0 in lockstep).
+    lost: u64,
+    /// Frames included.
+    frames: bool,
 }
 
 fn new_run_id() -> String {
@@ -653,6 +718,7 @@ fn run_launch(
     std::fs::write(out.join("launch.toml"), text)?;
 
     ipc::quiet_logs();
+    let record = (args.record || args.record_frames).then_some(args.record_frames);
     let r = run_started(
         &launch,
         &plans,
@@ -661,6 +727,7 @@ fn run_launch(
         &out,
         launch_name,
         args.quiet,
+        record,
     );
     // Whatever happened, the run's iceoryx2 domain goes with it.
     if !matches!(ipc::remove_domain_if_empty(&run_id), Ok(true)) {
@@ -679,9 +746,25 @@ fn run_started(
     out: &Path,
     launch_name: String,
     quiet: bool,
+    record: Option<bool>,
 ) -> Result<(Outcome, Vec<record::Row>)> {
     let spec_json = serde_json::to_string(launch)?;
     let mut master = Master::new(run_id, launch)?;
+    if let Some(frames) = record {
+        // Subscribed before any process starts, so that nothing is missed.
+        let meta = pixelstage_interfaces::recording::Meta::new(
+            run_id,
+            serde_json::to_value(launch)?,
+            launch.tick_ns(),
+            frames,
+        );
+        master.tap = Some(tap::Tap::new(
+            master.node(),
+            run_id,
+            &out.join("record"),
+            &meta,
+        )?);
+    }
     // The node management segment iceoryx2 made is everyone's; make it ours alone.
     secure::restrict_domain_files(&names::domain_prefix(run_id))?;
     let mut procs = procs::spawn_all(plans, run_id, &spec_json, &out.join("logs"))?;
@@ -748,6 +831,19 @@ fn run_started(
     master.stop_workers(&mut procs);
     procs::stop_all(&mut procs, Duration::from_secs(5));
     rec.finish()?;
+    let recorded = match master.tap.as_mut() {
+        Some(t) => {
+            t.flush()?;
+            let (entries, bytes) = t.written();
+            Some(RecordInfo {
+                entries,
+                bytes,
+                lost: t.lost,
+                frames: record == Some(true),
+            })
+        }
+        None => None,
+    };
     drop(master);
 
     // A run that failed still leaves its summary, naming the cause.
@@ -757,6 +853,9 @@ fn run_started(
         Err(e) => ("failed", Some(format!("{e:#}")), Some(e)),
     };
     let mut outputs = vec!["trace.csv".to_string(), "summary.json".to_string()];
+    if recorded.is_some() {
+        outputs.push("record/".to_string());
+    }
     if !rec.rows.is_empty() {
         report::plot_path(&rec.rows, &out.join("path.png"))?;
         report::plot_error(&rec.rows, &out.join("error.png"))?;
@@ -830,6 +929,7 @@ fn run_started(
             .iter()
             .map(|(k, h)| (k.clone(), latency::Quantiles::of(h)))
             .collect(),
+        record: recorded,
         outputs,
     };
     record::write_atomic(
@@ -872,13 +972,9 @@ fn compare_feedback(
         l.motion.feedback = fb;
         let label = format!("{fb:?}").to_lowercase();
         let args = RunArgs {
-            launch: None,
-            duration: None,
-            toolpath: None,
             out: Some(out.join(&label)),
-            clock: None,
-            run_id: None,
             quiet,
+            ..RunArgs::default()
         };
         eprintln!("pixelstage compare-feedback: {label} feedback");
         let (outcome, rows) = run_launch(&l, &text, name.clone(), &args)?;

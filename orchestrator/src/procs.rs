@@ -62,7 +62,17 @@ fn plan_table(
             )
         } else {
             match resolve_binary(&p.binary) {
-                Some(path) => (path, Vec::new()),
+                Some(path) => {
+                    if let Some(why) = not_allowed(&path, &launch.run.allow_programs) {
+                        let line = nth_table_line(launch_text, table, i, "binary");
+                        bail!(
+                            "{launch_name}:{line}: {table}.binary = {:?} (process {:?}): {why}",
+                            p.binary,
+                            p.name
+                        );
+                    }
+                    (path, Vec::new())
+                }
                 None => {
                     let line = nth_table_line(launch_text, table, i, "binary");
                     bail!(
@@ -134,7 +144,13 @@ pub fn check_executable(p: &Path) -> Result<()> {
 /// The plan of an ad-hoc replacement for `like` (a running process's plan): the
 /// program `binary` ("builtin" or an absolute path) with `args`, named `name`, with
 /// the running process's launch entry and parameters otherwise.
-pub fn ad_hoc(like: &Plan, name: &str, binary: &str, args: Vec<String>) -> Result<Plan> {
+pub fn ad_hoc(
+    like: &Plan,
+    name: &str,
+    binary: &str,
+    args: Vec<String>,
+    allow: &[String],
+) -> Result<Plan> {
     let mut entry = like.entry.clone();
     entry.name = name.to_string();
     entry.binary = binary.to_string();
@@ -147,6 +163,9 @@ pub fn ad_hoc(like: &Plan, name: &str, binary: &str, args: Vec<String>) -> Resul
     } else {
         let p = PathBuf::from(binary);
         check_executable(&p)?;
+        if let Some(why) = not_allowed(&p, allow) {
+            bail!("{why}");
+        }
         (p, Vec::new())
     };
     all.extend(args);
@@ -156,6 +175,38 @@ pub fn ad_hoc(like: &Plan, name: &str, binary: &str, args: Vec<String>) -> Resul
         args: all,
         spec_json: like.spec_json.clone(),
     })
+}
+
+/// Why `program` may not be started, if it may not: only programs in the folder of
+/// the pixelstage executable, or those `allow` (a launch file's
+/// `[run] allow_programs`: programs, or folders ending in `/`) names, may run.
+/// Paths are compared after resolving links, so a link beside pixelstage to a
+/// program elsewhere is refused too.
+pub fn not_allowed(program: &Path, allow: &[String]) -> Option<String> {
+    let real = match std::fs::canonicalize(program) {
+        Ok(r) => r,
+        Err(e) => return Some(format!("cannot resolve {}: {e}", program.display())),
+    };
+    let beside = std::env::current_exe()
+        .ok()
+        .and_then(|me| std::fs::canonicalize(me).ok())
+        .and_then(|me| me.parent().map(Path::to_path_buf));
+    if beside.as_deref() == real.parent() {
+        return None;
+    }
+    for a in allow {
+        let Ok(ra) = std::fs::canonicalize(a) else {
+            continue;
+        };
+        if ra == real || (a.ends_with('/') && ra.is_dir() && real.parent() == Some(&ra)) {
+            return None;
+        }
+    }
+    Some(format!(
+        "{} may not be started: only programs beside pixelstage ({}) or listed in [run] allow_programs may run",
+        real.display(),
+        beside.map_or("?".to_string(), |b| b.display().to_string())
+    ))
 }
 
 fn is_executable(p: &Path) -> bool {

@@ -204,10 +204,34 @@ fn a_programs_own_children_are_stopped_with_it() {
             script.display()
         ),
     )]);
+    // Outside the folder of pixelstage: refused unless the launch file allows it.
+    let refused = write_launch(&dir, "refused.toml", &text);
+    let o = run(&["--launch", refused.to_str().unwrap()]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success(), "{err}");
+    let line = text
+        .lines()
+        .position(|l| l.starts_with("binary = "))
+        .unwrap()
+        + 1;
+    assert!(
+        err.contains(&format!("refused.toml:{line}: process.binary = "))
+            && err.contains("may not be started")
+            && err.contains("allow_programs"),
+        "{err}"
+    );
+    let allowed = text.replacen(
+        "[run]\n",
+        &format!(
+            "[run]\nallow_programs = [{:?}]\n",
+            script.display().to_string()
+        ),
+        1,
+    );
     let s = run_text(
         &dir,
         "pgrp",
-        &text.replace("duration_s = 10.0", "duration_s = 0.5"),
+        &allowed.replace("duration_s = 10.0", "duration_s = 0.5"),
     );
     assert_eq!(s["status"], "completed");
     let pid: i32 = std::fs::read_to_string(&pidfile)

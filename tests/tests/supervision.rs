@@ -207,7 +207,9 @@ fn status_reads_a_running_run_from_outside_and_says_when_none_is_going() {
 fn swap_launch(dir: &std::path::Path) -> std::path::PathBuf {
     let text = format!(
         "{}\n[[standby]]\nname = \"locator-b\"\nrole = \"locator\"\nset.vision = {{ locator = \"fit\" }}\n\n[[standby]]\nname = \"locator-dud\"\nrole = \"locator\"\nbinary = \"/bin/false\"\n\n[[standby]]\nname = \"camera-b\"\nrole = \"camera\"\nset.camera = {{ psf_sigma_px = 1.1 }}\n",
-        Launch::DEFAULT_TEXT
+        // /bin/false may run (the dud); nothing else outside the programs beside
+        // pixelstage may.
+        Launch::DEFAULT_TEXT.replacen("[run]\n", "[run]\nallow_programs = [\"/bin/false\"]\n", 1)
     );
     write_launch(dir, "swap.toml", &text)
 }
@@ -252,6 +254,11 @@ fn a_locator_is_swapped_live_and_bad_swaps_are_refused() {
         (
             vec!["locator", "--binary", "/no/such/program"],
             "no such file",
+        ),
+        // A program the launch file does not allow (issue 13).
+        (
+            vec!["locator", "--binary", "/bin/true"],
+            "may not be started: only programs beside pixelstage",
         ),
     ] {
         let o = swap(&args);

@@ -77,11 +77,20 @@ pub fn read_frame(path: &Path) -> Result<Frame> {
     }
 }
 
+/// Most frames `[camera] replay` holds.
+pub const MAX_REPLAY_FRAMES: usize = 100_000;
+/// Most bytes of frames `[camera] replay` holds.
+pub const MAX_REPLAY_BYTES: usize = 1 << 30;
+
 /// Every PNG of folder `dir`, in name order, each `width` x `height`: a recording to
-/// replay. Errors name the folder or the file.
+/// replay, at most [`MAX_REPLAY_FRAMES`] frames and [`MAX_REPLAY_BYTES`]. Errors name
+/// the folder or the file.
 pub fn read_recording(dir: &Path, width: usize, height: usize) -> Result<Vec<Vec<u8>>> {
     let rd = std::fs::read_dir(dir)
         .with_context(|| format!("camera.replay = {}: cannot read the folder", dir.display()))?;
+    // The frames are held in memory for the run: their number and total size are
+    // bounded before any is read.
+    let most = (MAX_REPLAY_BYTES / (width * height).max(1)).min(MAX_REPLAY_FRAMES);
     let mut files: Vec<PathBuf> = rd
         .filter_map(|e| e.ok().map(|e| e.path()))
         .filter(|p| {
@@ -89,7 +98,15 @@ pub fn read_recording(dir: &Path, width: usize, height: usize) -> Result<Vec<Vec
                 .and_then(|e| e.to_str())
                 .is_some_and(|e| e.eq_ignore_ascii_case("png"))
         })
+        .take(most + 1)
         .collect();
+    if files.len() > most {
+        bail!(
+            "camera.replay = {}: more than {most} frames of {width} x {height} (a replay holds at most {MAX_REPLAY_FRAMES} frames and {} MB in memory)",
+            dir.display(),
+            MAX_REPLAY_BYTES >> 20
+        );
+    }
     files.sort();
     if files.is_empty() {
         bail!("camera.replay = {}: no .png file in it", dir.display());
@@ -106,4 +123,31 @@ pub fn read_recording(dir: &Path, width: usize, height: usize) -> Result<Vec<Vec
         frames.push(px);
     }
     Ok(frames)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_replay_folder_of_too_many_frames_is_refused_before_reading() {
+        let dir = std::env::temp_dir().join(format!("pxs-replay-cap-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        // 4096 x 4096 frames: 64 fit in the 1 GiB cap. 65 files that are not PNGs at
+        // all: refused by their count, before any is decoded.
+        let (w, h) = (4096, 4096);
+        let most = MAX_REPLAY_BYTES / (w * h);
+        assert_eq!(most, 64);
+        for i in 0..=most {
+            std::fs::write(dir.join(format!("{i:05}.png")), b"not a png").unwrap();
+        }
+        let e = format!("{:#}", read_recording(&dir, w, h).unwrap_err());
+        assert!(e.contains("more than 64 frames of 4096 x 4096"), "{e}");
+        // One fewer: within the cap, so the files are read, and the first refused.
+        std::fs::remove_file(dir.join("00064.png")).unwrap();
+        let e = format!("{:#}", read_recording(&dir, w, h).unwrap_err());
+        assert!(e.contains("00000.png"), "{e}");
+        let _ = std::fs::remove_dir_all(&dir);
+    }
 }

@@ -208,6 +208,8 @@ struct Normal {
 
 /// Entries whose Jacobians are gathered before their products are summed.
 const BLOCK: usize = 256;
+// The AVX2 kernel reads whole blocks of eight lanes within BLOCK.
+const _: () = assert!(BLOCK.is_multiple_of(8));
 
 impl Problem<'_> {
     /// Model value and Jacobian at pixel `q`; `sc` is (sin, cos) of theta.
