@@ -54,12 +54,11 @@ impl Fault {
     ];
 
     /// Whether the fault applies to `process` (the orchestrator is only signalled;
-    /// the frame channel is not flooded: a flood of 300 kB frames is the camera's
-    /// own rate limit, and frames are dropped by safe overflow).
+    /// the sink, which only times frames, is not flooded).
     pub fn applies(self, process: &str) -> bool {
         match self {
             Fault::Kill | Fault::Stop => true,
-            Fault::Flood => matches!(process, "motion" | "supervisor" | "camera"),
+            Fault::Flood => matches!(process, "motion" | "supervisor" | "camera" | "locator"),
             _ => process != "orchestrator",
         }
     }
@@ -219,6 +218,33 @@ fn flood(run_id: &str, process: &str, secs: f64) -> Result<u64> {
             },
             0.001
         ),
+        "locator" => {
+            // Stale frames (sequence 0, time 0), 100 times the camera's 50 frames/s.
+            let (w, h) = (640usize, 480usize);
+            let p = ipc::frames(&node, run_id)?
+                .publisher_builder()
+                .initial_max_slice_len(w * h)
+                .create()
+                .map_err(|e| anyhow::anyhow!("flood frame publisher: {e:?}"))?;
+            let every = Duration::from_secs_f64(0.02 / 100.0);
+            while t0.elapsed().as_secs_f64() < secs {
+                let s = p
+                    .loan_slice_uninit(w * h)
+                    .map_err(|e| anyhow::anyhow!("loan frame: {e:?}"))?;
+                let mut s = s.write_from_fn(|_| 0u8);
+                *s.user_header_mut() = pixelstage_interfaces::msg::FrameHeader {
+                    stamp,
+                    width: w as u32,
+                    height: h as u32,
+                    stride: w as u32,
+                    format: pixelstage_interfaces::msg::pixel_format::MONO8,
+                    ..Default::default()
+                };
+                s.send().map_err(|e| anyhow::anyhow!("send frame: {e:?}"))?;
+                sent += 1;
+                std::thread::sleep(every);
+            }
+        }
         p => bail!("no flood for {p}"),
     }
     // The run may have ended during the flood: then this node was the last of its

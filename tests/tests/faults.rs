@@ -79,6 +79,16 @@ fn a_flood_of_stale_setpoints_is_dropped_and_the_stage_tracks_on() {
 }
 
 #[test]
+fn a_flood_of_stale_frames_is_dropped_and_never_measured() {
+    let r = cell("lockstep", "locator", Fault::Flood, 300, 0);
+    assert_eq!(r.outcome, "recovered", "{r:?}");
+    assert!(r.bad_messages > 100, "{r:?}");
+    // A stale black frame measured would be a measurement far off (or a rejected
+    // one); the error stays that of the undisturbed run.
+    assert!(r.max_error_um < 10.0, "{r:?}");
+}
+
+#[test]
 fn a_motion_process_killed_in_lockstep_is_replaced_without_commanding_the_origin() {
     let r = cell("lockstep", "motion", Fault::Kill, 250, 0);
     assert_eq!(r.outcome, "recovered", "{r:?}");

@@ -30,6 +30,38 @@ struct LocatorWorker<'a> {
     last_display: Option<(f64, f64)>,
     /// The model-fit refiner, when selected: the scene and the fit's buffers.
     fit: Option<(Scene, Model)>,
+    order: FrameOrder,
+}
+
+/// The newest frame of each camera generation (sequence number, time): a frame that
+/// does not follow its camera's last (a replay of an old one, a duplicate, a flood
+/// of stale frames) is dropped, not measured.
+#[derive(Debug, Default)]
+pub struct FrameOrder(Vec<(u32, u64, u64)>);
+
+impl FrameOrder {
+    /// Why a frame stamped `st` must be dropped, if it must; otherwise it becomes its
+    /// camera's last.
+    pub fn reject(&mut self, st: &pixelstage_interfaces::msg::Stamp) -> Option<&'static str> {
+        match self.0.iter_mut().find(|e| e.0 == st.generation) {
+            Some(e) if st.seq <= e.1 => {
+                Some("a frame whose sequence number is not above its camera's last")
+            }
+            Some(e) if st.t_ns < e.2 => Some("a frame earlier than its camera's last"),
+            Some(e) => {
+                (e.1, e.2) = (st.seq, st.t_ns);
+                None
+            }
+            None => {
+                // Two generations at most meet (a restart or a swap); a few kept.
+                if self.0.len() >= 4 {
+                    self.0.remove(0);
+                }
+                self.0.push((st.generation, st.seq, st.t_ns));
+                None
+            }
+        }
+    }
 }
 
 /// What is wrong with a frame's header against its payload of `len` bytes, if
@@ -156,7 +188,9 @@ impl Worker for LocatorWorker<'_> {
                 let lat = now.pub_ns().saturating_sub(hdr.stamp.pub_ns);
                 pixelstage_node::latency::record_channel(Channel::Frames, lat);
             }
-            if let Some(why) = frame_problem(&hdr, sample.payload().len()) {
+            if let Some(why) = frame_problem(&hdr, sample.payload().len())
+                .or_else(|| self.order.reject(&hdr.stamp))
+            {
                 pixelstage_node::note_bad(Channel::Frames, &hdr.stamp, why);
                 continue;
             }
@@ -218,6 +252,7 @@ pub fn run(ctx: &Ctx) -> Result<()> {
             .locator
             .fits(l.display.pattern)
             .then(|| (Scene::from_launch(l), Model::default())),
+        order: FrameOrder::default(),
     };
     pixelstage_node::run(ctx, &mut w)
 }
@@ -253,5 +288,26 @@ mod tests {
         ] {
             assert!(frame_problem(&bad, 14).is_some(), "{bad:?}");
         }
+    }
+
+    #[test]
+    fn frames_that_do_not_follow_their_cameras_last_are_dropped() {
+        use pixelstage_interfaces::msg::Stamp;
+        let st = |generation, seq, t_ns| Stamp {
+            t_ns,
+            seq,
+            generation,
+            ..Stamp::default()
+        };
+        let mut o = FrameOrder::default();
+        assert_eq!(o.reject(&st(0, 0, 10)), None);
+        assert_eq!(o.reject(&st(0, 1, 30)), None);
+        assert!(o.reject(&st(0, 1, 30)).is_some(), "a duplicate");
+        assert!(o.reject(&st(0, 0, 0)).is_some(), "a stale frame");
+        assert!(o.reject(&st(0, 2, 20)).is_some(), "back in time");
+        // A restarted camera starts over, in its own generation.
+        assert_eq!(o.reject(&st(1, 0, 50)), None);
+        assert_eq!(o.reject(&st(0, 2, 50)), None, "the old camera goes on");
+        assert!(o.reject(&st(1, 0, 60)).is_some());
     }
 }
