@@ -91,6 +91,10 @@ pub struct Recorder {
     pub last_axes_um: Option<[f64; 2]>,
     /// The last tick recorded, the servo loop's missed ticks then, and its
     /// generation.
+    /// The motion process's counters (measurements, rejected, bad setpoints,
+    /// missed ticks, models adopted): its generation, the sums over its earlier
+    /// generations, and the latest of this one.
+    counted: (u32, [u64; 5], [u64; 5]),
     last_seq: Option<(u64, u64, u32)>,
     /// Servo ticks the loop missed (realtime mode).
     pub missed_ticks: u64,
@@ -302,6 +306,7 @@ impl Recorder {
             last_axes_um: None,
             bad_telemetry: 0,
             last_seq: None,
+            counted: (0, [0; 5], [0; 5]),
             missed_ticks: 0,
             models_adopted: 0,
             restarts: Vec::new(),
@@ -383,15 +388,34 @@ impl Recorder {
         if t.enc_x_um.is_finite() && t.enc_y_um.is_finite() {
             self.last_axes_um = Some([t.enc_x_um, t.enc_y_um]);
         }
-        if t.measurements > self.measurements {
+        // The motion process's counters start over with each of its generations:
+        // the run's are the sums over them.
+        let c = [
+            t.measurements,
+            t.rejected,
+            t.bad_setpoints,
+            t.missed_ticks,
+            t.models_adopted,
+        ];
+        if t.stamp.generation > self.counted.0 {
+            for (b, l) in self.counted.1.iter_mut().zip(self.counted.2) {
+                *b += l;
+            }
+            self.counted = (t.stamp.generation, self.counted.1, [0; 5]);
+        }
+        if t.stamp.generation == self.counted.0 {
+            self.counted.2 = c;
+        }
+        let total: [u64; 5] = std::array::from_fn(|i| self.counted.1[i] + self.counted.2[i]);
+        if total[0] > self.measurements {
             self.note_measurement(t.stamp.seq);
         }
-        self.measurements = t.measurements;
-        self.rejected = t.rejected;
-        self.bad_setpoints = t.bad_setpoints;
+        self.measurements = total[0];
+        self.rejected = total[1];
+        self.bad_setpoints = total[2];
         self.meas_generation = t.meas_generation;
-        self.missed_ticks = t.missed_ticks;
-        self.models_adopted = t.models_adopted;
+        self.missed_ticks = total[3];
+        self.models_adopted = total[4];
         if t.tick_late_ns > 0 {
             self.tick_late.saturating_record(t.tick_late_ns);
         }
@@ -458,5 +482,54 @@ impl Recorder {
     /// Flush trace.csv.
     pub fn finish(&mut self) -> Result<()> {
         self.out.flush().context("cannot write trace.csv")
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use pixelstage_interfaces::msg::Stamp;
+
+    fn tel(generation: u32, seq: u64, measurements: u64, missed: u64) -> Telemetry {
+        Telemetry {
+            stamp: Stamp {
+                t_ns: seq * 1_000_000,
+                pub_ns: seq * 1_000_000,
+                seq,
+                generation,
+                reserved: 0,
+            },
+            measurements,
+            missed_ticks: missed,
+            ..Telemetry::default()
+        }
+    }
+
+    #[test]
+    fn counters_add_up_over_motion_restarts() {
+        let dir = std::env::temp_dir().join(format!("pxs-rec-counters-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        let mut r = Recorder::create(&dir, 100, 0.1).unwrap();
+        // Generation 0 counts to 5 measurements and 7 missed ticks, then dies; the
+        // replacement counts from zero again.
+        for (k, m, missed) in [(0, 1, 0), (1, 3, 2), (2, 5, 7)] {
+            r.add(&tel(0, k, m, missed)).unwrap();
+        }
+        assert_eq!((r.measurements, r.missed_ticks), (5, 7));
+        for (k, m, missed) in [(10, 0, 0), (11, 2, 1)] {
+            r.add(&tel(1, k, m, missed)).unwrap();
+        }
+        assert_eq!(
+            (r.measurements, r.missed_ticks),
+            (7, 8),
+            "summed over generations"
+        );
+        // A late message of the old generation changes nothing.
+        r.add(&tel(0, 3, 6, 7)).unwrap();
+        assert_eq!((r.measurements, r.missed_ticks), (7, 8));
+        r.add(&tel(2, 20, 4, 0)).unwrap();
+        assert_eq!((r.measurements, r.missed_ticks), (11, 8));
+        let _ = std::fs::remove_dir_all(&dir);
     }
 }

@@ -765,6 +765,13 @@ fn run_realtime<W: Worker>(
     if polls {
         due = due.min(1);
     }
+    if ctx.generation > 0 {
+        // A restarted or swapped-in process joins a run under way: its first tick is
+        // the next one, not the run's first (which would count the whole run so far
+        // as lateness).
+        let next = monotonic_ns().saturating_sub(epoch_ns) / tick_ns + 1;
+        due = due.max(next);
+    }
     let mut last_tick: Option<u64> = None;
     loop {
         if termination_requested() || orphaned() {
