@@ -29,12 +29,12 @@ use crate::time::{NS_PER_MS, NS_PER_US};
 #[derive(Debug, thiserror::Error)]
 pub enum LaunchError {
     /// The file could not be read.
-    #[error("{file}: cannot read: {source}")]
+    #[error("{file}: cannot read: {err}")]
     Read {
         /// The file.
         file: String,
         /// Why.
-        source: std::io::Error,
+        err: std::io::Error,
     },
     /// The file is larger than a launch file may be ([`MAX_LAUNCH_BYTES`]).
     #[error("{file}: {size} bytes or more, larger than the {MAX_LAUNCH_BYTES} bytes (1 MiB) a launch file may be")]
@@ -1064,7 +1064,50 @@ impl Launch {
                 size: text.len() as u64,
             });
         }
+        if declares_extends(text) {
+            return Err(LaunchError::Invalid {
+                file: file.to_string(),
+                line: find_line(text, "", "extends"),
+                field: "extends".to_string(),
+                value: "..".to_string(),
+                message: "a text without its folder cannot extend a file: load it from its file (--launch FILE)".to_string(),
+            });
+        }
         Self::parse_any_size(text, file)
+    }
+
+    /// A launch compiled into the program (`text`, named `file`), which may extend
+    /// the built-in default `"sim.toml"` and nothing else.
+    pub fn parse_builtin(text: &str, file: &str) -> Result<Launch, LaunchError> {
+        if !declares_extends(text) {
+            return Launch::parse(text, file);
+        }
+        let mut doc = toml_table(text, file)?;
+        match doc.remove("extends") {
+            None => Launch::parse(text, file),
+            Some(toml::Value::String(b)) if b == "sim.toml" => {
+                let mut base = toml_table(Self::DEFAULT_TEXT, "sim.toml")?;
+                merge(&mut base, doc);
+                let merged = toml::to_string(&base).map_err(|e| LaunchError::Syntax {
+                    file: file.to_string(),
+                    line: 0,
+                    column: 0,
+                    message: e.to_string(),
+                })?;
+                let chain = [
+                    (file.to_string(), text.to_string()),
+                    ("sim.toml".to_string(), Self::DEFAULT_TEXT.to_string()),
+                ];
+                Launch::parse_any_size(&merged, file).map_err(|e| attribute(e, &merged, &chain))
+            }
+            Some(other) => Err(LaunchError::Invalid {
+                file: file.to_string(),
+                line: find_line(text, "", "extends"),
+                field: "extends".to_string(),
+                value: other.to_string(),
+                message: "a built-in launch may extend \"sim.toml\" only".to_string(),
+            }),
+        }
     }
 
     /// [`Launch::parse`] without the size limit (for documents made from a parsed
@@ -1092,9 +1135,9 @@ impl Launch {
                 file: file.clone(),
                 size,
             },
-            Err(source) => LaunchError::Read {
+            Err(err) => LaunchError::Read {
                 file: file.clone(),
-                source,
+                err,
             },
         })
     }
@@ -1102,9 +1145,44 @@ impl Launch {
     /// Read, parse and validate a launch file. Relative paths inside it (the CSV path)
     /// are resolved against the file's folder.
     pub fn load(path: &Path) -> Result<Launch, LaunchError> {
+        Self::load_with_text(path).map(|(l, _)| l)
+    }
+
+    /// [`Launch::load`], and the document it read: the file's text, or with an
+    /// `extends` chain the merged document (every field the run uses, in one file).
+    ///
+    /// `extends = "base.toml"` (a path relative to the file's folder) makes the file
+    /// the base's fields with its own on top: its tables are merged into the base's
+    /// key by key, and an array of tables it has (`[[process]]`, `[[standby]]`)
+    /// replaces the base's. A base may extend another, up to [`MAX_EXTENDS`] files.
+    /// Errors name the file of the chain, and its line, where the field is written.
+    pub fn load_with_text(path: &Path) -> Result<(Launch, String), LaunchError> {
         let file = path.display().to_string();
         let text = Self::read_text(path)?;
-        let mut launch = Launch::parse(&text, &file)?;
+        let (mut launch, text) = if declares_extends(&text) {
+            let doc = toml_table(&text, &file)?;
+            let mut chain = vec![(file.clone(), text.clone())];
+            let mut seen = vec![std::fs::canonicalize(path).unwrap_or_else(|_| path.to_path_buf())];
+            let dir = path.parent().unwrap_or(Path::new("."));
+            let merged = expand(doc, &file, dir, &mut chain, &mut seen)?;
+            let merged_text = toml::to_string(&merged).map_err(|e| LaunchError::Syntax {
+                file: file.clone(),
+                line: 0,
+                column: 0,
+                message: e.to_string(),
+            })?;
+            let launch = Launch::parse_any_size(&merged_text, &file)
+                .map_err(|e| attribute(e, &merged_text, &chain))?;
+            let names: Vec<&str> = chain.iter().map(|c| c.0.as_str()).collect();
+            let header = format!(
+                "# {} merged (extends: {}); every field the run used.\n",
+                file,
+                names[1..].join(" <- ")
+            );
+            (launch, header + &merged_text)
+        } else {
+            (Launch::parse(&text, &file)?, text)
+        };
         let base = path.parent().unwrap_or(Path::new("."));
         for p in [&mut launch.path.file, &mut launch.camera.replay]
             .into_iter()
@@ -1127,7 +1205,7 @@ impl Launch {
                 }
             }
         }
-        Ok(launch)
+        Ok((launch, text))
     }
 
     /// Servo tick, ns.
@@ -1943,6 +2021,185 @@ impl Launch {
 
 /// The text of `path`, read no further than [`MAX_LAUNCH_BYTES`] + 1 bytes (a FIFO or
 /// `/dev/zero` ends too); `Err(Ok(size))` when it is larger.
+/// Does `text` set the top-level key `extends` (a line `extends = ...` before the
+/// first table)? Checked without parsing, so that a file without it is parsed once,
+/// by the schema (whose integers are wider than a generic TOML table's).
+fn declares_extends(text: &str) -> bool {
+    for l in text.lines() {
+        let l = l.trim_start();
+        if l.starts_with('[') {
+            return false;
+        }
+        if let Some(rest) = l.strip_prefix("extends") {
+            if rest.trim_start().starts_with('=') {
+                return true;
+            }
+        }
+    }
+    false
+}
+
+/// Most files an `extends` chain may hold (the file itself included).
+pub const MAX_EXTENDS: usize = 8;
+
+/// `text` as a TOML table; a syntax error names `file`, line and column.
+fn toml_table(text: &str, file: &str) -> Result<toml::Table, LaunchError> {
+    text.parse::<toml::Table>().map_err(|e| {
+        let (line, column) = e.span().map(|s| line_col(text, s.start)).unwrap_or((0, 0));
+        LaunchError::Syntax {
+            file: file.to_string(),
+            line,
+            column,
+            message: e.message().to_string(),
+        }
+    })
+}
+
+/// `doc` (of `file`, in folder `dir`) with its `extends` chain merged under it;
+/// `chain` gets each base's (file, text), `seen` their real paths (a cycle is an
+/// error).
+fn expand(
+    mut doc: toml::Table,
+    file: &str,
+    dir: &Path,
+    chain: &mut Vec<(String, String)>,
+    seen: &mut Vec<std::path::PathBuf>,
+) -> Result<toml::Table, LaunchError> {
+    let Some(ext) = doc.remove("extends") else {
+        return Ok(doc);
+    };
+    let bad = |value: String, message: String| LaunchError::Invalid {
+        file: file.to_string(),
+        line: find_line(&chain_text(chain, file), "", "extends"),
+        field: "extends".to_string(),
+        value,
+        message,
+    };
+    let toml::Value::String(rel) = ext else {
+        return Err(bad(
+            ext.to_string(),
+            "must be the path of a launch file".into(),
+        ));
+    };
+    let shown = format!("{:?}", rel.chars().take(80).collect::<String>());
+    let path = dir.join(&rel);
+    let real = std::fs::canonicalize(&path).map_err(|e| {
+        bad(
+            shown.clone(),
+            format!("cannot open {}: {e}", path.display()),
+        )
+    })?;
+    if seen.contains(&real) {
+        return Err(bad(
+            shown,
+            "extends itself, through its chain of bases".into(),
+        ));
+    }
+    if chain.len() >= MAX_EXTENDS {
+        return Err(bad(
+            shown,
+            format!("a chain of extends holds at most {MAX_EXTENDS} files"),
+        ));
+    }
+    seen.push(real);
+    let base_file = path.display().to_string();
+    let base_text = Launch::read_text(&path)?;
+    let base_doc = toml_table(&base_text, &base_file)?;
+    chain.push((base_file.clone(), base_text));
+    let mut base = expand(
+        base_doc,
+        &base_file,
+        path.parent().unwrap_or(Path::new(".")),
+        chain,
+        seen,
+    )?;
+    merge(&mut base, doc);
+    Ok(base)
+}
+
+/// The text of `file` in `chain`.
+fn chain_text(chain: &[(String, String)], file: &str) -> String {
+    chain
+        .iter()
+        .find(|c| c.0 == file)
+        .map(|c| c.1.clone())
+        .unwrap_or_default()
+}
+
+/// `top` over `base`: tables merged key by key, anything else (arrays of tables
+/// included) replaced.
+fn merge(base: &mut toml::Table, top: toml::Table) {
+    for (k, v) in top {
+        match (base.get_mut(&k), v) {
+            (Some(toml::Value::Table(b)), toml::Value::Table(t)) => merge(b, t),
+            (_, v) => {
+                base.insert(k, v);
+            }
+        }
+    }
+}
+
+/// The line of `key` in `section` of `text`, if the key itself is written there.
+fn key_line(text: &str, section: &str, key: &str) -> Option<usize> {
+    let l = find_line(text, section, key);
+    let line = text.lines().nth(l.checked_sub(1)?)?.trim();
+    (!line.starts_with('[')).then_some(l)
+}
+
+/// An error found in the merged document of an `extends` chain, moved to the file
+/// of the chain (and its line) where the field is written; the first file when none
+/// writes it (a default is at fault).
+fn attribute(e: LaunchError, merged: &str, chain: &[(String, String)]) -> LaunchError {
+    let locate = |section: &str, key: &str| -> (String, usize) {
+        chain
+            .iter()
+            .find_map(|(f, t)| key_line(t, section, key).map(|l| (f.clone(), l)))
+            .unwrap_or_else(|| (chain[0].0.clone(), 0))
+    };
+    match e {
+        LaunchError::Invalid {
+            field,
+            value,
+            message,
+            ..
+        } => {
+            let (section, key) = field.rsplit_once('.').unwrap_or(("", field.as_str()));
+            let (file, line) = locate(section, key);
+            LaunchError::Invalid {
+                file,
+                line,
+                field,
+                value,
+                message,
+            }
+        }
+        LaunchError::Syntax { line, message, .. } => {
+            // The key on that line of the merged document, and its section.
+            let lines: Vec<&str> = merged.lines().collect();
+            let at = line.saturating_sub(1).min(lines.len().saturating_sub(1));
+            let key = lines
+                .get(at)
+                .and_then(|l| l.split_once('='))
+                .map_or("", |(k, _)| k.trim());
+            let section = lines[..at]
+                .iter()
+                .rev()
+                .find_map(|l| l.trim().strip_prefix('['))
+                .map_or("", |r| {
+                    r.trim_start_matches('[').split(']').next().unwrap_or("")
+                });
+            let (file, line) = locate(section.trim(), key);
+            LaunchError::Syntax {
+                file,
+                line,
+                column: 0,
+                message,
+            }
+        }
+        other => other,
+    }
+}
+
 fn read_limited(path: &Path) -> Result<String, Result<u64, std::io::Error>> {
     use std::io::Read;
     let f = std::fs::File::open(path).map_err(Err)?;
@@ -2545,6 +2802,183 @@ mod tests {
             }
         }
         assert!(n >= 10, "{n} launch files in {}", dir.display());
+    }
+
+    /// `section.key` of every field of `v` (a launch as JSON), tables of tables
+    /// flattened one level (the sections).
+    fn fields(v: &serde_json::Value) -> Vec<(String, serde_json::Value)> {
+        let mut out = Vec::new();
+        for (sec, t) in v.as_object().unwrap() {
+            if let Some(o) = t.as_object() {
+                for (k, x) in o {
+                    out.push((format!("{sec}.{k}"), x.clone()));
+                }
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn sim_toml_lists_every_field_with_its_default() {
+        let sim = Launch::parse(Launch::DEFAULT_TEXT, "sim.toml").unwrap();
+        // The schema's defaults: a launch of nothing but its processes.
+        let bare = Launch::parse(
+            "[[process]]\nname = \"motion\"\nrole = \"motion\"\n[[process]]\nname = \"supervisor\"\nrole = \"supervisor\"\n[[process]]\nname = \"camera\"\nrole = \"camera\"\n[[process]]\nname = \"locator\"\nrole = \"locator\"\n",
+            "bare.toml",
+        )
+        .unwrap();
+        let (a, b) = (
+            serde_json::to_value(&sim).unwrap(),
+            serde_json::to_value(&bare).unwrap(),
+        );
+        let doc: toml::Table = Launch::DEFAULT_TEXT.parse().unwrap();
+        let mut n = 0;
+        for (field, default) in fields(&b) {
+            let (sec, key) = field.split_once('.').unwrap();
+            // Optional fields with no value (path.file, camera.replay) are described
+            // in comments.
+            if default.is_null() {
+                assert!(
+                    Launch::DEFAULT_TEXT.contains(&format!("# {key} = ")),
+                    "{field} is not described in sim.toml"
+                );
+                continue;
+            }
+            assert!(
+                doc.get(sec).and_then(|t| t.get(key)).is_some(),
+                "{field} is not listed in sim.toml"
+            );
+            let here = &a[sec][key];
+            if field == "motion.dob_hz" {
+                assert_ne!(here, &default, "the header's exception is stale");
+            } else {
+                assert_eq!(here, &default, "sim.toml's {field} is not the default");
+            }
+            n += 1;
+        }
+        assert!(n >= 80, "{n} fields");
+    }
+
+    /// Write `files` (name, text) into a fresh folder; its path.
+    fn files(tag: &str, files: &[(&str, &str)]) -> std::path::PathBuf {
+        let d = std::env::temp_dir().join(format!("pxs-extends-{tag}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&d);
+        std::fs::create_dir_all(&d).unwrap();
+        for (n, t) in files {
+            std::fs::write(d.join(n), t).unwrap();
+        }
+        d
+    }
+
+    #[test]
+    fn extends_is_the_base_with_the_files_own_fields_on_top() {
+        let d = files(
+            "merge",
+            &[
+                ("sim.toml", Launch::DEFAULT_TEXT),
+                (
+                    "mid.toml",
+                    "extends = \"sim.toml\"\n[motion]\nkp = 5.0\n[run]\nduration_s = 3.0\n",
+                ),
+                (
+                    "top.toml",
+                    "extends = \"mid.toml\"\n[run]\nduration_s = 2.0\n[[process]]\nname = \"motion\"\nrole = \"motion\"\n[[process]]\nname = \"supervisor\"\nrole = \"supervisor\"\n[[process]]\nname = \"camera\"\nrole = \"camera\"\n[[process]]\nname = \"loc\"\nrole = \"locator\"\n",
+                ),
+            ],
+        );
+        let sim = Launch::parse(Launch::DEFAULT_TEXT, "sim.toml").unwrap();
+        let (top, text) = Launch::load_with_text(&d.join("top.toml")).unwrap();
+        assert_eq!(top.run.duration_s, 2.0, "the file's own field");
+        assert_eq!(top.motion.kp, 5.0, "the middle base's field");
+        assert_eq!(
+            top.motion.dob_hz, sim.motion.dob_hz,
+            "the last base's field"
+        );
+        assert_eq!(top.processes.len(), 4);
+        assert_eq!(
+            top.processes[3].name, "loc",
+            "its process list replaces the base's"
+        );
+        // The merged document holds every field, and loads to the same launch.
+        let again = Launch::parse(&text, "merged").unwrap();
+        assert_eq!(
+            serde_json::to_value(&again).unwrap(),
+            serde_json::to_value(&top).unwrap()
+        );
+        assert!(text.starts_with("# ") && text.contains("extends: "));
+        // A file that extends sim.toml and changes nothing is sim.toml.
+        std::fs::write(d.join("same.toml"), "extends = \"sim.toml\"\n").unwrap();
+        let same = Launch::load(&d.join("same.toml")).unwrap();
+        assert_eq!(
+            serde_json::to_value(&same).unwrap(),
+            serde_json::to_value(&sim).unwrap()
+        );
+        let _ = std::fs::remove_dir_all(&d);
+    }
+
+    #[test]
+    fn an_extends_chain_names_the_file_and_line_of_each_error() {
+        let d = files(
+            "errors",
+            &[
+                ("sim.toml", Launch::DEFAULT_TEXT),
+                (
+                    "bad-child.toml",
+                    "extends = \"sim.toml\"\n\n[motion]\nkp = -3.0\n",
+                ),
+                (
+                    "bad-base.toml",
+                    "extends = \"sim.toml\"\n[camera]\nwidth = 0\n",
+                ),
+                (
+                    "on-bad-base.toml",
+                    "# x\nextends = \"bad-base.toml\"\n[motion]\nkp = 4.0\n",
+                ),
+                (
+                    "unknown.toml",
+                    "extends = \"sim.toml\"\n[motion]\n\nkpp = 4.0\n",
+                ),
+                ("a.toml", "extends = \"b.toml\"\n"),
+                ("b.toml", "extends = \"a.toml\"\n"),
+                ("missing.toml", "extends = \"nope.toml\"\n"),
+                ("number.toml", "extends = 5\n"),
+            ],
+        );
+        let err = |f: &str| Launch::load(&d.join(f)).unwrap_err().to_string();
+        let cases = [
+            ("bad-child.toml", "bad-child.toml:4: motion.kp = -3"),
+            ("on-bad-base.toml", "bad-base.toml:3: camera.width = 0"),
+            ("unknown.toml", "unknown.toml:4:"),
+            ("a.toml", "extends itself"),
+            (
+                "missing.toml",
+                "missing.toml:1: extends = \"nope.toml\": cannot open",
+            ),
+            ("number.toml", "must be the path of a launch file"),
+        ];
+        for (f, want) in cases {
+            let e = err(f);
+            assert!(e.contains(want), "{f}: {e}");
+        }
+        assert!(
+            err("unknown.toml").contains("kpp"),
+            "{}",
+            err("unknown.toml")
+        );
+        // A chain longer than MAX_EXTENDS files is refused.
+        let d2 = files("deep", &[]);
+        for i in 0..MAX_EXTENDS + 2 {
+            let text = if i == MAX_EXTENDS + 1 {
+                Launch::DEFAULT_TEXT.to_string()
+            } else {
+                format!("extends = \"f{}.toml\"\n", i + 1)
+            };
+            std::fs::write(d2.join(format!("f{i}.toml")), text).unwrap();
+        }
+        let e = Launch::load(&d2.join("f0.toml")).unwrap_err().to_string();
+        assert!(e.contains(&format!("at most {MAX_EXTENDS} files")), "{e}");
+        let _ = std::fs::remove_dir_all(&d);
+        let _ = std::fs::remove_dir_all(&d2);
     }
 
     #[test]

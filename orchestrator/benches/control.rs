@@ -319,7 +319,11 @@ fn main() {
     println!(
         "   MSP against SP through the full system (deploy/msp-mismatch.toml, plant gain 1.27):"
     );
-    let msp_text = std::fs::read_to_string(root.join("deploy/msp-mismatch.toml")).expect("launch");
+    // The merged document (the file extends sim.toml): every field, to edit.
+    let (_, msp_text) = pixelstage_interfaces::launch::Launch::load_with_text(
+        &root.join("deploy/msp-mismatch.toml"),
+    )
+    .expect("launch");
     let sp_text = msp_text.replacen("controller = \"msp\"", "controller = \"smith\"", 1);
     let mut full_msp = serde_json::Map::new();
     for (name, text) in [("msp", msp_text), ("smith", sp_text)] {

@@ -63,11 +63,7 @@ fn compare(
     let mut line = String::new();
     let mut desired = Vec::new();
     for &planner in planners {
-        let t = text.replacen(
-            "planner = \"plain\" ",
-            &format!("planner = \"{planner}\" "),
-            1,
-        );
+        let t = pixelstage::report::set_launch_key(text, "planner", &format!("\"{planner}\""));
         let name = format!("{tag}-{planner}");
         let launch = launch_dir.join(format!(".bench-{name}.toml"));
         std::fs::write(&launch, t).expect("write launch");
@@ -115,8 +111,12 @@ fn main() {
     // so that its CSV path resolves.
     let deploy = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../deploy");
     for tau in [100, 300] {
-        let text = std::fs::read_to_string(deploy.join(format!("paper-fig15-tau{tau}.toml")))
-            .expect("launch file");
+        // The merged document (the file extends sim.toml): every field, to edit.
+        let text = pixelstage_interfaces::launch::Launch::load_with_text(
+            &deploy.join(format!("paper-fig15-tau{tau}.toml")),
+        )
+        .expect("launch file")
+        .1;
         let (line, row) = compare(&format!("fig15-{tau}"), &text, &deploy, &dir, &all);
         println!("   {:<7} {tau} ms {line}", "fig15");
         results.insert(format!("fig15-{tau}ms"), row.into());

@@ -147,16 +147,19 @@ fn main() {
     println!("margins of the Table 2 settings (Eq. 12 corrected):\n{margins}");
     std::fs::write(dir.join("margins.md"), &margins).expect("margins");
     let square = std::fs::read_to_string(root.join("deploy/sim.toml")).expect("sim.toml");
-    let part = std::fs::read_to_string(root.join("deploy/gcode-part.toml"))
-        .expect("gcode-part.toml")
-        .replacen(
-            "file = \"parts/bracket.nc\"",
-            &format!(
-                "file = {:?}",
-                root.join("deploy/parts/bracket.nc").display().to_string()
-            ),
-            1,
-        );
+    // The merged document (the file extends sim.toml): every field, to edit.
+    let part =
+        pixelstage_interfaces::launch::Launch::load_with_text(&root.join("deploy/gcode-part.toml"))
+            .expect("gcode-part.toml")
+            .1
+            .replacen(
+                "file = \"parts/bracket.nc\"",
+                &format!(
+                    "file = {:?}",
+                    root.join("deploy/parts/bracket.nc").display().to_string()
+                ),
+                1,
+            );
     let paths: [(&str, String); 3] = [
         ("square", square.clone()),
         ("circle", set(&square, "kind", "\"circle\"")),

@@ -177,6 +177,15 @@ enum Command {
         #[arg(default_value_t = 600.0)]
         seconds: f64,
     },
+    /// Validate a launch file without running it: its fields, its path (or
+    /// --toolpath), its programs and frame folders; prints what it would run.
+    Check {
+        /// The launch file.
+        file: PathBuf,
+        /// A toolpath to check with it, as `run --toolpath` would run it.
+        #[arg(long)]
+        toolpath: Option<PathBuf>,
+    },
     /// Run some of a recorded run's processes again against the recorded messages
     /// of the others (lockstep) and check they publish the same, bit for bit: prints
     /// each channel and the first difference, exits 1 when the replay diverged.
@@ -457,6 +466,16 @@ pub fn main_entry() -> ExitCode {
                 }
             }
         }
+        Command::Check { file, toolpath } => match check(file, toolpath) {
+            Ok(line) => {
+                println!("{line}");
+                ExitCode::SUCCESS
+            }
+            Err(e) => {
+                eprintln!("error: {e:#}");
+                ExitCode::FAILURE
+            }
+        },
         Command::Replay(args) => {
             pixelstage_node::init_logging();
             pixelstage_node::install_termination_handler();
@@ -624,18 +643,37 @@ fn utc_stamp() -> String {
     )
 }
 
-fn load_launch(args: &RunArgs) -> Result<(Launch, String, String)> {
-    let (text, name) = match &args.launch {
-        Some(p) => (Launch::read_text(p)?, p.display().to_string()),
-        None => (
-            Launch::DEFAULT_TEXT.to_string(),
-            "deploy/sim.toml (built in)".to_string(),
+/// The launch file `path`, or the built-in `builtin` (the text of `name`): the
+/// launch, the file's own text (errors found later, a process's binary, name its
+/// lines) and its name.
+fn load_file_or(
+    path: Option<&Path>,
+    builtin: &str,
+    name: &str,
+) -> Result<(Launch, String, String)> {
+    Ok(match path {
+        Some(p) => (
+            Launch::load(p)?,
+            Launch::read_text(p)?,
+            p.display().to_string(),
         ),
-    };
-    let mut launch = match &args.launch {
-        Some(p) => Launch::load(p)?,
-        None => Launch::parse(&text, &name)?,
-    };
+        None => {
+            let name = format!("{name} (built in)");
+            (
+                Launch::parse_builtin(builtin, &name)?,
+                builtin.to_string(),
+                name,
+            )
+        }
+    })
+}
+
+fn load_launch(args: &RunArgs) -> Result<(Launch, String, String)> {
+    let (mut launch, text, name) = load_file_or(
+        args.launch.as_deref(),
+        Launch::DEFAULT_TEXT,
+        "deploy/sim.toml",
+    )?;
     if let Some(d) = args.duration {
         if !(d.is_finite() && d > 0.0 && d <= 86_400.0) {
             bail!("--duration {d}: must be a number of seconds > 0 and <= 86400");
@@ -671,6 +709,39 @@ fn load_launch(args: &RunArgs) -> Result<(Launch, String, String)> {
         None => {}
     }
     Ok((launch, text, name))
+}
+
+/// `pixelstage check`: everything `run` validates before it starts a process.
+fn check(file: PathBuf, toolpath: Option<PathBuf>) -> Result<String> {
+    let args = RunArgs {
+        launch: Some(file),
+        toolpath,
+        ..RunArgs::default()
+    };
+    let (launch, text, name) = load_launch(&args)?;
+    let path = pixelstage_supervisor::trajectory(&launch)?;
+    pixelstage_supervisor::check_travel(&launch, &path)
+        .with_context(|| format!("{name}: [path]"))?;
+    let plans = procs::plan(&launch, &text, &name)?;
+    let standby = procs::plan_standby(&launch, &text, &name)?;
+    let names: Vec<String> = plans
+        .iter()
+        .map(|p| format!("{} ({})", p.entry.name, p.entry.role.as_str()))
+        .collect();
+    Ok(format!(
+        "{name}: ok: {:?} clock, {} s; {:?} path of {:.3} s; tau {} ms; processes {}{}",
+        launch.run.clock,
+        launch.run.duration_s,
+        launch.path.kind,
+        path.duration_s(),
+        launch.vision.tau_ms,
+        names.join(", "),
+        if standby.is_empty() {
+            String::new()
+        } else {
+            format!("; {} standby", standby.len())
+        }
+    ))
 }
 
 fn run(args: RunArgs) -> Result<Outcome> {
@@ -715,7 +786,12 @@ fn run_launch(
         let _ = std::fs::remove_file(latest);
         let _ = std::os::unix::fs::symlink(out.file_name().unwrap_or_default(), latest);
     }
-    std::fs::write(out.join("launch.toml"), text)?;
+    // The launch file, or with `extends` the merged document (self-contained).
+    let saved = match &args.launch {
+        Some(p) if text.contains("extends") => Launch::load_with_text(p)?.1,
+        _ => text.to_string(),
+    };
+    std::fs::write(out.join("launch.toml"), saved)?;
 
     ipc::quiet_logs();
     let record = (args.record || args.record_frames).then_some(args.record_frames);
@@ -955,14 +1031,11 @@ fn compare_feedback(
     out: Option<PathBuf>,
     quiet: bool,
 ) -> Result<Outcome> {
-    let (text, name) = match &launch_path {
-        Some(p) => (Launch::read_text(p)?, p.display().to_string()),
-        None => (
-            COMPARE_FEEDBACK_TEXT.to_string(),
-            "deploy/compare-feedback.toml (built in)".to_string(),
-        ),
-    };
-    let base = Launch::parse(&text, &name)?;
+    let (base, text, name) = load_file_or(
+        launch_path.as_deref(),
+        COMPARE_FEEDBACK_TEXT,
+        "deploy/compare-feedback.toml",
+    )?;
     let out = out
         .unwrap_or_else(|| PathBuf::from("out").join(format!("compare-feedback-{}", utc_stamp())));
     std::fs::create_dir_all(&out).with_context(|| format!("cannot create {}", out.display()))?;

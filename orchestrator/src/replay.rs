@@ -557,6 +557,7 @@ pub fn replay(
         )
     })?;
     let mut roles: Vec<Role> = args.role.iter().map(|r| r.role()).collect();
+    roles.sort_by_key(|r| Role::ALL.iter().position(|x| x == r));
     roles.dedup();
     let outputs = roles.iter().fold(0, |m, r| m | r.outputs());
     let feed = Role::ALL

@@ -249,3 +249,87 @@ fn a_replay_recording_that_cannot_be_read_is_named_before_the_run() {
         "{e}"
     );
 }
+
+#[test]
+fn check_validates_every_deploy_file_and_names_the_place_of_an_error_without_running() {
+    let deploy = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy");
+    let mut n = 0;
+    for e in std::fs::read_dir(&deploy).unwrap() {
+        let p = e.unwrap().path();
+        if p.extension().is_none_or(|x| x != "toml") {
+            continue;
+        }
+        // From the repository's root, as the relative binaries of sim-binaries.toml
+        // are written.
+        let o = pixelstage()
+            .arg("check")
+            .arg(&p)
+            .current_dir(deploy.join(".."))
+            .output()
+            .unwrap();
+        let out = String::from_utf8_lossy(&o.stdout);
+        assert!(
+            o.status.success() && out.contains(": ok: ") && out.contains("processes motion"),
+            "{}: {out}{}",
+            p.display(),
+            String::from_utf8_lossy(&o.stderr)
+        );
+        n += 1;
+    }
+    assert!(n >= 10);
+    // A binary missing: named at its line of the file itself, not of the merged
+    // document.
+    let o = pixelstage()
+        .arg("check")
+        .arg(deploy.join("sim-binaries.toml"))
+        .current_dir(std::env::temp_dir())
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    let own = std::fs::read_to_string(deploy.join("sim-binaries.toml")).unwrap();
+    let line = own
+        .lines()
+        .position(|l| l.contains("pixelstage-motion\""))
+        .unwrap()
+        + 1;
+    assert!(
+        err.contains(&format!("sim-binaries.toml:{line}: process.binary")),
+        "{err}"
+    );
+    // A file extending sim.toml, its error on its own line; and a toolpath off the
+    // display, checked with it, as `run --toolpath` would run it.
+    let dir = scratch("check");
+    let f = write_launch(
+        &dir,
+        "mine.toml",
+        &format!(
+            "extends = {:?}\n\n[motion]\nkp = 0.0\n",
+            deploy.join("sim.toml").display().to_string()
+        ),
+    );
+    let o = pixelstage().arg("check").arg(&f).output().unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(1), "{err}");
+    assert!(err.contains("mine.toml:4: motion.kp = 0"), "{err}");
+    let ok = write_launch(
+        &dir,
+        "ok.toml",
+        &format!(
+            "extends = {:?}\n",
+            deploy.join("sim.toml").display().to_string()
+        ),
+    );
+    let far = dir.join("far.nc");
+    std::fs::write(&far, "G21 G90\nG1 X900 Y0 F600\n").unwrap();
+    let o = pixelstage()
+        .arg("check")
+        .arg(&ok)
+        .arg("--toolpath")
+        .arg(&far)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(1), "{err}");
+    assert!(err.contains("far.nc:2"), "{err}");
+    assert!(!dir.join("out").exists() && !dir.join("trace.csv").exists());
+}

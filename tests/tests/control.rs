@@ -21,7 +21,8 @@ fn modified_smith_predictor_adopts_identified_models_and_removes_the_overshoot()
     // telemetry, the motion process adopts the models, and the MSP does not.
     let dir = scratch("msp");
     let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
-    let msp_text = std::fs::read_to_string(root.join("deploy/msp-mismatch.toml")).unwrap();
+    // The merged document (the file extends sim.toml): every field, to edit.
+    let (_, msp_text) = Launch::load_with_text(&root.join("deploy/msp-mismatch.toml")).unwrap();
     let sp_text = msp_text.replacen("controller = \"msp\"", "controller = \"smith\"", 1);
     assert_ne!(msp_text, sp_text);
     let mut peaks = Vec::new();

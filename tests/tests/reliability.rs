@@ -221,13 +221,11 @@ fn a_programs_own_children_are_stopped_with_it() {
         "{err}"
     );
     let allowed = text.replacen(
-        "[run]\n",
-        &format!(
-            "[run]\nallow_programs = [{:?}]\n",
-            script.display().to_string()
-        ),
+        "allow_programs = []",
+        &format!("allow_programs = [{:?}]", script.display().to_string()),
         1,
     );
+    assert_ne!(allowed, text);
     let s = run_text(
         &dir,
         "pgrp",

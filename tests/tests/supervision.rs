@@ -209,7 +209,7 @@ fn swap_launch(dir: &std::path::Path) -> std::path::PathBuf {
         "{}\n[[standby]]\nname = \"locator-b\"\nrole = \"locator\"\nset.vision = {{ locator = \"fit\" }}\n\n[[standby]]\nname = \"locator-dud\"\nrole = \"locator\"\nbinary = \"/bin/false\"\n\n[[standby]]\nname = \"camera-b\"\nrole = \"camera\"\nset.camera = {{ psf_sigma_px = 1.1 }}\n",
         // /bin/false may run (the dud); nothing else outside the programs beside
         // pixelstage may.
-        Launch::DEFAULT_TEXT.replacen("[run]\n", "[run]\nallow_programs = [\"/bin/false\"]\n", 1)
+        Launch::DEFAULT_TEXT.replacen("allow_programs = []", "allow_programs = [\"/bin/false\"]", 1)
     );
     write_launch(dir, "swap.toml", &text)
 }
