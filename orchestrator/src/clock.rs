@@ -52,6 +52,9 @@ pub struct Master {
     /// `[run] allow_programs`: what `swap --binary` may start besides the programs
     /// beside pixelstage.
     allow: Vec<String>,
+    /// Where the newest telemetry had the axes (encoders), um: a motion process
+    /// swapped in starts with them there.
+    last_axes_um: Option<[f64; 2]>,
 }
 
 /// Lockstep: ticks a replacement locator has to get its measurements acted on.
@@ -173,6 +176,7 @@ impl Master {
             swap_ids: Default::default(),
             tap: None,
             allow: launch.run.allow_programs.clone(),
+            last_axes_um: None,
         })
     }
 
@@ -321,6 +325,7 @@ impl Master {
         while let Some(s) = self.telemetry.receive().map_err(err("receive telemetry"))? {
             rec.add(&s)?;
         }
+        self.last_axes_um = rec.last_axes_um;
         if let Some(tap) = &mut self.tap {
             tap.drain(tick, published)?;
         }
@@ -540,10 +545,8 @@ impl Master {
         // A simulated stage does not jump when its servo process dies: the new
         // motion process starts with the axes where the old one's drive left them.
         let mut plan = old.plan.clone();
-        if let (Role::Motion, Some([x, y])) = (e.role, rec.last_axes_um) {
-            plan.entry
-                .env
-                .insert(names::ENV_RESUME_AXES_UM.to_string(), format!("{x},{y}"));
+        if let (Role::Motion, Some(axes)) = (e.role, rec.last_axes_um) {
+            resume_at(&mut plan, axes);
         }
         let mut new = spawn(&plan, old.index, old.generation + 1, old.restarts.len() + 1)?;
         let restarted = monotonic_ns();
@@ -779,7 +782,14 @@ impl Master {
     ) -> Result<Option<(SwapRequest, usize, procs::Plan)>> {
         while let Some(r) = self.next_swap_request()? {
             match resolve_swap(&r, procs, standby, &self.allow) {
-                Ok((i, plan)) => return Ok(Some((r, i, plan))),
+                Ok((i, mut plan)) => {
+                    // Like a restarted one, a motion process swapped in finds the
+                    // simulated stage where the old one's drive has it.
+                    if let (Role::Motion, Some(axes)) = (plan.entry.role, self.last_axes_um) {
+                        resume_at(&mut plan, axes);
+                    }
+                    return Ok(Some((r, i, plan)));
+                }
                 Err(why) => self.reply(r.id, false, &why),
             }
         }
@@ -1023,6 +1033,14 @@ impl Master {
         });
         self.reply(id, true, &msg);
     }
+}
+
+/// Start the motion process of `plan` with the simulated axes at rest at `axes`
+/// (um), where the drive of the process it replaces left them.
+fn resume_at(plan: &mut procs::Plan, [x, y]: [f64; 2]) {
+    plan.entry
+        .env
+        .insert(names::ENV_RESUME_AXES_UM.to_string(), format!("{x},{y}"));
 }
 
 /// Check a swap request against the run: the index of the process it replaces and

@@ -206,7 +206,7 @@ fn status_reads_a_running_run_from_outside_and_says_when_none_is_going() {
 /// fit, by its own parameters), for swaps.
 fn swap_launch(dir: &std::path::Path) -> std::path::PathBuf {
     let text = format!(
-        "{}\n[[standby]]\nname = \"locator-b\"\nrole = \"locator\"\nset.vision = {{ locator = \"fit\" }}\n\n[[standby]]\nname = \"locator-dud\"\nrole = \"locator\"\nbinary = \"/bin/false\"\n\n[[standby]]\nname = \"camera-b\"\nrole = \"camera\"\nset.camera = {{ psf_sigma_px = 1.1 }}\n",
+        "{}\n[[standby]]\nname = \"locator-b\"\nrole = \"locator\"\nset.vision = {{ locator = \"fit\" }}\n\n[[standby]]\nname = \"locator-dud\"\nrole = \"locator\"\nbinary = \"/bin/false\"\n\n[[standby]]\nname = \"camera-b\"\nrole = \"camera\"\nset.camera = {{ psf_sigma_px = 1.1 }}\n\n[[standby]]\nname = \"motion-b\"\nrole = \"motion\"\n",
         // /bin/false may run (the dud); nothing else outside the programs beside
         // pixelstage may.
         Launch::DEFAULT_TEXT.replacen("allow_programs = []", "allow_programs = [\"/bin/false\"]", 1)
@@ -426,6 +426,40 @@ fn a_lockstep_run_swaps_between_ticks_without_missing_a_measurement() {
     assert!(w["max_error_um"].as_f64().unwrap() < 5.0, "{w}");
     assert_eq!(s["status"], "completed");
     assert!(processes_of_run(&id).is_empty(), "processes left");
+}
+
+#[test]
+fn a_motion_process_swapped_mid_path_finds_the_stage_where_it_was() {
+    // Before: the replacement started its simulated plant at the origin, a jump of
+    // up to the square's 2 mm.
+    let _serial = serial();
+    let dir = scratch("swapmotion");
+    let id = run_id("swapmotion");
+    let launch = swap_launch(&dir);
+    let out = dir.join("out");
+    let child = start_lockstep(&id, "10", &launch, &out);
+    assert!(wait_until(Duration::from_secs(10), || worker_pid(
+        &id, "motion"
+    )
+    .is_some()));
+    // About 2-3 s into the square (lockstep runs several times faster than real time).
+    std::thread::sleep(Duration::from_millis(500));
+    swap_ok(&id, "motion", "motion-b");
+    let o = child.wait_with_output().unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let s = summary(&out);
+    let w = &s["swaps"][0];
+    assert_eq!(w["to"], "motion-b", "{w}");
+    let at = w["done_tick"].as_u64().unwrap();
+    assert!(
+        at > 300,
+        "swapped at tick {at}, before the stage moved: {w}"
+    );
+    // The stage at rest where it was: a tracking error of the order of the path's
+    // speed times the loop's settling, never a jump to the origin.
+    let e = w["max_error_um"].as_f64().unwrap();
+    assert!(e < 300.0, "largest error around the swap {e} um: {w}");
+    assert_eq!(s["status"], "completed");
 }
 
 #[test]
