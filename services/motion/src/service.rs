@@ -21,6 +21,10 @@ struct Motion<'a> {
     /// Setpoints dropped (older than the one held, not finite).
     bad_setpoints: u64,
     last_tick: Option<u64>,
+    /// The watchdog state and the rejected measurements at the last tick (logged
+    /// when they change).
+    last_watch: u32,
+    last_rejected: u64,
     telemetry: Pub<Telemetry>,
     truth: Pub<StageTruth>,
 }
@@ -107,6 +111,34 @@ impl Worker for Motion<'_> {
             |sp| Desired::from_setpoint(&sp, now.t_ns),
         );
         let o = self.servo.tick(now.tick, &d);
+        if o.watch != self.last_watch {
+            const PREDICTING: u32 = crate::servo::Watch::Predicting as u32;
+            const HOLDING: u32 = crate::servo::Watch::Holding as u32;
+            match o.watch {
+                PREDICTING => tracing::warn!(
+                    tick = now.tick,
+                    "watchdog: no fresh measurement, running on the predictor"
+                ),
+                HOLDING => tracing::warn!(
+                    tick = now.tick,
+                    "watchdog: predicted too long, holding position on the encoders"
+                ),
+                _ => tracing::info!(tick = now.tick, "watchdog: fresh measurements again"),
+            }
+            self.last_watch = o.watch;
+        }
+        let rejected = self.servo.rejected;
+        if rejected > self.last_rejected {
+            // The first few, then every hundredth.
+            if self.last_rejected < 5 || rejected / 100 > self.last_rejected / 100 {
+                tracing::warn!(
+                    tick = now.tick,
+                    rejected,
+                    "measurement rejected (stale, too far from the command, or not ok)"
+                );
+            }
+            self.last_rejected = rejected;
+        }
         if let (false, true, Some(t)) = (now.lockstep, took, exposed) {
             // The drive command computed from it is applied now.
             pixelstage_node::latency::record(
@@ -211,6 +243,8 @@ pub fn run(ctx: &Ctx) -> Result<()> {
         setpoint: None,
         bad_setpoints: 0,
         last_tick: None,
+        last_watch: crate::servo::Watch::Ok as u32,
+        last_rejected: 0,
         telemetry: ctx.publisher(Channel::Telemetry)?,
         truth: ctx.publisher(Channel::StageTruth)?,
     };

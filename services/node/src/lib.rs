@@ -64,10 +64,15 @@ pub fn init_logging() {
         .with_ansi(std::io::stderr().is_terminal())
         .with_env_filter(
             tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn")),
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(DEFAULT_LOG)),
         )
         .try_init();
 }
+
+/// The log filter when `RUST_LOG` is not set: this project's events from info up
+/// (a few lines per process: attach, first tick, restarts, watchdog, stop), other
+/// crates' warnings.
+pub const DEFAULT_LOG: &str = "warn,pixelstage=info,pixelstage_node=info,pixelstage_motion=info,pixelstage_vision=info,pixelstage_supervisor=info";
 
 /// Everything a service process learns from the orchestrator at start.
 pub struct Ctx {
@@ -484,6 +489,35 @@ pub fn run<W: Worker>(ctx: &Ctx, worker: &mut W) -> Result<()> {
     };
     let fault = Fault::from_env(ctx.generation)?;
     ports.send_ack(ctx, Ack::READY, ready, worker.wake_on())?;
+    tracing::info!(
+        run = %ctx.run_id,
+        worker = %ctx.worker,
+        generation = ctx.generation,
+        restarts = ctx.restarts,
+        clock = ?ctx.spec.run.clock,
+        "attached{}",
+        if ctx.generation > 0 {
+            " (a replacement: restarted or swapped in)"
+        } else {
+            ""
+        }
+    );
+    let r = run_clock(ctx, &ports, &mut beat, worker, fault, spin);
+    match &r {
+        Ok(()) => tracing::info!(ticks = beat.ticks, "stopped"),
+        Err(e) => tracing::error!(ticks = beat.ticks, "stopped on an error: {e:#}"),
+    }
+    r
+}
+
+fn run_clock<W: Worker>(
+    ctx: &Ctx,
+    ports: &ClockPorts,
+    beat: &mut Beat,
+    worker: &mut W,
+    fault: Option<Fault>,
+    spin: Duration,
+) -> Result<()> {
     match ctx.spec.run.clock {
         ClockMode::Lockstep => {
             let tick_ns = ctx.spec.tick_ns();
@@ -501,6 +535,9 @@ pub fn run<W: Worker>(ctx: &Ctx, worker: &mut W) -> Result<()> {
                     late_ns: 0,
                 };
                 Fault::strike(fault, t.tick);
+                if beat.ticks == 1 {
+                    tracing::info!(tick = t.tick, "first tick");
+                }
                 let out = worker
                     .tick(&now)
                     .with_context(|| format!("{} at tick {}", ctx.worker, t.tick))?;
@@ -508,7 +545,7 @@ pub fn run<W: Worker>(ctx: &Ctx, worker: &mut W) -> Result<()> {
             }
             Ok(())
         }
-        ClockMode::Realtime => run_realtime(ctx, &ports, &mut beat, worker, fault),
+        ClockMode::Realtime => run_realtime(ctx, ports, beat, worker, fault),
     }
 }
 
@@ -819,6 +856,9 @@ fn run_realtime<W: Worker>(
             },
         };
         Fault::strike(fault, tick);
+        if last_tick.is_none() {
+            tracing::info!(tick, late_us = now.late_ns / 1000, "first tick");
+        }
         let out = worker
             .tick(&now)
             .with_context(|| format!("{} at tick {tick}", ctx.worker))?;
