@@ -268,6 +268,19 @@ fn check_validates_every_deploy_file_and_names_the_place_of_an_error_without_run
             .output()
             .unwrap();
         let out = String::from_utf8_lossy(&o.stdout);
+        // sim-binaries.toml starts the separate service binaries, which a fresh
+        // clone has only after `cargo build --release --workspace`: without them,
+        // the check names the first one missing.
+        let built = deploy.join("../target/release/pixelstage-motion").exists();
+        if p.ends_with("sim-binaries.toml") && !built {
+            let err = String::from_utf8_lossy(&o.stderr);
+            assert!(
+                o.status.code() == Some(1) && err.contains("no such executable file"),
+                "{err}"
+            );
+            n += 1;
+            continue;
+        }
         assert!(
             o.status.success() && out.contains(": ok: ") && out.contains("processes motion"),
             "{}: {out}{}",
