@@ -287,8 +287,13 @@ pub fn feeder_main(ctx: &Ctx) -> Result<()> {
 /// The launch of a replay: the recorded run's, with only the processes of `roles`
 /// (never restarted: a replay that fails stops) and the feeder.
 fn replay_launch(meta: &Meta, roles: &[Role], record: &Path, feed: u64) -> Result<Launch> {
-    let mut launch: Launch = serde_json::from_value(meta.launch.clone())
-        .context("record/meta.json: its launch is not a launch this build reads")?;
+    let meta_file = format!("{}/meta.json", record.display());
+    let raw: Launch = serde_json::from_value(meta.launch.clone())
+        .with_context(|| format!("{meta_file}: its launch is not a launch this build reads"))?;
+    // Validated like a launch file (a record is input too: every bound holds).
+    let text = toml::to_string(&raw)
+        .with_context(|| format!("{meta_file}: its launch cannot be written as TOML"))?;
+    let mut launch = Launch::parse(&text, &format!("{meta_file} (its launch)"))?;
     if launch.run.clock != ClockMode::Lockstep {
         bail!(
             "{}: the run was recorded on the realtime clock; replay reproduces lockstep runs (record one with --clock lockstep)",
@@ -544,7 +549,8 @@ fn wall_s(summary: &Path) -> Option<f64> {
     v.get("wall_s")?.as_f64()
 }
 
-/// Run `pixelstage replay`; `Ok(true)` when the replay is bit-exact.
+/// Run `pixelstage replay`: `run` runs the replay's launch (its text, for messages,
+/// and the output folder); the report says whether it was bit-exact.
 pub fn replay(
     args: &ReplayArgs,
     run: impl FnOnce(&Launch, &str, &Path) -> Result<()>,
@@ -584,8 +590,8 @@ pub fn replay(
         .out
         .clone()
         .unwrap_or_else(|| args.run_dir.join(format!("replay-{}", names.join("-"))));
-    let text = std::fs::read_to_string(args.run_dir.join("launch.toml")).unwrap_or_default();
-    // The replay keeps frames only when the camera is replayed (its output).
+    // Read through the launch-file cap; only for locating errors in messages.
+    let text = Launch::read_text(&args.run_dir.join("launch.toml")).unwrap_or_default();
     run(&launch, &text, &out)?;
     let (channels, first) = compare(&record, &out.join("record"), outputs)?;
     let report = ReplayReport {

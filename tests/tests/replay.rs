@@ -284,11 +284,20 @@ fn what_cannot_be_replayed_is_refused_by_name() {
             .status
             .success()
     );
-    let cases: [(&PathBuf, &str, &str); 4] = [
+    // A record is input too: a launch in its meta.json beyond the bounds is refused
+    // like a launch file would be.
+    let hostile = dir.join("hostile");
+    copy_run(&no_frames, &hostile);
+    let mp = hostile.join("record/meta.json");
+    let mut meta: serde_json::Value = serde_json::from_slice(&std::fs::read(&mp).unwrap()).unwrap();
+    meta["launch"]["camera"]["width"] = serde_json::json!(1_000_000_000u64);
+    std::fs::write(&mp, serde_json::to_string(&meta).unwrap()).unwrap();
+    let cases: [(&PathBuf, &str, &str); 5] = [
         (&no_frames, "locator", "--record-frames"),
         (&no_frames, "camera", "--record-frames"),
         (&realtime, "motion", "realtime clock"),
         (&plain, "motion", "not a recorded run"),
+        (&hostile, "motion", "meta.json (its launch):"),
     ];
     for (run_dir, role, want) in cases {
         let o = replay(run_dir, role, &dir.join(format!("r-{role}")));
