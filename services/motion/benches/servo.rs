@@ -22,7 +22,7 @@ fn per_tick_ns(reps: usize, mut f: impl FnMut() -> f64) -> f64 {
 }
 
 fn run_loop(l: &Launch) -> f64 {
-    let mut s = ServoLoop::from_launch(l);
+    let mut s = ServoLoop::from_launch(l).expect("the servo loop of the launch");
     let frame = l.frame_ticks();
     let t0 = Instant::now();
     for k in 0..TICKS {

@@ -225,7 +225,7 @@ pub fn resume_axes(text: Option<&str>) -> Result<Option<[f64; 2]>> {
 
 /// Run the motion process until the run stops.
 pub fn run(ctx: &Ctx) -> Result<()> {
-    let mut servo = ServoLoop::from_launch(&ctx.spec);
+    let mut servo = ServoLoop::from_launch(&ctx.spec)?;
     let resume = std::env::var(pixelstage_interfaces::names::ENV_RESUME_AXES_UM).ok();
     if let Some(axes) = resume_axes(resume.as_deref())? {
         tracing::info!(

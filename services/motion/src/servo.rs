@@ -407,21 +407,25 @@ pub struct ServoLoop {
 }
 
 impl ServoLoop {
-    /// The loop described by a launch file's `[motion]` and `[stage]`.
-    pub fn from_launch(l: &Launch) -> Self {
+    /// The loop described by a launch file's `[motion]` and `[stage]`. A part of
+    /// the simulated stage that cannot be built from them (the DC motor, the
+    /// H-bridge, the encoders) is an error naming its field, never replaced by an
+    /// ideal one.
+    pub fn from_launch(l: &Launch) -> anyhow::Result<Self> {
         let tick_s = l.tick_ns() as f64 * 1e-9;
         let m = &l.motion;
+        let dc = match m.plant {
+            PlantKind::Dcmotor => Some(
+                DcMotor::new(DcMotorParams::matching_eq12().with_default_friction())
+                    .map_err(|e| anyhow::anyhow!("motion.plant = \"dcmotor\": {e}"))?,
+            ),
+            _ => None,
+        };
         let plant = || -> Box<dyn AxisPlant> {
-            match m.plant {
-                PlantKind::Corrected => Box::new(Tf3::eq12_corrected()),
-                PlantKind::Printed => Box::new(Tf3::eq12_printed()),
-                PlantKind::Dcmotor => {
-                    match DcMotor::new(DcMotorParams::matching_eq12().with_default_friction()) {
-                        Ok(d) => Box::new(d),
-                        // The built-in parameters are valid (tested); fall back regardless.
-                        Err(_) => Box::new(Tf3::eq12_corrected()),
-                    }
-                }
+            match (m.plant, &dc) {
+                (PlantKind::Printed, _) => Box::new(Tf3::eq12_printed()),
+                (PlantKind::Dcmotor, Some(d)) => Box::new(d.clone()),
+                _ => Box::new(Tf3::eq12_corrected()),
             }
         };
         // The feed-forward always inverts the corrected model: the printed one has no
@@ -452,22 +456,37 @@ impl ServoLoop {
         } else {
             l.tau_ticks() + 3 * l.frame_ticks()
         };
-        Self {
+        let bridge = if m.pwm_counts > 0 {
+            // Dithered over the PWM periods of a tick: that many more levels.
+            let levels = m.pwm_counts.saturating_mul(m.pwm_periods_per_tick.max(1));
+            Some(HBridge::new(m.drive_limit_v, levels).map_err(|e| {
+                anyhow::anyhow!(
+                    "motion.drive_limit_v = {}, pwm_counts = {}: no H-bridge: {e}",
+                    m.drive_limit_v,
+                    m.pwm_counts
+                )
+            })?)
+        } else {
+            None
+        };
+        let encoder = if m.encoder_counts_per_mm > 0.0 {
+            Some(Encoder::new(m.encoder_counts_per_mm).map_err(|e| {
+                anyhow::anyhow!(
+                    "motion.encoder_counts_per_mm = {}: no encoder: {e}",
+                    m.encoder_counts_per_mm
+                )
+            })?)
+        } else {
+            None
+        };
+        Ok(Self {
             axes: [axis(), axis()],
             controller: m.controller,
             feedback: m.feedback,
             plant_gain: m.plant_gain,
             stage: MachineErrors::from_section(&l.stage),
-            bridge: (m.pwm_counts > 0)
-                .then(|| {
-                    // Dithered over the PWM periods of a tick: that many more levels.
-                    let levels = m.pwm_counts.saturating_mul(m.pwm_periods_per_tick.max(1));
-                    HBridge::new(m.drive_limit_v, levels).ok()
-                })
-                .flatten(),
-            encoder: (m.encoder_counts_per_mm > 0.0)
-                .then(|| Encoder::new(m.encoder_counts_per_mm).ok())
-                .flatten(),
+            bridge,
+            encoder,
             tick_s,
             tick_ns: l.tick_ns(),
             history: vec![[0.0; 2]; len.max(max_age_ticks as usize + 2)],
@@ -493,7 +512,7 @@ impl ServoLoop {
             watch: Watch::Ok,
             hold: [0.0; 2],
             now_tick: 0,
-        }
+        })
     }
 
     /// Latest measured position, um (None before the first).
@@ -830,7 +849,7 @@ mod tests {
         secs: f64,
         silent_from: u64,
     ) -> Vec<TickOut> {
-        let mut s = ServoLoop::from_launch(l);
+        let mut s = ServoLoop::from_launch(l).unwrap();
         let tau = l.tau_ticks();
         let frame = l.frame_ticks();
         let n = (secs / 1e-3) as u64;
@@ -868,7 +887,7 @@ mod tests {
         let mut l = launch();
         l.motion.controller = ControllerKind::Msp;
         l.motion.dob_hz = 0.0;
-        ServoLoop::from_launch(&l)
+        ServoLoop::from_launch(&l).unwrap()
     }
 
     /// The largest radial error |command - truth| over ticks `from..` of a 1 mm/s
@@ -1016,7 +1035,7 @@ mod tests {
         // watchdog zeroes the command after 10 ms and the axis stops near where it
         // was, instead of running on under 12 V for the whole second.
         let l = launch();
-        let mut s = ServoLoop::from_launch(&l);
+        let mut s = ServoLoop::from_launch(&l).unwrap();
         s.last_u = [12.0, 0.0];
         let x0 = s.axis_um()[0];
         s.coast(1000);
@@ -1151,7 +1170,7 @@ mod tests {
             assert_eq!(s.axes[0].model.output(), out);
         }
         // Only the modified Smith predictor takes models, and not for a third axis.
-        let mut pi = ServoLoop::from_launch(&launch());
+        let mut pi = ServoLoop::from_launch(&launch()).unwrap();
         assert_eq!(pi.adopt_model(0, b, a, 1), Err(ModelRefusal::NotUsed));
         assert_eq!(
             msp_loop().adopt_model(2, b, a, 1),
@@ -1220,7 +1239,7 @@ mod tests {
 
     #[test]
     fn stale_or_bad_measurements_are_rejected() {
-        let mut s = ServoLoop::from_launch(&launch());
+        let mut s = ServoLoop::from_launch(&launch()).unwrap();
         let bad = Measurement {
             status: status::NOT_FOUND,
             ..Measurement::default()
@@ -1301,7 +1320,7 @@ mod tests {
 
     #[test]
     fn out_of_range_measurements_are_not_acted_on() {
-        let mut s = ServoLoop::from_launch(&launch());
+        let mut s = ServoLoop::from_launch(&launch()).unwrap();
         s.tick(0, &Desired::default());
         let far = Measurement {
             stamp: Stamp::default(),
@@ -1358,7 +1377,7 @@ mod tests {
             let mut l = launch();
             l.motion.controller = controller;
             l.motion.plant = PlantKind::Dcmotor;
-            let mut s = ServoLoop::from_launch(&l);
+            let mut s = ServoLoop::from_launch(&l).unwrap();
             let m = Measurement {
                 status: status::OK,
                 ..Measurement::default()
@@ -1381,5 +1400,26 @@ mod tests {
             let after = pixelstage_node::alloc_count::count();
             assert_eq!(after - before, 0, "{controller:?}: allocations in the loop");
         }
+    }
+
+    #[test]
+    fn a_part_of_the_stage_that_cannot_be_built_is_an_error_naming_its_field() {
+        // Values the launch validation refuses; built by hand, they must not give
+        // an ideal part in its place.
+        let err = |l: &Launch| match ServoLoop::from_launch(l) {
+            Ok(_) => String::new(),
+            Err(e) => e.to_string(),
+        };
+        let mut l = launch();
+        l.motion.drive_limit_v = -1.0;
+        assert!(err(&l).contains("motion.drive_limit_v = -1"), "{}", err(&l));
+        let mut l = launch();
+        l.motion.encoder_counts_per_mm = f64::INFINITY;
+        assert!(
+            err(&l).contains("motion.encoder_counts_per_mm = inf"),
+            "{}",
+            err(&l)
+        );
+        assert!(ServoLoop::from_launch(&launch()).is_ok());
     }
 }

@@ -42,7 +42,7 @@ pub type AxisModels = [Option<([f64; 3], [f64; 3])>; 2];
 impl Precompensated {
     /// Plan the corrected setpoint of `path` for run `l` with `iterations` passes,
     /// on the nominal plant.
-    pub fn plan(l: &Launch, path: &Trajectory, iterations: usize) -> Self {
+    pub fn plan(l: &Launch, path: &Trajectory, iterations: usize) -> anyhow::Result<Self> {
         Self::plan_on(l, path, iterations, &[None, None])
     }
 
@@ -50,7 +50,12 @@ impl Precompensated {
     /// run's servo loop would adopt (the modified Smith predictor's plausibility
     /// checks) is simulated with that model as its plant, and as its predictor's
     /// and feed-forward's model, as the real loop has it once adopted.
-    pub fn plan_on(l: &Launch, path: &Trajectory, iterations: usize, models: &AxisModels) -> Self {
+    pub fn plan_on(
+        l: &Launch,
+        path: &Trajectory,
+        iterations: usize,
+        models: &AxisModels,
+    ) -> anyhow::Result<Self> {
         let period = l.display_ticks().max(1);
         let h = period as f64 * l.tick_ns() as f64 * 1e-9;
         let span = (path.duration_s() + 1.0).min(l.run.duration_s);
@@ -64,7 +69,7 @@ impl Precompensated {
             rms_um: Vec::new(),
         };
         for it in 0..=iterations {
-            let y = me.simulate(&model, n, models);
+            let y = me.simulate(&model, n, models)?;
             let e: Vec<[f64; 2]> = me
                 .desired
                 .iter()
@@ -85,7 +90,7 @@ impl Precompensated {
                 }
             }
         }
-        me
+        Ok(me)
     }
 
     /// The corrected setpoint at time `t` s: position and velocity, linear between
@@ -120,13 +125,13 @@ impl Precompensated {
 
     /// The simulated stage positions at the grid points under the current setpoint,
     /// the axes with an adoptable model in `models` on it.
-    fn simulate(&self, l: &Launch, n: usize, models: &AxisModels) -> Vec<[f64; 2]> {
+    fn simulate(&self, l: &Launch, n: usize, models: &AxisModels) -> anyhow::Result<Vec<[f64; 2]>> {
         let tick_ns = l.tick_ns();
         let period = l.display_ticks().max(1);
         let frame = l.frame_ticks().max(1);
         let tau_ns = l.tau_ticks() * tick_ns;
         let exposure_ns = (l.camera.exposure_us * 1e3) as u64;
-        let mut servo = ServoLoop::from_launch(l);
+        let mut servo = ServoLoop::from_launch(l)?;
         for (i, m) in models.iter().enumerate() {
             if let Some((b, a)) = *m {
                 if servo.adopt_model(i, b, a, 0).is_ok() {
@@ -178,7 +183,7 @@ impl Precompensated {
         while out.len() < n {
             out.push([pose.0, pose.1]);
         }
-        out
+        Ok(out)
     }
 
     /// The setpoint segment from grid point `g` (time `t_ns`) to the next.
@@ -252,16 +257,16 @@ pub struct ModelPlanner {
 
 impl ModelPlanner {
     /// The plan of `path` for run `l` on the nominal plant.
-    pub fn new(l: &Launch, path: &Trajectory, iterations: usize) -> Self {
-        Self {
-            plan: Precompensated::plan(l, path, iterations),
+    pub fn new(l: &Launch, path: &Trajectory, iterations: usize) -> anyhow::Result<Self> {
+        Ok(Self {
+            plan: Precompensated::plan(l, path, iterations)?,
             previous: None,
             iterations,
             planned: [None; 2],
             latest: [None; 2],
             last_t: f64::NEG_INFINITY,
             replans: 0,
-        }
+        })
     }
 
     /// The simulated RMS error per iteration of the plan in force, um.
@@ -299,7 +304,14 @@ impl ModelPlanner {
             return false;
         }
         let models = self.latest.map(|m| m.map(|m| (m.b, m.a)));
-        let plan = Precompensated::plan_on(l, path, self.iterations, &models);
+        let plan = match Precompensated::plan_on(l, path, self.iterations, &models) {
+            Ok(p) => p,
+            Err(e) => {
+                tracing::warn!("model planner: no new plan on the identified models: {e:#}");
+                self.last_t = t;
+                return false;
+            }
+        };
         self.previous = Some((std::mem::replace(&mut self.plan, plan), t));
         self.planned = self.latest;
         self.last_t = t;
@@ -356,8 +368,8 @@ mod tests {
         let g = Tf3::eq12_corrected();
         let real = Tf3::new(g.b.map(|b| 1.27 * b), g.a);
         let models: AxisModels = [Some((real.b, real.a)), Some((real.b, real.a))];
-        let on_real = Precompensated::plan_on(&l, &path, 6, &models);
-        let nominal = Precompensated::plan(&l, &path, 6);
+        let on_real = Precompensated::plan_on(&l, &path, 6, &models).unwrap();
+        let nominal = Precompensated::plan(&l, &path, 6).unwrap();
         let last = |p: &Precompensated| *p.rms_um.last().unwrap();
         assert!(
             last(&on_real) < 2.0 * last(&nominal) + 0.01,
@@ -367,12 +379,12 @@ mod tests {
         );
         // An implausible model (no gain) is not planned on: the nominal plan.
         let bad: AxisModels = [Some(([0.0; 3], g.a)), None];
-        let p = Precompensated::plan_on(&l, &path, 6, &bad);
+        let p = Precompensated::plan_on(&l, &path, 6, &bad).unwrap();
         assert_eq!(p.pos, nominal.pos);
 
         let mm = pixelstage_motion::plant::MotorModel::from_tf(&real, 1e-3).unwrap();
         let m = (mm.kv_mm_s_per_v, mm.tau_mech_s);
-        let mut mp = ModelPlanner::new(&l, &path, 6);
+        let mut mp = ModelPlanner::new(&l, &path, 6).unwrap();
         assert!(!mp.update(1.0, &l, &path), "nothing identified yet");
         mp.offer(0, real.b, real.a, m.0, m.1);
         mp.offer(1, real.b, real.a, m.0, m.1);
@@ -399,7 +411,7 @@ mod tests {
     fn learning_reduces_the_simulated_error_of_the_square() {
         let l = Launch::parse(Launch::DEFAULT_TEXT, "sim.toml").unwrap();
         let path = crate::trajectory(&l).unwrap();
-        let p = Precompensated::plan(&l, &path, 6);
+        let p = Precompensated::plan(&l, &path, 6).unwrap();
         let (first, last) = (p.rms_um[0], *p.rms_um.last().unwrap());
         eprintln!("rms per iteration {:?}", p.rms_um);
         assert!(last < 0.5 * first, "rms per iteration {:?}", p.rms_um);

@@ -190,14 +190,16 @@ impl Worker for Supervisor<'_> {
 /// Run the supervisor process until the run stops.
 pub fn run(ctx: &Ctx) -> Result<()> {
     let path = crate::trajectory(&ctx.spec)?;
-    let precomp = (ctx.spec.path.planner == PlannerKind::Model).then(|| {
-        let pc = crate::precomp::ModelPlanner::new(&ctx.spec, &path, 8);
-        eprintln!(
-            "supervisor: model planner: simulated RMS error per iteration {:.4?} um",
+    let precomp = if ctx.spec.path.planner == PlannerKind::Model {
+        let pc = crate::precomp::ModelPlanner::new(&ctx.spec, &path, 8)?;
+        tracing::info!(
+            "model planner: simulated RMS error per iteration {:.4?} um",
             pc.rms_um()
         );
-        pc
-    });
+        Some(pc)
+    } else {
+        None
+    };
     let mut s = Supervisor {
         ctx,
         path,
