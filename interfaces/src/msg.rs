@@ -297,6 +297,10 @@ pub struct Telemetry {
     pub stale_generation: u64,
     /// Setpoints dropped (for a time before the one held, or not finite).
     pub bad_setpoints: u64,
+    /// Simulation: each axis's plant state after the tick (5 numbers an axis, their
+    /// meaning the plant's own), so that a replacement motion process continues
+    /// the same motion.
+    pub plant_state: [f64; 10],
 }
 
 /// `pixelstage swap` -> orchestrator: replace the running process of `role` by the

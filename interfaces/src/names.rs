@@ -135,6 +135,11 @@ pub const ENV_SPEC: &str = "PIXELSTAGE_SPEC";
 /// A restarted motion process (simulation): where its axes are, `x_um,y_um` (the
 /// orchestrator sets it from the last telemetry of the process it replaces).
 pub const ENV_RESUME_AXES_UM: &str = "PIXELSTAGE_RESUME_AXES_UM";
+
+/// Environment variable: the simulated plant's whole state, from the newest
+/// telemetry of the motion process a new one replaces: `tick;u_x,u_y;s0,...,s9`
+/// (the tick it is valid after, the drive commands, each axis's plant state).
+pub const ENV_RESUME_PLANT: &str = "PIXELSTAGE_RESUME_PLANT";
 /// Fault injection for the fault matrix (`pixelstage_node::Fault`): what this
 /// process does wrong and at which tick, e.g. `hang@1500`, `exit0@1500`,
 /// `exit1@0/gen1` (only in generation 1: a replacement that dies at once).

@@ -55,6 +55,8 @@ pub struct Master {
     /// Where the newest telemetry had the axes (encoders), um: a motion process
     /// swapped in starts with them there.
     last_axes_um: Option<[f64; 2]>,
+    /// And its tick, drive commands and plant states (`Recorder::last_plant`).
+    last_plant: Option<(u64, [f64; 2], [f64; 10])>,
 }
 
 /// Lockstep: ticks a replacement locator has to get its measurements acted on.
@@ -177,6 +179,7 @@ impl Master {
             tap: None,
             allow: launch.run.allow_programs.clone(),
             last_axes_um: None,
+            last_plant: None,
         })
     }
 
@@ -326,6 +329,7 @@ impl Master {
             rec.add(&s)?;
         }
         self.last_axes_um = rec.last_axes_um;
+        self.last_plant = rec.last_plant;
         if let Some(tap) = &mut self.tap {
             tap.drain(tick, published)?;
         }
@@ -546,7 +550,7 @@ impl Master {
         // motion process starts with the axes where the old one's drive left them.
         let mut plan = old.plan.clone();
         if let (Role::Motion, Some(axes)) = (e.role, rec.last_axes_um) {
-            resume_at(&mut plan, axes);
+            resume_at(&mut plan, axes, rec.last_plant);
         }
         let mut new = spawn(&plan, old.index, old.generation + 1, old.restarts.len() + 1)?;
         let restarted = monotonic_ns();
@@ -786,7 +790,7 @@ impl Master {
                     // Like a restarted one, a motion process swapped in finds the
                     // simulated stage where the old one's drive has it.
                     if let (Role::Motion, Some(axes)) = (plan.entry.role, self.last_axes_um) {
-                        resume_at(&mut plan, axes);
+                        resume_at(&mut plan, axes, self.last_plant);
                     }
                     return Ok(Some((r, i, plan)));
                 }
@@ -1035,12 +1039,20 @@ impl Master {
     }
 }
 
-/// Start the motion process of `plan` with the simulated axes at rest at `axes`
-/// (um), where the drive of the process it replaces left them.
-fn resume_at(plan: &mut procs::Plan, [x, y]: [f64; 2]) {
+/// Start the motion process of `plan` where the one it replaces left the simulated
+/// stage: its plants continuing from their last states (`plant`: tick, drive
+/// commands, states), or at least the axes at rest at `axes` (um).
+fn resume_at(plan: &mut procs::Plan, [x, y]: [f64; 2], plant: Option<(u64, [f64; 2], [f64; 10])>) {
     plan.entry
         .env
         .insert(names::ENV_RESUME_AXES_UM.to_string(), format!("{x},{y}"));
+    if let Some((tick, u, s)) = plant {
+        let s: Vec<String> = s.iter().map(|v| format!("{v:e}")).collect();
+        plan.entry.env.insert(
+            names::ENV_RESUME_PLANT.to_string(),
+            format!("{tick};{:e},{:e};{}", u[0], u[1], s.join(",")),
+        );
+    }
 }
 
 /// Check a swap request against the run: the index of the process it replaces and

@@ -88,6 +88,9 @@ pub struct Recorder {
     pub bad_telemetry: u64,
     /// The axes' encoder positions at the last tick recorded, um (where a
     /// restarted motion process resumes).
+    /// The newest telemetry's tick, drive commands and plant states: where a
+    /// replacement motion process continues the simulated motion.
+    pub last_plant: Option<(u64, [f64; 2], [f64; 10])>,
     pub last_axes_um: Option<[f64; 2]>,
     /// The last tick recorded, the servo loop's missed ticks then, and its
     /// generation.
@@ -306,6 +309,7 @@ impl Recorder {
             last_axes_um: None,
             bad_telemetry: 0,
             last_seq: None,
+            last_plant: None,
             counted: (0, [0; 5], [0; 5]),
             missed_ticks: 0,
             models_adopted: 0,
@@ -387,6 +391,13 @@ impl Recorder {
         self.last_seq = Some((t.stamp.seq, t.missed_ticks, t.stamp.generation));
         if t.enc_x_um.is_finite() && t.enc_y_um.is_finite() {
             self.last_axes_um = Some([t.enc_x_um, t.enc_y_um]);
+        }
+        if t.plant_state
+            .iter()
+            .chain(&[t.u_x_v, t.u_y_v])
+            .all(|v| v.is_finite())
+        {
+            self.last_plant = Some((t.stamp.seq, [t.u_x_v, t.u_y_v], t.plant_state));
         }
         // The motion process's counters start over with each of its generations:
         // the run's are the sums over them.

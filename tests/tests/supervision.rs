@@ -430,8 +430,6 @@ fn a_lockstep_run_swaps_between_ticks_without_missing_a_measurement() {
 
 #[test]
 fn a_motion_process_swapped_mid_path_finds_the_stage_where_it_was() {
-    // Before: the replacement started its simulated plant at the origin, a jump of
-    // up to the square's 2 mm.
     let _serial = serial();
     let dir = scratch("swapmotion");
     let id = run_id("swapmotion");
@@ -455,10 +453,12 @@ fn a_motion_process_swapped_mid_path_finds_the_stage_where_it_was() {
         at > 300,
         "swapped at tick {at}, before the stage moved: {w}"
     );
-    // The stage at rest where it was: a tracking error of the order of the path's
-    // speed times the loop's settling, never a jump to the origin.
+    // The plant goes on as it was (its whole state handed over), and the new loop
+    // ignores the measurements exposed before it started (it has no command for
+    // them): the swap does not show in the tracking (before: a jump of up to 2 mm;
+    // with the axes only placed at rest, 26 um).
     let e = w["max_error_um"].as_f64().unwrap();
-    assert!(e < 300.0, "largest error around the swap {e} um: {w}");
+    assert!(e < 5.0, "largest error around the swap {e} um: {w}");
     assert_eq!(s["status"], "completed");
 }
 

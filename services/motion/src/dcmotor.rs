@@ -607,6 +607,27 @@ impl AxisPlant for DcMotor {
         }
     }
 
+    /// Current, speed, angle, stuck (1) or sliding (0), the direction of sliding.
+    fn state(&self) -> crate::plant::PlantState {
+        [
+            self.current_a,
+            self.omega_rad_s,
+            self.theta_rad,
+            f64::from(u8::from(self.stuck)),
+            self.slide_dir,
+        ]
+    }
+
+    fn set_state(&mut self, s: crate::plant::PlantState) -> bool {
+        if !s.iter().all(|v| v.is_finite()) {
+            return false;
+        }
+        (self.current_a, self.omega_rad_s, self.theta_rad) = (s[0], s[1], s[2]);
+        self.stuck = s[3] != 0.0;
+        self.slide_dir = if s[4] < 0.0 { -1.0 } else { 1.0 };
+        true
+    }
+
     /// The rotor plus load inertia `J` scaled; current, speed and angle carry on.
     fn scale_inertia(&mut self, factor: f64, _dt_s: f64) -> bool {
         if !(factor.is_finite() && factor > 0.0) {

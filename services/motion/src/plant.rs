@@ -40,7 +40,16 @@ pub trait AxisPlant: Send + std::fmt::Debug {
     /// a restarted servo loop finds a stage whose drive held it (a non-finite
     /// position is ignored).
     fn place_at_rest(&mut self, position_mm: f64);
+    /// The plant's whole state (its meaning is the plant's own; unused entries 0):
+    /// what a restarted servo process needs to continue the same motion.
+    fn state(&self) -> PlantState;
+    /// Continue from `s`, a state of the same kind of plant ([`AxisPlant::state`]).
+    /// False (and unchanged) when an entry is not finite.
+    fn set_state(&mut self, s: PlantState) -> bool;
 }
+
+/// The state of one axis's plant, as [`AxisPlant::state`] gives it.
+pub type PlantState = [f64; 5];
 
 /// Numerator of Eq. 12 (coefficients of z^2, z, 1).
 pub const EQ12_NUM: [f64; 3] = [1.3445e-6, 4.7939e-6, 1.06079e-6];
@@ -179,6 +188,20 @@ impl AxisPlant for Tf3 {
             self.y = [position_mm; 3];
             self.u = [0.0; 2];
         }
+    }
+
+    /// y[k], y[k-1], y[k-2], u[k-1], u[k-2].
+    fn state(&self) -> PlantState {
+        [self.y[0], self.y[1], self.y[2], self.u[0], self.u[1]]
+    }
+
+    fn set_state(&mut self, s: PlantState) -> bool {
+        if !s.iter().all(|v| v.is_finite()) {
+            return false;
+        }
+        self.y = [s[0], s[1], s[2]];
+        self.u = [s[3], s[4]];
+        true
     }
 
     /// The mechanical time constant scaled by `factor` (it is `J R / (Kt Ke)` for a

@@ -21,6 +21,8 @@ struct Motion<'a> {
     /// Setpoints dropped (older than the one held, not finite).
     bad_setpoints: u64,
     last_tick: Option<u64>,
+    /// A replacement: the tick after which the plant state it resumed is valid.
+    resume_after: Option<u64>,
     /// The watchdog state and the rejected measurements at the last tick (logged
     /// when they change).
     last_watch: u32,
@@ -31,6 +33,13 @@ struct Motion<'a> {
 
 impl Worker for Motion<'_> {
     fn tick(&mut self, now: &Now) -> Result<Outcome> {
+        if let Some(after) = self.resume_after.take() {
+            // The drive of the process replaced held its last command 10 ms, then
+            // 0 V, from the tick after its last until this one.
+            if now.tick > after + 1 {
+                self.servo.coast(now.tick - after - 1);
+            }
+        }
         if let Some(last) = self.last_tick {
             if now.tick > last + 1 {
                 self.servo.coast(now.tick - last - 1);
@@ -173,6 +182,7 @@ impl Worker for Motion<'_> {
                 meas_generation: self.servo.meas_generation,
                 stale_generation: self.servo.stale_generation,
                 bad_setpoints: self.bad_setpoints,
+                plant_state: self.servo.plant_states(),
             },
         )?;
         let t_next = now.t_ns + self.ctx.spec.tick_ns();
@@ -223,11 +233,59 @@ pub fn resume_axes(text: Option<&str>) -> Result<Option<[f64; 2]>> {
     }
 }
 
+/// What a replacement motion process resumes from: the tick the state is valid
+/// after, the drive commands (V), each axis's plant state.
+pub type PlantResume = (u64, [f64; 2], [f64; 10]);
+
+/// The plant state a motion process resumes (`PIXELSTAGE_RESUME_PLANT`): the tick
+/// it is valid after, the drive commands, the plant states; None when not set.
+/// Finite numbers (states within 1e12 of zero, drives within 1 kV), or an error
+/// naming it.
+pub fn resume_plant(text: Option<&str>) -> Result<Option<PlantResume>> {
+    let Some(text) = text else { return Ok(None) };
+    let name = pixelstage_interfaces::names::ENV_RESUME_PLANT;
+    let bad = || {
+        anyhow::anyhow!(
+            "{name}={:?}: expected tick;u_x,u_y;s0,...,s9 (finite)",
+            text.chars().take(80).collect::<String>()
+        )
+    };
+    let parts: Vec<&str> = text.split(';').collect();
+    let [tick, u, s] = parts[..] else {
+        return Err(bad());
+    };
+    let nums = |p: &str, n: usize, max: f64| -> Result<Vec<f64>> {
+        let v: Vec<f64> = p
+            .split(',')
+            .map(|x| x.trim().parse::<f64>())
+            .collect::<Result<_, _>>()
+            .map_err(|_| bad())?;
+        if v.len() != n || !v.iter().all(|x| x.is_finite() && x.abs() <= max) {
+            return Err(bad());
+        }
+        Ok(v)
+    };
+    let tick: u64 = tick.trim().parse().map_err(|_| bad())?;
+    let u = nums(u, 2, 1e3)?;
+    let s = nums(s, 10, 1e12)?;
+    Ok(Some((tick, [u[0], u[1]], std::array::from_fn(|i| s[i]))))
+}
+
 /// Run the motion process until the run stops.
 pub fn run(ctx: &Ctx) -> Result<()> {
     let mut servo = ServoLoop::from_launch(&ctx.spec)?;
     let resume = std::env::var(pixelstage_interfaces::names::ENV_RESUME_AXES_UM).ok();
-    if let Some(axes) = resume_axes(resume.as_deref())? {
+    let plant = std::env::var(pixelstage_interfaces::names::ENV_RESUME_PLANT).ok();
+    let mut resume_after = None;
+    if let Some((after, u, s)) = resume_plant(plant.as_deref())? {
+        if servo.resume_state(s, u) {
+            tracing::info!(
+                after,
+                "resuming the plant's motion where the last motion process left it"
+            );
+            resume_after = Some(after);
+        }
+    } else if let Some(axes) = resume_axes(resume.as_deref())? {
         tracing::info!(
             ?axes,
             "resuming with the axes where the last motion process left them"
@@ -243,6 +301,7 @@ pub fn run(ctx: &Ctx) -> Result<()> {
         setpoint: None,
         bad_setpoints: 0,
         last_tick: None,
+        resume_after,
         last_watch: crate::servo::Watch::Ok as u32,
         last_rejected: 0,
         telemetry: ctx.publisher(Channel::Telemetry)?,
@@ -256,6 +315,25 @@ pub fn run(ctx: &Ctx) -> Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_resume_plant_state_is_bounded_and_named_when_wrong() {
+        assert_eq!(resume_plant(None).unwrap(), None);
+        let ok = "7;1.5,-2;1,2,3,4,5,6,7,8,9,10";
+        let (t, u, s) = resume_plant(Some(ok)).unwrap().unwrap();
+        assert_eq!((t, u, s[9]), (7, [1.5, -2.0], 10.0));
+        for bad in [
+            "7;1.5;1,2,3,4,5,6,7,8,9,10",
+            "x;1,2;1,2,3,4,5,6,7,8,9,10",
+            "7;1,2;1,2,3,4,5,6,7,8,9",
+            "7;1,2;1,2,3,4,5,6,7,8,9,nan",
+            "7;1e9,2;1,2,3,4,5,6,7,8,9,10",
+            "7;1,2;1,2,3,4,5,6,7,8,9,10;extra",
+        ] {
+            let e = resume_plant(Some(bad)).unwrap_err().to_string();
+            assert!(e.contains("PIXELSTAGE_RESUME_PLANT"), "{bad}: {e}");
+        }
+    }
 
     #[test]
     fn the_resume_position_is_two_finite_numbers_within_a_metre() {

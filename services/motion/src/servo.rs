@@ -404,6 +404,9 @@ pub struct ServoLoop {
     hold: [f64; 2],
     /// The current tick (the plants' state belongs to it).
     now_tick: u64,
+    /// The first tick this loop ran (or was offered a measurement at): it has no
+    /// command for the times before it.
+    started_at: Option<u64>,
 }
 
 impl ServoLoop {
@@ -512,6 +515,7 @@ impl ServoLoop {
             watch: Watch::Ok,
             hold: [0.0; 2],
             now_tick: 0,
+            started_at: None,
         })
     }
 
@@ -542,7 +546,10 @@ impl ServoLoop {
         let exp_tick = m.stamp.t_ns / self.tick_ns;
         let age = tick.saturating_sub(exp_tick);
         let too_old = age > self.max_age_ticks || age as usize >= self.history.len();
-        if !ok || too_old || exp_tick > tick {
+        // Exposed before this loop started (a replacement's first measurements):
+        // what was commanded then is not known here, so the error is not either.
+        let before_start = exp_tick < *self.started_at.get_or_insert(tick);
+        if !ok || too_old || before_start || exp_tick > tick {
             self.rejected += 1;
             return;
         }
@@ -606,6 +613,7 @@ impl ServoLoop {
     /// plants over the next tick.
     pub fn tick(&mut self, tick: u64, d: &Desired) -> TickOut {
         self.now_tick = tick;
+        self.started_at.get_or_insert(tick);
         if let Some((at, factor)) = self.inertia_step {
             if tick >= at {
                 for axis in &mut self.axes {
@@ -795,6 +803,27 @@ impl ServoLoop {
             self.last_u = [0.0; 2];
         }
         self.missed_ticks += ticks;
+    }
+
+    /// Each axis's plant state (simulation), for [`ServoLoop::resume_state`].
+    pub fn plant_states(&self) -> [f64; 10] {
+        let (a, b) = (self.axes[0].plant.state(), self.axes[1].plant.state());
+        std::array::from_fn(|i| if i < 5 { a[i] } else { b[i - 5] })
+    }
+
+    /// A servo loop replacing another (simulation): its plants continue from the
+    /// states `s` ([`ServoLoop::plant_states`]) under the drive commands `u_v` the
+    /// old one applied last. False (nothing changed) if a value is not finite.
+    pub fn resume_state(&mut self, s: [f64; 10], u_v: [f64; 2]) -> bool {
+        if !(s.iter().chain(&u_v).all(|v| v.is_finite())) {
+            return false;
+        }
+        for (i, axis) in self.axes.iter_mut().enumerate() {
+            let st: crate::plant::PlantState = std::array::from_fn(|k| s[5 * i + k]);
+            axis.plant.set_state(st);
+        }
+        self.last_u = u_v;
+        true
     }
 
     /// A restarted servo loop (simulation): the axes at rest at `axes_um`, where the
