@@ -86,18 +86,12 @@ pub struct Recorder {
     pub telemetry_dropped: u64,
     /// Telemetry messages refused (failed their check or did not move on).
     pub bad_telemetry: u64,
-    /// The axes' encoder positions at the last tick recorded, um (where a
-    /// restarted motion process resumes).
-    /// The newest telemetry's tick, drive commands and plant states: where a
-    /// replacement motion process continues the simulated motion.
-    pub last_plant: Option<(u64, [f64; 2], [f64; 10])>,
-    pub last_axes_um: Option<[f64; 2]>,
-    /// The last tick recorded, the servo loop's missed ticks then, and its
-    /// generation.
     /// The motion process's counters (measurements, rejected, bad setpoints,
     /// missed ticks, models adopted): its generation, the sums over its earlier
     /// generations, and the latest of this one.
     counted: (u32, [u64; 5], [u64; 5]),
+    /// The last tick recorded, the servo loop's missed ticks then, and its
+    /// generation.
     last_seq: Option<(u64, u64, u32)>,
     /// Servo ticks the loop missed (realtime mode).
     pub missed_ticks: u64,
@@ -107,8 +101,6 @@ pub struct Recorder {
     pub restarts: Vec<RestartEvent>,
     /// Processes swapped during the run.
     pub swaps: Vec<SwapEvent>,
-    /// Generation of the vision process the servo loop acts on (latest tick).
-    pub meas_generation: u64,
     /// The longest gap between the servo loop's measurements that ended in each
     /// bucket of `gap_bucket_ticks` ticks, ticks: at most [`GAP_BUCKETS`] buckets
     /// whatever the run's length (not one entry per measurement).
@@ -116,8 +108,6 @@ pub struct Recorder {
     gap_bucket_ticks: u64,
     /// Tick of the servo loop's last new measurement.
     last_measurement_tick: Option<u64>,
-    /// Realtime runs: CLOCK_MONOTONIC of t = 0, ns.
-    pub epoch_mono_ns: u64,
     /// How late the servo loop woke for each tick, ns (realtime mode).
     pub tick_late: hdrhistogram::Histogram<u64>,
     last_second_from_s: f64,
@@ -306,20 +296,16 @@ impl Recorder {
             rejected: 0,
             bad_setpoints: 0,
             telemetry_dropped: 0,
-            last_axes_um: None,
             bad_telemetry: 0,
             last_seq: None,
-            last_plant: None,
             counted: (0, [0; 5], [0; 5]),
             missed_ticks: 0,
             models_adopted: 0,
             restarts: Vec::new(),
             swaps: Vec::new(),
-            meas_generation: 0,
             gap_buckets: Vec::new(),
             gap_bucket_ticks: (total_ticks / GAP_BUCKETS as u64).max(GAP_BUCKET_MIN_TICKS),
             last_measurement_tick: None,
-            epoch_mono_ns: 0,
             // 1 ns to 100 s at three significant digits.
             tick_late: hdrhistogram::Histogram::new_with_bounds(1, 100_000_000_000, 3)
                 .context("latency histogram")?,
@@ -331,17 +317,17 @@ impl Recorder {
         })
     }
 
-    /// Record one tick. Telemetry that fails its check, or that does not move on
-    /// from the last tick of its generation (a stale copy, another process's
-    /// flood), is counted in `bad_telemetry` and not recorded.
-    pub fn add(&mut self, t: &Telemetry) -> Result<()> {
+    /// Record one tick; whether it was recorded. Telemetry that fails its check, or
+    /// that does not move on from the last tick of its generation (a stale copy,
+    /// another process's flood), is counted in `bad_telemetry` and not recorded.
+    pub fn add(&mut self, t: &Telemetry) -> Result<bool> {
         use pixelstage_interfaces::msg::check::Check;
         let stale = self
             .last_seq
             .is_some_and(|(seq, _, g)| g == t.stamp.generation && t.stamp.seq <= seq);
         if stale || t.problem().is_some() {
             self.bad_telemetry += 1;
-            return Ok(());
+            return Ok(false);
         }
         let t_s = t.stamp.t_ns as f64 * 1e-9;
         let ex = t.cmd_x_um - t.true_x_um;
@@ -389,16 +375,6 @@ impl Recorder {
             }
         }
         self.last_seq = Some((t.stamp.seq, t.missed_ticks, t.stamp.generation));
-        if t.enc_x_um.is_finite() && t.enc_y_um.is_finite() {
-            self.last_axes_um = Some([t.enc_x_um, t.enc_y_um]);
-        }
-        if t.plant_state
-            .iter()
-            .chain(&[t.u_x_v, t.u_y_v])
-            .all(|v| v.is_finite())
-        {
-            self.last_plant = Some((t.stamp.seq, [t.u_x_v, t.u_y_v], t.plant_state));
-        }
         // The motion process's counters start over with each of its generations:
         // the run's are the sums over them.
         let c = [
@@ -424,9 +400,14 @@ impl Recorder {
         self.measurements = total[0];
         self.rejected = total[1];
         self.bad_setpoints = total[2];
-        self.meas_generation = t.meas_generation;
         self.missed_ticks = total[3];
         self.models_adopted = total[4];
+        // A restarted process is back once the servo loop has a measurement more.
+        for r in self.restarts.iter_mut() {
+            if r.first_measurement_mono_ns == 0 && self.measurements > r.measurements_at_exit {
+                r.first_measurement_mono_ns = pixelstage_interfaces::time::monotonic_ns();
+            }
+        }
         if t.tick_late_ns > 0 {
             self.tick_late.saturating_record(t.tick_late_ns);
         }
@@ -438,7 +419,7 @@ impl Recorder {
                 self.write_partial()?;
             }
         }
-        Ok(())
+        Ok(true)
     }
 
     /// Write the partial summary now.

@@ -343,7 +343,9 @@ fn the_camera_is_swapped_for_a_replay_of_recorded_png_frames() {
     let o = child.wait_with_output().unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let s = summary(&out);
-    let done_s = s["swaps"][0]["window_s"][0].as_f64().unwrap();
+    // The servo tick (1 ms) after which the old camera stopped: under load a swap
+    // can take longer than the half second the check below leaves after it.
+    let done_s = s["swaps"][0]["done_tick"].as_f64().unwrap() * 1e-3;
     // After the swap the locator measured the replayed frames: the stage at -30 um
     // from the target seen 30 um right (the display shows it at the LCD's centre).
     let trace = std::fs::read_to_string(out.join("trace.csv")).unwrap();
