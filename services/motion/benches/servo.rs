@@ -1,6 +1,7 @@
-//! Servo loop cost per tick, single thread: the two-axis loop (controller, plants,
-//! encoders, PWM, predictor model, stage errors) against its own baseline measured
-//! in the same run, the bare Eq. 12 difference equation of both axes.
+//! Servo loop cost per tick, single thread: the two-axis loop (the controller with
+//! its predictor model, and through the `StageIo` seam the simulated stage:
+//! plants, encoders, PWM, stage errors) against its own baseline measured in the
+//! same run, the bare Eq. 12 difference equation of both axes.
 //!
 //!     cargo bench -p pixelstage-motion --bench servo
 

@@ -1,7 +1,8 @@
 //! The motion service: the axis plants, their controllers and the servo loop.
 //!
 //! [`plant`] and [`controller`] are plain algorithms; [`servo`] combines them into the
-//! two-axis loop; [`service`] wires that loop to iceoryx2.
+//! two-axis loop, which drives a stage through the [`stage_io::StageIo`] seam (the
+//! simulated [`stage_io::SimStage`]); [`service`] wires that loop to iceoryx2.
 
 pub mod controller;
 pub mod dcmotor;
@@ -10,4 +11,5 @@ pub mod plant;
 pub mod service;
 pub mod servo;
 pub mod stage;
+pub mod stage_io;
 pub mod step;

@@ -1,28 +1,30 @@
 //! The two-axis servo loop, without IPC: one call per tick.
 //!
-//! Each tick the loop latches its inputs (the newest setpoint and any measurements
-//! released to it), computes the drive commands, and applies them to the plant over
-//! the next tick, like the FPGA loop of the paper: inputs latched at the tick,
-//! outputs applied until the next. Nothing is allocated after construction.
+//! Each tick the loop latches its inputs (the newest setpoint, any measurements
+//! released to it, and the stage's encoder readings through [`StageIo::sense`]),
+//! computes the drive commands, and hands them to the stage through
+//! [`StageIo::drive`], which holds them until the next tick, like the FPGA loop of
+//! the paper: inputs latched at the tick, outputs applied until the next. The loop
+//! is the controller side only; the stage is a [`StageIo`], the simulated
+//! [`SimStage`] unless another is given ([`ServoLoop::with_stage`]). Nothing is
+//! allocated after construction.
 //!
 //! The error the controller acts on is time-consistent: the measured stage position
 //! from a frame exposed at `t_exp` is compared with what was commanded for `t_exp`
 //! (kept in a ring of recent commands), not with the current command. With velocity
 //! feed-forward the loop then corrects only what the feed-forward missed.
 
-use pixelstage_interfaces::launch::{ControllerKind, FeedbackKind, Launch, PiFormKind, PlantKind};
+use pixelstage_interfaces::launch::{ControllerKind, FeedbackKind, Launch, PiFormKind};
 use pixelstage_interfaces::msg::{Measurement, Setpoint};
 
 use crate::controller::{Pi, SmithModel};
-use crate::dcmotor::{DcMotor, DcMotorParams, Encoder, HBridge};
-use crate::plant::{AxisPlant, MotorModel, Tf3};
-use crate::stage::MachineErrors;
+use crate::plant::{MotorModel, Tf3};
+use crate::stage_io::{Pose, SimStage, StageIo};
 
-/// One axis: plant, controller, feed-forward model, predictor model.
+/// One axis's controller: feedback controller, feed-forward, predictor model,
+/// disturbance observer (the plant is the stage's).
 #[derive(Debug)]
-pub struct Axis {
-    /// The simulated plant (position in mm, input in V).
-    pub plant: Box<dyn AxisPlant>,
+pub struct AxisControl {
     /// The feedback controller (error in mm, output in V).
     pub pi: Pi,
     /// Feed-forward (None: no feed-forward).
@@ -342,6 +344,8 @@ pub struct TickOut {
     pub truth: [f64; 2],
     /// Encoder reading of each axis at the tick, um.
     pub enc: [f64; 2],
+    /// When the stage latched that reading, ns (the stage's [`crate::stage_io::Sample`]).
+    pub t_ns: u64,
     /// Error the controller acted on, um.
     pub ctrl_err: [f64; 2],
     /// Drive command applied, V.
@@ -353,17 +357,16 @@ pub struct TickOut {
 /// Measurements over which the dual loop fits the machine error's trend.
 const MACHINE_ERR_N: usize = 8;
 
-/// The servo loop of both axes.
+/// The servo loop of both axes: the controller side, driving the stage `S`
+/// through [`StageIo`].
 #[derive(Debug)]
-pub struct ServoLoop {
+pub struct ServoLoop<S: StageIo = SimStage> {
     /// X and Y.
-    pub axes: [Axis; 2],
+    pub control: [AxisControl; 2],
+    /// The stage the loop drives.
+    pub stage: S,
     controller: ControllerKind,
     feedback: FeedbackKind,
-    plant_gain: f64,
-    stage: MachineErrors,
-    bridge: Option<HBridge>,
-    encoder: Option<Encoder>,
     tick_s: f64,
     tick_ns: u64,
     /// Commanded positions of recent ticks, um, indexed by tick % len.
@@ -394,43 +397,70 @@ pub struct ServoLoop {
     pub meas_generation: u64,
     /// Measurements dropped as from an older generation.
     pub stale_generation: u64,
+    /// The drive commands the stage realised at the last tick, V.
     last_u: [f64; 2],
-    /// The tick at which the moving mass changes, and by what factor.
-    inertia_step: Option<(u64, f64)>,
     max_age_ticks: u64,
     max_err_um: f64,
     predict_ticks: u64,
     watch: Watch,
     hold: [f64; 2],
-    /// The current tick (the plants' state belongs to it).
+    /// The current tick.
     now_tick: u64,
     /// The first tick this loop ran (or was offered a measurement at): it has no
     /// command for the times before it.
     started_at: Option<u64>,
 }
 
-impl ServoLoop {
-    /// The loop described by a launch file's `[motion]` and `[stage]`. A part of
-    /// the simulated stage that cannot be built from them (the DC motor, the
-    /// H-bridge, the encoders) is an error naming its field, never replaced by an
-    /// ideal one.
+impl ServoLoop<SimStage> {
+    /// The loop described by a launch file's `[motion]` and `[stage]`, on the
+    /// simulated stage ([`SimStage::from_launch`]). A part of the simulated stage
+    /// that cannot be built from them (the DC motor, the H-bridge, the encoders) is
+    /// an error naming its field, never replaced by an ideal one.
     pub fn from_launch(l: &Launch) -> anyhow::Result<Self> {
+        Ok(Self::with_stage(l, SimStage::from_launch(l)?))
+    }
+
+    /// True world pose of the LCD after the last tick's step (um, um, rad).
+    pub fn truth_now(&self) -> Pose {
+        self.stage.truth_now()
+    }
+
+    /// Encoder readings after the last tick's step, um.
+    pub fn encoders_now(&self) -> [f64; 2] {
+        self.stage.encoders_now()
+    }
+
+    /// Each axis's plant state (simulation), for [`ServoLoop::resume_state`].
+    pub fn plant_states(&self) -> [f64; 10] {
+        self.stage.plant_states()
+    }
+
+    /// A servo loop replacing another (simulation): its plants continue from the
+    /// states `s` ([`ServoLoop::plant_states`]) under the drive commands `u_v` the
+    /// old one applied last. False (nothing changed) if a value is not finite.
+    pub fn resume_state(&mut self, s: [f64; 10], u_v: [f64; 2]) -> bool {
+        if !self.stage.resume_state(s, u_v) {
+            return false;
+        }
+        self.last_u = u_v;
+        true
+    }
+
+    /// A restarted servo loop (simulation): the axes at rest at `axes_um`, where the
+    /// drive of the process it replaces left them, instead of at the origin.
+    pub fn resume_at(&mut self, axes_um: [f64; 2]) {
+        self.stage.resume_at(axes_um);
+    }
+}
+
+/// The simulated stage's parts reached through the loop that drives it:
+/// `servo.axes[i].plant` is the stage's plant (the model planner puts an
+/// identified model in its place).
+impl<S: StageIo> ServoLoop<S> {
+    /// The controller of a launch file's `[motion]` on the stage `stage`.
+    pub fn with_stage(l: &Launch, stage: S) -> Self {
         let tick_s = l.tick_ns() as f64 * 1e-9;
         let m = &l.motion;
-        let dc = match m.plant {
-            PlantKind::Dcmotor => Some(
-                DcMotor::new(DcMotorParams::matching_eq12().with_default_friction())
-                    .map_err(|e| anyhow::anyhow!("motion.plant = \"dcmotor\": {e}"))?,
-            ),
-            _ => None,
-        };
-        let plant = || -> Box<dyn AxisPlant> {
-            match (m.plant, &dc) {
-                (PlantKind::Printed, _) => Box::new(Tf3::eq12_printed()),
-                (PlantKind::Dcmotor, Some(d)) => Box::new(d.clone()),
-                _ => Box::new(Tf3::eq12_corrected()),
-            }
-        };
         // The feed-forward always inverts the corrected model: the printed one has no
         // steady velocity gain.
         let blend_ticks = (FF_BLEND_S / tick_s).round() as u64;
@@ -446,8 +476,7 @@ impl ServoLoop {
             PiFormKind::Labview => Pi::labview(m.kp, m.ti_min, m.drive_limit_v),
             PiFormKind::Parallel => Pi::parallel(m.kp, m.ki_per_s, m.drive_limit_v),
         };
-        let axis = || Axis {
-            plant: plant(),
+        let axis = || AxisControl {
             pi: pi(),
             ff,
             model: SmithModel::new(Tf3::eq12_corrected(), len),
@@ -459,37 +488,11 @@ impl ServoLoop {
         } else {
             l.tau_ticks() + 3 * l.frame_ticks()
         };
-        let bridge = if m.pwm_counts > 0 {
-            // Dithered over the PWM periods of a tick: that many more levels.
-            let levels = m.pwm_counts.saturating_mul(m.pwm_periods_per_tick.max(1));
-            Some(HBridge::new(m.drive_limit_v, levels).map_err(|e| {
-                anyhow::anyhow!(
-                    "motion.drive_limit_v = {}, pwm_counts = {}: no H-bridge: {e}",
-                    m.drive_limit_v,
-                    m.pwm_counts
-                )
-            })?)
-        } else {
-            None
-        };
-        let encoder = if m.encoder_counts_per_mm > 0.0 {
-            Some(Encoder::new(m.encoder_counts_per_mm).map_err(|e| {
-                anyhow::anyhow!(
-                    "motion.encoder_counts_per_mm = {}: no encoder: {e}",
-                    m.encoder_counts_per_mm
-                )
-            })?)
-        } else {
-            None
-        };
-        Ok(Self {
-            axes: [axis(), axis()],
+        Self {
+            control: [axis(), axis()],
+            stage,
             controller: m.controller,
             feedback: m.feedback,
-            plant_gain: m.plant_gain,
-            stage: MachineErrors::from_section(&l.stage),
-            bridge,
-            encoder,
             tick_s,
             tick_ns: l.tick_ns(),
             history: vec![[0.0; 2]; len.max(max_age_ticks as usize + 2)],
@@ -507,8 +510,6 @@ impl ServoLoop {
             meas_generation: 0,
             stale_generation: 0,
             last_u: [0.0; 2],
-            inertia_step: (m.inertia_step_s > 0.0)
-                .then(|| ((m.inertia_step_s / tick_s).round() as u64, m.inertia_factor)),
             max_age_ticks,
             max_err_um: m.watchdog_max_err_um,
             predict_ticks: (m.watchdog_predict_ms * 1e6 / l.tick_ns() as f64).round() as u64,
@@ -516,7 +517,7 @@ impl ServoLoop {
             hold: [0.0; 2],
             now_tick: 0,
             started_at: None,
-        })
+        }
     }
 
     /// Latest measured position, um (None before the first).
@@ -594,43 +595,21 @@ impl ServoLoop {
         out
     }
 
-    /// Axis positions now, um.
-    fn axis_um(&self) -> [f64; 2] {
-        [
-            self.axes[0].plant.position_mm() * 1000.0,
-            self.axes[1].plant.position_mm() * 1000.0,
-        ]
-    }
-
-    fn read_encoders(&self, q: [f64; 2]) -> [f64; 2] {
-        match &self.encoder {
-            Some(e) => q.map(|v| e.read(v * 1e-3) * 1e3),
-            None => q,
-        }
-    }
-
-    /// Run tick `tick` with the desired motion `d`; applies the drive commands to the
-    /// plants over the next tick.
+    /// Run tick `tick` with the desired motion `d`: read the stage
+    /// ([`StageIo::sense`]), compute the drive commands, and hand them to the stage
+    /// ([`StageIo::drive`]), which holds them over the next tick.
     pub fn tick(&mut self, tick: u64, d: &Desired) -> TickOut {
         self.now_tick = tick;
         self.started_at.get_or_insert(tick);
-        if let Some((at, factor)) = self.inertia_step {
-            if tick >= at {
-                for axis in &mut self.axes {
-                    axis.plant.scale_inertia(factor, self.tick_s);
-                }
-                self.inertia_step = None;
-            }
-        }
+        let sample = self.stage.sense(tick);
+        let enc = sample.axes_um;
         let cmd = [d.x_um, d.y_um];
         let len = self.history.len();
         self.history[(tick as usize) % len] = cmd;
         let vel = [d.vx_um_s, d.vy_um_s];
         let acc = [d.ax_um_s2, d.ay_um_s2];
-        let q = self.axis_um();
-        let enc = self.read_encoders(q);
         self.enc_history[(tick as usize) % len] = enc;
-        let (tx, ty, _) = self.stage.pose(q, tick as f64 * self.tick_s);
+        let truth = self.stage.truth().map_or([f64::NAN; 2], |p| [p.0, p.1]);
         // The watchdog: how old is the newest measurement?
         let prev = self.watch;
         self.watch = match (self.feedback, self.meas) {
@@ -661,14 +640,17 @@ impl ServoLoop {
         };
         let mut out = TickOut {
             cmd,
-            truth: [tx, ty],
+            truth,
             enc,
+            t_ns: sample.t_ns,
             watch: self.watch as u32,
             ..TickOut::default()
         };
+        let mut drive = [0.0; 2];
+        let mut dist = [0.0; 2];
         for i in 0..2 {
-            let axis = &mut self.axes[i];
-            let predicted = |axis: &Axis| match self.meas {
+            let axis = &mut self.control[i];
+            let predicted = |axis: &AxisControl| match self.meas {
                 Some((p, k)) => p[i] + 1e3 * (axis.model.output() - axis.model.output_at(k)),
                 None => axis.model.output() * 1e3,
             };
@@ -691,19 +673,21 @@ impl ServoLoop {
             // The observer's cancellation joins the feed-forward inside the PI's
             // limit, so that its integral does not wind up when the drive
             // saturates.
-            let dist = axis.dob.as_mut().map_or(0.0, |o| o.update(enc[i] * 1e-3));
-            let drive = axis.pi.update(err * 1e-3, self.tick_s, ff - dist);
-            let applied = self.bridge.map_or(drive, |b| b.apply(drive));
+            dist[i] = axis.dob.as_mut().map_or(0.0, |o| o.update(enc[i] * 1e-3));
+            drive[i] = axis.pi.update(err * 1e-3, self.tick_s, ff - dist[i]);
             out.ctrl_err[i] = err;
-            out.u[i] = applied;
-            self.last_u[i] = applied;
+        }
+        // Out to the stage; what its drive realised is what the loop goes on from.
+        let applied = self.stage.drive(drive);
+        for (i, axis) in self.control.iter_mut().enumerate() {
+            out.u[i] = applied[i];
+            self.last_u[i] = applied[i];
             if let Some(o) = axis.dob.as_mut() {
-                o.applied(applied);
+                o.applied(applied[i]);
             }
-            axis.plant.step(applied * self.plant_gain, self.tick_s);
             // What the nominal plant receives: the drive and the disturbance the
             // observer cancels.
-            axis.model.step(applied + dist);
+            axis.model.step(applied[i] + dist[i]);
         }
         out
     }
@@ -733,7 +717,7 @@ impl ServoLoop {
                 return Err(r);
             }
         };
-        let axis = &mut self.axes[i];
+        let axis = &mut self.control[i];
         axis.model.set_coefficients(b, a, version);
         if let (Some(ff), Some(m)) = (axis.ff.as_mut(), motor) {
             ff.retarget(&m, self.now_tick);
@@ -783,72 +767,34 @@ impl ServoLoop {
     }
 
     /// The loop was not run for `ticks` ticks (realtime mode, woken late, or the
-    /// process stopped): the plant moves on under the drive commands held from the
+    /// process stopped): the stage moves on under the drive commands held from the
     /// last tick, as a real one would, for at most [`DRIVE_WATCHDOG_TICKS`]; then
-    /// the drive's own watchdog zeroes its command and the axis brakes to rest.
+    /// the drive's own watchdog zeroes its command and the axis brakes to rest
+    /// ([`StageIo::skipped`]). The predictor models follow the same drive.
     pub fn coast(&mut self, ticks: u64) {
-        for (axis, &u) in self.axes.iter_mut().zip(&self.last_u) {
+        for (axis, &u) in self.control.iter_mut().zip(&self.last_u) {
             let dist = axis.dob.as_mut().map_or(0.0, |o| {
                 o.restart_history();
                 o.estimate()
             });
             for k in 0..ticks {
                 let held = if k < DRIVE_WATCHDOG_TICKS { u } else { 0.0 };
-                axis.plant.step(held * self.plant_gain, self.tick_s);
                 axis.model
                     .step(held + if k < DRIVE_WATCHDOG_TICKS { dist } else { 0.0 });
             }
         }
+        self.stage.skipped(ticks);
         if ticks > DRIVE_WATCHDOG_TICKS {
             self.last_u = [0.0; 2];
         }
         self.missed_ticks += ticks;
-    }
-
-    /// Each axis's plant state (simulation), for [`ServoLoop::resume_state`].
-    pub fn plant_states(&self) -> [f64; 10] {
-        let (a, b) = (self.axes[0].plant.state(), self.axes[1].plant.state());
-        std::array::from_fn(|i| if i < 5 { a[i] } else { b[i - 5] })
-    }
-
-    /// A servo loop replacing another (simulation): its plants continue from the
-    /// states `s` ([`ServoLoop::plant_states`]) under the drive commands `u_v` the
-    /// old one applied last. False (nothing changed) if a value is not finite.
-    pub fn resume_state(&mut self, s: [f64; 10], u_v: [f64; 2]) -> bool {
-        if !(s.iter().chain(&u_v).all(|v| v.is_finite())) {
-            return false;
-        }
-        for (i, axis) in self.axes.iter_mut().enumerate() {
-            let st: crate::plant::PlantState = std::array::from_fn(|k| s[5 * i + k]);
-            axis.plant.set_state(st);
-        }
-        self.last_u = u_v;
-        true
-    }
-
-    /// A restarted servo loop (simulation): the axes at rest at `axes_um`, where the
-    /// drive of the process it replaces left them, instead of at the origin.
-    pub fn resume_at(&mut self, axes_um: [f64; 2]) {
-        for (axis, um) in self.axes.iter_mut().zip(axes_um) {
-            axis.plant.place_at_rest(um * 1e-3);
-        }
-    }
-
-    /// True world pose of the LCD after the last tick's step (um, um, rad).
-    pub fn truth_now(&self) -> (f64, f64, f64) {
-        let t = (self.now_tick + 1) as f64 * self.tick_s;
-        self.stage.pose(self.axis_um(), t)
-    }
-
-    /// Encoder readings after the last tick's step, um.
-    pub fn encoders_now(&self) -> [f64; 2] {
-        self.read_encoders(self.axis_um())
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use pixelstage_interfaces::launch::PlantKind;
     use pixelstage_interfaces::msg::{status, Stamp};
 
     /// Close the loop in process with an ideal sensor delayed by tau.
@@ -1065,13 +1011,15 @@ mod tests {
         // was, instead of running on under 12 V for the whole second.
         let l = launch();
         let mut s = ServoLoop::from_launch(&l).unwrap();
-        s.last_u = [12.0, 0.0];
-        let x0 = s.axis_um()[0];
+        let at_rest = s.plant_states();
+        assert!(s.resume_state(at_rest, [12.0, 0.0]));
+        let x0 = s.stage.axis_um()[0];
         s.coast(1000);
-        let moved = s.axis_um()[0] - x0;
+        let moved = s.stage.axis_um()[0] - x0;
         assert!(moved > 0.0 && moved < 300.0, "moved {moved} um");
         assert_eq!(s.last_u, [0.0; 2]);
-        let v = s.axes[0].plant.velocity_mm_s();
+        assert_eq!(s.stage.held_v(), [0.0; 2]);
+        let v = s.stage.axes[0].plant.velocity_mm_s();
         assert!(v.abs() < 1e-3, "still moving at {v} mm/s");
         assert_eq!(s.missed_ticks, 1000);
     }
@@ -1131,19 +1079,19 @@ mod tests {
     fn an_adopted_model_moves_the_feed_forward_without_a_step() {
         let mut s = msp_loop();
         let nominal = Tf3::eq12_corrected();
-        let before = s.axes[0].ff.unwrap();
+        let before = s.control[0].ff.unwrap();
         // The plant is 1.27 times the model: its identified numerator is.
         let b = nominal.b.map(|v| v * 1.27);
         s.now_tick = 1000;
         assert_eq!(s.adopt_model(0, b, nominal.a, 1), Ok(()));
-        let ff = s.axes[0].ff.unwrap();
+        let ff = s.control[0].ff.unwrap();
         let (g0, g1) = (before.gains(0), ff.gains(u64::MAX));
         // The new velocity gain is the old over 1.27; the other axis is untouched.
         assert!(
             (g1[0] * 1.27 / g0[0] - 1.0).abs() < 1e-9,
             "{g0:?} -> {g1:?}"
         );
-        assert_eq!(s.axes[1].ff.unwrap().gains(5000), g0);
+        assert_eq!(s.control[1].ff.unwrap().gains(5000), g0);
         // At 1 mm/s, no tick's feed-forward differs from the last by more than the
         // change spread evenly over the blend, and the blend ends at the new gain.
         let blend = (FF_BLEND_S / 1e-3).round() as u64;
@@ -1159,9 +1107,9 @@ mod tests {
         assert_eq!(drive(1000 + blend), g1[0]);
         // A second model mid-blend starts from where the gains are: still no step.
         s.now_tick = 1000 + blend / 2;
-        let mid = s.axes[0].ff.unwrap().drive_v(s.now_tick, 1.0, 0.0);
+        let mid = s.control[0].ff.unwrap().drive_v(s.now_tick, 1.0, 0.0);
         assert_eq!(s.adopt_model(0, nominal.b, nominal.a, 2), Ok(()));
-        let again = s.axes[0].ff.unwrap().drive_v(s.now_tick, 1.0, 0.0);
+        let again = s.control[0].ff.unwrap().drive_v(s.now_tick, 1.0, 0.0);
         assert_eq!(mid, again);
         assert_eq!(s.models_adopted, 2);
     }
@@ -1191,12 +1139,12 @@ mod tests {
         ];
         for (b, a, why) in cases {
             let mut s = msp_loop();
-            let (ff, out) = (s.axes[0].ff, s.axes[0].model.output());
+            let (ff, out) = (s.control[0].ff, s.control[0].model.output());
             assert_eq!(s.adopt_model(0, b, a, 1), Err(why), "{b:?} {a:?}");
             assert_eq!((s.models_adopted, s.rejected_models), (0, 1));
-            assert_eq!(s.axes[0].ff, ff);
-            assert_eq!(s.axes[0].model.version, 0);
-            assert_eq!(s.axes[0].model.output(), out);
+            assert_eq!(s.control[0].ff, ff);
+            assert_eq!(s.control[0].model.version, 0);
+            assert_eq!(s.control[0].model.output(), out);
         }
         // Only the modified Smith predictor takes models, and not for a third axis.
         let mut pi = ServoLoop::from_launch(&launch()).unwrap();

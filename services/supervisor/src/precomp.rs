@@ -135,7 +135,7 @@ impl Precompensated {
         for (i, m) in models.iter().enumerate() {
             if let Some((b, a)) = *m {
                 if servo.adopt_model(i, b, a, 0).is_ok() {
-                    servo.axes[i].plant = Box::new(Tf3::new(b, a));
+                    servo.stage.axes[i].plant = Box::new(Tf3::new(b, a));
                 }
             }
         }
