@@ -9,7 +9,8 @@ use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use iceoryx2::service::port_factory::publish_subscribe::PortFactory;
 
-use crate::msg::FrameHeader;
+use crate::contract::{self, Message};
+use crate::msg::{FrameHeader, Tick};
 use crate::names::{self, Channel};
 
 /// An iceoryx2 call failed; `what` says which.
@@ -95,33 +96,49 @@ pub const fn qos(channel: Channel) -> Qos {
     }
 }
 
-/// Open (or create) the fixed-size publish-subscribe service of `channel`.
-pub fn pubsub<T: Debug + ZeroCopySend>(
+/// Open (or create) the service of message type `M` in run `run_id`, with the
+/// quality of service its contract declares: the one opener of each service.
+pub fn open<M: Message>(
     node: &Node<ipc::Service>,
     run_id: &str,
-    channel: Channel,
-) -> Result<PortFactory<ipc::Service, T, ()>, IpcError> {
-    let name = names::service_name(run_id, channel);
-    open_typed(node, &name, qos(channel))
+) -> Result<PortFactory<ipc::Service, M, ()>, IpcError> {
+    open_with(node, &M::service(run_id), M::QOS, true)
 }
 
-/// Open (or create) a fixed-size publish-subscribe service by name.
-pub fn open_typed<T: Debug + ZeroCopySend>(
+/// The service of `M` in run `run_id`, which must exist already (a tool attaching
+/// to a running run creates nothing).
+pub fn attach<M: Message>(
     node: &Node<ipc::Service>,
-    name: &str,
-    q: Qos,
-) -> Result<PortFactory<ipc::Service, T, ()>, IpcError> {
-    open_with(node, name, q, true)
+    run_id: &str,
+) -> Result<PortFactory<ipc::Service, M, ()>, IpcError> {
+    open_with(node, &M::service(run_id), M::QOS, false)
 }
 
-/// Open a fixed-size publish-subscribe service that must exist already (a tool
-/// attaching to a running run creates nothing).
-pub fn open_existing<T: Debug + ZeroCopySend>(
+/// The tick service of clock slot `slot`.
+pub fn open_tick(
     node: &Node<ipc::Service>,
-    name: &str,
-    q: Qos,
-) -> Result<PortFactory<ipc::Service, T, ()>, IpcError> {
-    open_with(node, name, q, false)
+    run_id: &str,
+    slot: usize,
+) -> Result<PortFactory<ipc::Service, Tick, ()>, IpcError> {
+    open_with(node, &contract::tick_service(run_id, slot), Tick::QOS, true)
+}
+
+/// A publisher on the service of `M`.
+pub fn publisher<M: Message>(node: &Node<ipc::Service>, run_id: &str) -> Result<Pub<M>, IpcError> {
+    ctx(open(node, run_id)?.publisher_builder().create(), || {
+        format!("create publisher on {:?}", M::service(run_id))
+    })
+}
+
+/// A subscriber on the service of `M`, with the buffer its contract declares.
+pub fn subscriber<M: Message>(node: &Node<ipc::Service>, run_id: &str) -> Result<Sub<M>, IpcError> {
+    ctx(
+        open(node, run_id)?
+            .subscriber_builder()
+            .buffer_size(M::QOS.buffer)
+            .create(),
+        || format!("create subscriber on {:?}", M::service(run_id)),
+    )
 }
 
 fn open_with<T: Debug + ZeroCopySend>(

@@ -5,9 +5,11 @@
 //! Processes share nothing else, so a process can be replaced by any program that
 //! speaks these contracts.
 
+pub mod contract;
 pub mod ipc;
 pub mod launch;
 pub mod msg;
 pub mod names;
+pub mod protocol;
 pub mod recording;
 pub mod time;

@@ -11,7 +11,6 @@ use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context, Result};
 use pixelstage_interfaces::msg::{Setpoint, StageTruth, Stamp, Telemetry};
-use pixelstage_interfaces::names::Channel;
 
 /// The processes of the matrix (the launch file's names; `orchestrator` is the
 /// `pixelstage run` process itself).
@@ -176,11 +175,8 @@ fn flood(run_id: &str, process: &str, secs: f64) -> Result<u64> {
     // Rates: setpoints every 10 ms display update, telemetry and stage truth every
     // 1 ms tick.
     macro_rules! run_flood {
-        ($t:ty, $ch:expr, $msg:expr, $period:expr) => {{
-            let p = ipc::pubsub::<$t>(&node, run_id, $ch)?
-                .publisher_builder()
-                .create()
-                .map_err(|e| anyhow::anyhow!("flood publisher: {e:?}"))?;
+        ($t:ty, $msg:expr, $period:expr) => {{
+            let p = ipc::publisher::<$t>(&node, run_id)?;
             let every = Duration::from_secs_f64($period / 100.0);
             while t0.elapsed().as_secs_f64() < secs {
                 ipc::send(&p, $msg)?;
@@ -192,7 +188,6 @@ fn flood(run_id: &str, process: &str, secs: f64) -> Result<u64> {
     match process {
         "motion" => run_flood!(
             Setpoint,
-            Channel::Setpoint,
             Setpoint {
                 stamp,
                 end_ns: 10_000_000,
@@ -202,7 +197,6 @@ fn flood(run_id: &str, process: &str, secs: f64) -> Result<u64> {
         ),
         "supervisor" => run_flood!(
             Telemetry,
-            Channel::Telemetry,
             Telemetry {
                 stamp,
                 ..Telemetry::default()
@@ -211,7 +205,6 @@ fn flood(run_id: &str, process: &str, secs: f64) -> Result<u64> {
         ),
         "camera" => run_flood!(
             StageTruth,
-            Channel::StageTruth,
             StageTruth {
                 stamp,
                 ..StageTruth::default()

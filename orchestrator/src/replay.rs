@@ -15,8 +15,8 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{anyhow, bail, Context, Result};
 use iceoryx2::port::publisher::Publisher;
-use iceoryx2::prelude::ZeroCopySend;
-use pixelstage_interfaces::ipc::{self, Pub, Svc};
+use pixelstage_interfaces::contract::Data;
+use pixelstage_interfaces::ipc::{self, Svc};
 use pixelstage_interfaces::launch::{ClockMode, Launch, ProcessEntry, RestartPolicy, Role};
 use pixelstage_interfaces::msg::{
     Display, FrameHeader, Measurement, PlantModel, Setpoint, StageTruth, Telemetry,
@@ -129,33 +129,29 @@ struct Feeder<'a> {
     /// The next entry to act on.
     next: Option<Entry>,
     feed: u64,
-    display: Option<Pub<Display>>,
-    setpoint: Option<Pub<Setpoint>>,
-    measurement: Option<Pub<Measurement>>,
-    telemetry: Option<Pub<Telemetry>>,
-    truth: Option<Pub<StageTruth>>,
-    model: Option<Pub<PlantModel>>,
+    display: Option<pixelstage_node::Publisher<Display>>,
+    setpoint: Option<pixelstage_node::Publisher<Setpoint>>,
+    measurement: Option<pixelstage_node::Publisher<Measurement>>,
+    telemetry: Option<pixelstage_node::Publisher<Telemetry>>,
+    truth: Option<pixelstage_node::Publisher<StageTruth>>,
+    model: Option<pixelstage_node::Publisher<PlantModel>>,
     frames: Option<Publisher<Svc, [u8], FrameHeader>>,
     frame_bytes: usize,
 }
 
-fn maybe_pub<T: core::fmt::Debug + ZeroCopySend + 'static>(
-    ctx: &Ctx,
-    feed: u64,
-    c: Channel,
-) -> Result<Option<Pub<T>>> {
-    if feed & c.bit() == 0 {
+fn maybe_pub<T: Data>(ctx: &Ctx, feed: u64) -> Result<Option<pixelstage_node::Publisher<T>>> {
+    if feed & T::CHANNEL.bit() == 0 {
         return Ok(None);
     }
-    Ok(Some(ctx.publisher::<T>(c)?))
+    Ok(Some(ctx.publisher::<T>()?))
 }
 
-fn send_as<T: core::fmt::Debug + ZeroCopySend + Copy + bytemuck::Pod>(
-    p: &Option<Pub<T>>,
+fn send_as<T: Data + bytemuck::Pod>(
+    p: &Option<pixelstage_node::Publisher<T>>,
     bytes: &[u8],
 ) -> Result<()> {
     if let Some(p) = p {
-        ipc::send(p, bytemuck::pod_read_unaligned::<T>(bytes))?;
+        p.send(bytemuck::pod_read_unaligned::<T>(bytes))?;
     }
     Ok(())
 }
@@ -269,12 +265,12 @@ pub fn feeder_main(ctx: &Ctx) -> Result<()> {
         reader: Reader::open(&dir)?,
         next: None,
         feed,
-        display: maybe_pub(ctx, feed, Channel::Display)?,
-        setpoint: maybe_pub(ctx, feed, Channel::Setpoint)?,
-        measurement: maybe_pub(ctx, feed, Channel::Measurement)?,
-        telemetry: maybe_pub(ctx, feed, Channel::Telemetry)?,
-        truth: maybe_pub(ctx, feed, Channel::StageTruth)?,
-        model: maybe_pub(ctx, feed, Channel::PlantModel)?,
+        display: maybe_pub(ctx, feed)?,
+        setpoint: maybe_pub(ctx, feed)?,
+        measurement: maybe_pub(ctx, feed)?,
+        telemetry: maybe_pub(ctx, feed)?,
+        truth: maybe_pub(ctx, feed)?,
+        model: maybe_pub(ctx, feed)?,
         frames,
         frame_bytes,
     };

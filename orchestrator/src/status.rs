@@ -11,7 +11,6 @@ use iceoryx2::node::NodeView;
 use iceoryx2::prelude::*;
 use pixelstage_interfaces::ipc;
 use pixelstage_interfaces::msg::{from_field, series, Heartbeat, Telemetry};
-use pixelstage_interfaces::names::{self, Channel};
 
 /// Every file under /dev/shm and /tmp/iceoryx2 (where iceoryx2 keeps its domains).
 pub fn domain_files() -> Vec<std::path::PathBuf> {
@@ -161,20 +160,14 @@ pub fn read(run_id: &str, watch: Duration) -> Result<RunStatus> {
         });
     }
     let node = ipc::node(run_id, "status")?;
-    let name = names::service_name(run_id, Channel::Telemetry);
-    let svc = ipc::open_existing::<Telemetry>(&node, &name, ipc::qos(Channel::Telemetry))?;
-    let sub = svc
+    let sub = ipc::attach::<Telemetry>(&node, run_id)?
         .subscriber_builder()
         .create()
-        .map_err(|e| anyhow::anyhow!("subscribe to {name}: {e:?}"))?;
-    let beats = ipc::open_existing::<Heartbeat>(
-        &node,
-        &names::heartbeat_service(run_id),
-        pixelstage_node::HEARTBEAT_QOS,
-    )?
-    .subscriber_builder()
-    .create()
-    .map_err(|e| anyhow::anyhow!("subscribe to the heartbeats: {e:?}"))?;
+        .map_err(|e| anyhow::anyhow!("subscribe to the telemetry: {e:?}"))?;
+    let beats = ipc::attach::<Heartbeat>(&node, run_id)?
+        .subscriber_builder()
+        .create()
+        .map_err(|e| anyhow::anyhow!("subscribe to the heartbeats: {e:?}"))?;
     let mut newest: std::collections::BTreeMap<String, Heartbeat> = Default::default();
     let t0 = Instant::now();
     let (mut n, mut last) = (0u64, None);
@@ -344,7 +337,7 @@ fn the_run(run_id: Option<&str>) -> Result<String> {
 /// replace the running process of ROLE by the standby entry ENTRY; prints the
 /// outcome. Ok(true) if swapped.
 pub fn swap(role: &str, target: &SwapTarget, run_id: Option<&str>) -> Result<bool> {
-    use pixelstage_interfaces::msg::{from_field, to_field, SwapReply, SwapRequest};
+    use pixelstage_interfaces::msg::{from_field, to_field, SwapRequest};
     let (entry, binary, args) = match target {
         SwapTarget::Entry(e) => (e.clone(), String::new(), String::new()),
         SwapTarget::Program { binary, args } => {
@@ -367,18 +360,9 @@ pub fn swap(role: &str, target: &SwapTarget, run_id: Option<&str>) -> Result<boo
     let run = the_run(run_id)?;
     ipc::quiet_logs();
     let node = ipc::node(&run, "swap-cli")?;
-    let q = crate::clock::SWAP_QOS;
-    let req_name = names::swap_request_service(&run);
-    let requests = ipc::open_existing::<SwapRequest>(&node, &req_name, q)
-        .map_err(|e| anyhow::anyhow!("run {run} takes no swap requests: {e}"))?
-        .publisher_builder()
-        .create()
-        .map_err(|e| anyhow::anyhow!("publish to {req_name}: {e:?}"))?;
-    let rep_name = names::swap_reply_service(&run);
-    let replies = ipc::open_existing::<SwapReply>(&node, &rep_name, q)?
-        .subscriber_builder()
-        .create()
-        .map_err(|e| anyhow::anyhow!("subscribe to {rep_name}: {e:?}"))?;
+    let pixelstage_interfaces::protocol::supervision::Client { requests, replies } =
+        pixelstage_interfaces::protocol::supervision::Client::attach(&node, &run)
+            .map_err(|e| anyhow::anyhow!("run {run} takes no swap requests: {e}"))?;
     let id =
         (std::process::id() as u64) << 20 | (pixelstage_interfaces::time::monotonic_ns() & 0xFFFFF);
     let request = SwapRequest {

@@ -11,7 +11,7 @@
 
 use anyhow::{anyhow, Result};
 use iceoryx2::port::subscriber::Subscriber;
-use iceoryx2::prelude::ZeroCopySend;
+use pixelstage_interfaces::contract::Data;
 use pixelstage_interfaces::ipc::{self, Sub, Svc};
 use pixelstage_interfaces::msg::{
     Display, FrameHeader, Measurement, PlantModel, Setpoint, StageTruth, Stamp, Telemetry,
@@ -40,16 +40,9 @@ pub struct Tap {
     ticks_since_flush: u32,
 }
 
-fn sub<T: core::fmt::Debug + ZeroCopySend + 'static>(
-    node: &iceoryx2::node::Node<Svc>,
-    run_id: &str,
-    c: Channel,
-) -> Result<Sub<T>> {
-    ipc::pubsub::<T>(node, run_id, c)?
-        .subscriber_builder()
-        .buffer_size(ipc::qos(c).buffer)
-        .create()
-        .map_err(|e| anyhow!("create record subscriber on {c:?}: {e:?}"))
+fn sub<T: Data>(node: &iceoryx2::node::Node<Svc>, run_id: &str) -> Result<Sub<T>> {
+    ipc::subscriber::<T>(node, run_id)
+        .map_err(|e| anyhow!("create record subscriber on {:?}: {e}", T::CHANNEL))
 }
 
 impl Tap {
@@ -72,12 +65,12 @@ impl Tap {
             None
         };
         Ok(Tap {
-            display: sub(node, run_id, Channel::Display)?,
-            setpoint: sub(node, run_id, Channel::Setpoint)?,
-            measurement: sub(node, run_id, Channel::Measurement)?,
-            telemetry: sub(node, run_id, Channel::Telemetry)?,
-            truth: sub(node, run_id, Channel::StageTruth)?,
-            model: sub(node, run_id, Channel::PlantModel)?,
+            display: sub(node, run_id)?,
+            setpoint: sub(node, run_id)?,
+            measurement: sub(node, run_id)?,
+            telemetry: sub(node, run_id)?,
+            truth: sub(node, run_id)?,
+            model: sub(node, run_id)?,
             frames,
             writer: Writer::create(dir, meta)?,
             tick_ns: meta.tick_ns.max(1),

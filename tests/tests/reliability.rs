@@ -300,7 +300,6 @@ fn a_run_stopped_by_a_childs_failure_writes_its_summary_and_names_the_restart_li
 #[test]
 fn hostile_setpoints_from_another_process_are_counted_and_never_acted_on() {
     use pixelstage_interfaces::msg::{Setpoint, Stamp};
-    use pixelstage_interfaces::names::Channel;
     let _serial = serial();
     let dir = scratch("hostile");
     let id = run_id("hostile");
@@ -315,11 +314,8 @@ fn hostile_setpoints_from_another_process_are_counted_and_never_acted_on() {
     // A process of the same user that joins the run's domain and publishes on the
     // setpoint channel: not finite, off any display, back in time.
     let node = pixelstage_interfaces::ipc::node(&id, "hostile").expect("node");
-    let publisher = pixelstage_interfaces::ipc::pubsub::<Setpoint>(&node, &id, Channel::Setpoint)
-        .expect("setpoint service")
-        .publisher_builder()
-        .create()
-        .expect("publisher");
+    let publisher =
+        pixelstage_interfaces::ipc::publisher::<Setpoint>(&node, &id).expect("setpoint publisher");
     let mut sent = 0;
     for k in 0..150u64 {
         let stamp = Stamp {

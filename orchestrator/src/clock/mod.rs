@@ -21,29 +21,18 @@ pub mod swap;
 use std::time::Duration;
 
 use anyhow::{anyhow, Result};
-use iceoryx2::port::listener::Listener;
-use iceoryx2::port::notifier::Notifier;
 use iceoryx2::prelude::*;
 use pixelstage_interfaces::ipc::{self, IpcError, Pub, Sub, Svc};
 use pixelstage_interfaces::launch::Launch;
-use pixelstage_interfaces::msg::{
-    Ack, Control, Heartbeat, Stamp, SwapReply, SwapRequest, Telemetry, Tick,
-};
-use pixelstage_interfaces::names::{self, Channel};
+use pixelstage_interfaces::msg::{Ack, Control, Heartbeat, SwapReply, SwapRequest, Telemetry};
+use pixelstage_interfaces::names;
+use pixelstage_interfaces::protocol;
 use pixelstage_interfaces::time::monotonic_ns;
 
 use crate::procs::{self, Running};
 use crate::record::Recorder;
 use barrier::{Barrier, BarrierPorts, Round};
 use swap::Swapping;
-
-/// The quality of service of the swap request and reply services.
-pub const SWAP_QOS: ipc::Qos = ipc::Qos {
-    history: 0,
-    buffer: 4,
-    max_publishers: 4,
-    max_subscribers: 4,
-};
 
 /// Why a run ended early.
 #[derive(Debug)]
@@ -168,60 +157,25 @@ impl Seen {
     }
 }
 
-/// The clock's iceoryx2 ports: per clock slot a tick publisher and a wake notifier,
-/// and the acknowledgements with their event.
-struct ClockIo {
-    ticks: Vec<Pub<Tick>>,
-    wakes: Vec<Notifier<Svc>>,
-    acks: Sub<Ack>,
-    ack_listener: Listener<Svc>,
-}
-
-impl ClockIo {
-    fn send_tick(&self, w: usize, tick: u64, t_ns: u64, stop: bool) -> Result<(), RunError> {
-        ipc::send(
-            &self.ticks[w],
-            Tick {
-                stamp: Stamp {
-                    t_ns,
-                    pub_ns: t_ns,
-                    seq: tick,
-                    ..Stamp::default()
-                },
-                tick,
-                stop: stop as u32,
-                reserved: 0,
-            },
-        )?;
-        self.wakes[w].notify().map_err(err("notify worker"))?;
-        Ok(())
-    }
-}
-
 /// The barrier's ports in a real run: the clock's iceoryx2 ports, and the processes
 /// (with a swap's replacement, not yet one of them) to watch while waiting.
 struct Live<'a> {
-    io: &'a ClockIo,
+    io: &'a protocol::clock::Master,
     procs: &'a mut [Running],
     shadow: Option<&'a mut Running>,
 }
 
 impl BarrierPorts for Live<'_> {
     fn send_tick(&mut self, slot: usize, tick: u64, t_ns: u64, stop: bool) -> Result<(), RunError> {
-        self.io.send_tick(slot, tick, t_ns, stop)
+        Ok(self.io.send_tick(slot, tick, t_ns, stop)?)
     }
 
     fn next_ack(&mut self) -> Result<Option<Ack>, RunError> {
-        Ok(self
-            .io
-            .acks
-            .receive()
-            .map_err(err("receive ack"))?
-            .map(|a| *a))
+        Ok(self.io.next_ack()?)
     }
 
     fn wait(&mut self, dt: Duration) -> Result<(), RunError> {
-        Ok(ipc::wait_event(&self.io.ack_listener, dt)?)
+        Ok(self.io.wait(dt)?)
     }
 
     fn check(&mut self) -> Result<u64, RunError> {
@@ -245,7 +199,7 @@ impl BarrierPorts for Live<'_> {
 /// The orchestrator's ports and the state of the run it steers.
 pub struct Master {
     node: Node<Svc>,
-    io: ClockIo,
+    io: protocol::clock::Master,
     barrier: Barrier,
     control: Pub<Control>,
     telemetry: Sub<Telemetry>,
@@ -278,82 +232,25 @@ impl Master {
     /// Create the master's ports (before the workers start, so that their services exist).
     pub fn new(run_id: &str, launch: &Launch) -> Result<Self> {
         let node = ipc::node(run_id, "orchestrator")?;
-        let q = ipc::Qos {
-            history: 0,
-            buffer: 16,
-            max_publishers: 16,
-            max_subscribers: 4,
-        };
-        let acks = ipc::open_typed::<Ack>(&node, &names::ack_service(run_id), q)?
-            .subscriber_builder()
-            .buffer_size(16)
-            .create()
-            .map_err(err("create ack subscriber"))?;
-        let ack_listener = ipc::event(&node, &names::ack_event(run_id))?
-            .listener_builder()
-            .create()
-            .map_err(err("create ack listener"))?;
-        let mut ticks = Vec::new();
-        let mut wakes = Vec::new();
-        for slot in 0..launch.processes.len() {
-            let (t, w) = clock_slot(&node, run_id, slot)?;
-            ticks.push(t);
-            wakes.push(w);
-        }
-        let cq = ipc::Qos {
-            history: 1,
-            buffer: 4,
-            max_publishers: 2,
-            max_subscribers: 16,
-        };
-        let control = ipc::open_typed::<Control>(&node, &names::control_service(run_id), cq)?
-            .publisher_builder()
-            .create()
-            .map_err(err("create control publisher"))?;
-        let swap_requests =
-            ipc::open_typed::<SwapRequest>(&node, &names::swap_request_service(run_id), SWAP_QOS)?
-                .subscriber_builder()
-                .create()
-                .map_err(err("create swap request subscriber"))?;
-        let swap_replies =
-            ipc::open_typed::<SwapReply>(&node, &names::swap_reply_service(run_id), SWAP_QOS)?
-                .publisher_builder()
-                .create()
-                .map_err(err("create swap reply publisher"))?;
-        let telemetry = ipc::pubsub::<Telemetry>(&node, run_id, Channel::Telemetry)?
-            .subscriber_builder()
-            .buffer_size(ipc::qos(Channel::Telemetry).buffer)
-            .create()
-            .map_err(err("create telemetry subscriber"))?;
-        let heartbeats = ipc::open_typed::<Heartbeat>(
-            &node,
-            &names::heartbeat_service(run_id),
-            pixelstage_node::HEARTBEAT_QOS,
-        )?
-        .subscriber_builder()
-        .create()
-        .map_err(err("create heartbeat subscriber"))?;
+        let io = protocol::clock::Master::open(&node, run_id, launch.processes.len())?;
+        let sup = protocol::supervision::Orchestrator::open(&node, run_id)?;
+        let telemetry = ipc::subscriber::<Telemetry>(&node, run_id)?;
         Ok(Self {
             tick_ns: launch.tick_ns(),
-            heartbeats,
+            heartbeats: sup.heartbeats,
             beats: Default::default(),
             node,
-            io: ClockIo {
-                ticks,
-                wakes,
-                acks,
-                ack_listener,
-            },
+            io,
             barrier: Barrier::new(
                 launch.processes.len(),
                 Duration::from_micros(launch.run.spin_us),
                 Duration::from_millis(launch.run.ack_timeout_ms),
             ),
-            control,
+            control: sup.control,
             telemetry,
             run_id: run_id.to_string(),
-            swap_requests,
-            swap_replies,
+            swap_requests: sup.requests,
+            swap_replies: sup.replies,
             swap_ids: Default::default(),
             tap: None,
             allow: launch.run.allow_programs.clone(),
@@ -661,27 +558,6 @@ fn resume_at(plan: &mut procs::Plan, [x, y]: [f64; 2], plant: Option<(u64, [f64;
             format!("{tick};{:e},{:e};{}", u[0], u[1], s.join(",")),
         );
     }
-}
-
-/// The tick publisher and wake notifier of clock slot `slot` (a process's index in
-/// the launch file; a lockstep swap's replacement gets a slot of its own).
-fn clock_slot(node: &Node<Svc>, run_id: &str, slot: usize) -> Result<(Pub<Tick>, Notifier<Svc>)> {
-    let tq = ipc::Qos {
-        history: 0,
-        buffer: 4,
-        max_publishers: 2,
-        max_subscribers: 2,
-    };
-    let name = slot.to_string();
-    let t = ipc::open_typed::<Tick>(node, &names::tick_service(run_id, &name), tq)?
-        .publisher_builder()
-        .create()
-        .map_err(err("create tick publisher"))?;
-    let w = ipc::event(node, &names::wake_event(run_id, &name))?
-        .notifier_builder()
-        .create()
-        .map_err(err("create wake notifier"))?;
-    Ok((t, w))
 }
 
 /// Whether `p`'s iceoryx2 node is alive in run `run_id`.

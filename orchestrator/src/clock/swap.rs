@@ -20,7 +20,7 @@ use pixelstage_interfaces::msg::{from_field, to_field, SwapReply, SwapRequest};
 use pixelstage_interfaces::time::monotonic_ns;
 
 use super::barrier::{Round, MAX_SLOTS};
-use super::{clock_slot, err, node_alive, Master, RunError};
+use super::{err, node_alive, Master, RunError};
 use crate::procs::{self, Running};
 use crate::record::{Recorder, SwapEvent};
 
@@ -216,9 +216,7 @@ impl Master {
             );
             return Ok(None);
         }
-        let (t, w) = clock_slot(&self.node, &self.run_id, slot)?;
-        self.io.ticks.push(t);
-        self.io.wakes.push(w);
+        self.io.add_slot(&self.node, &self.run_id)?;
         self.barrier.add_slot();
         let requested = monotonic_ns();
         let from = procs[i].plan.entry.name.clone();

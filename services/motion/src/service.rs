@@ -4,10 +4,10 @@
 //! loop, publish telemetry and (simulation) the true stage pose for the camera.
 
 use anyhow::Result;
-use pixelstage_interfaces::ipc::{self, Pub};
+
 use pixelstage_interfaces::msg::{Measurement, PlantModel, Setpoint, StageTruth, Telemetry};
-use pixelstage_interfaces::names::Channel;
-use pixelstage_node::{Ctx, Inbox, Now, Outcome, Worker};
+
+use pixelstage_node::{Ctx, Inbox, Now, Outcome, Publisher, Worker};
 
 use crate::servo::{Desired, ModelRefusal, ServoLoop};
 
@@ -27,8 +27,8 @@ struct Motion<'a> {
     /// when they change).
     last_watch: u32,
     last_rejected: u64,
-    telemetry: Pub<Telemetry>,
-    truth: Pub<StageTruth>,
+    telemetry: Publisher<Telemetry>,
+    truth: Publisher<StageTruth>,
 }
 
 impl Worker for Motion<'_> {
@@ -156,56 +156,47 @@ impl Worker for Motion<'_> {
             );
         }
         let meas = self.servo.measured().unwrap_or([f64::NAN; 2]);
-        ipc::send(
-            &self.telemetry,
-            Telemetry {
-                stamp: self.ctx.stamp(now, now.t_ns, now.tick),
-                cmd_x_um: o.cmd[0],
-                cmd_y_um: o.cmd[1],
-                true_x_um: o.truth[0],
-                true_y_um: o.truth[1],
-                meas_x_um: meas[0],
-                meas_y_um: meas[1],
-                enc_x_um: o.enc[0],
-                enc_y_um: o.enc[1],
-                ctrl_err_x_um: o.ctrl_err[0],
-                ctrl_err_y_um: o.ctrl_err[1],
-                u_x_v: o.u[0],
-                u_y_v: o.u[1],
-                measurements: self.servo.measurements,
-                rejected: self.servo.rejected,
-                missed_ticks: self.servo.missed_ticks,
-                watchdog: o.watch as u64,
-                watchdog_ticks: self.servo.watchdog_ticks,
-                tick_late_ns: now.late_ns,
-                models_adopted: self.servo.models_adopted,
-                meas_generation: self.servo.meas_generation,
-                stale_generation: self.servo.stale_generation,
-                bad_setpoints: self.bad_setpoints,
-                plant_state: self.servo.plant_states(),
-            },
-        )?;
+        self.telemetry.send(Telemetry {
+            stamp: self.ctx.stamp(now, now.t_ns, now.tick),
+            cmd_x_um: o.cmd[0],
+            cmd_y_um: o.cmd[1],
+            true_x_um: o.truth[0],
+            true_y_um: o.truth[1],
+            meas_x_um: meas[0],
+            meas_y_um: meas[1],
+            enc_x_um: o.enc[0],
+            enc_y_um: o.enc[1],
+            ctrl_err_x_um: o.ctrl_err[0],
+            ctrl_err_y_um: o.ctrl_err[1],
+            u_x_v: o.u[0],
+            u_y_v: o.u[1],
+            measurements: self.servo.measurements,
+            rejected: self.servo.rejected,
+            missed_ticks: self.servo.missed_ticks,
+            watchdog: o.watch as u64,
+            watchdog_ticks: self.servo.watchdog_ticks,
+            tick_late_ns: now.late_ns,
+            models_adopted: self.servo.models_adopted,
+            meas_generation: self.servo.meas_generation,
+            stale_generation: self.servo.stale_generation,
+            bad_setpoints: self.bad_setpoints,
+            plant_state: self.servo.plant_states(),
+        })?;
         let t_next = now.t_ns + self.ctx.spec.tick_ns();
         self.send_truth(now, t_next, now.tick + 1)?;
-        Ok(Outcome {
-            next_due: now.tick + 1,
-            published: Channel::Telemetry.bit() | Channel::StageTruth.bit(),
-        })
+        Ok(Outcome::due(now.tick + 1))
     }
 }
 
 impl Motion<'_> {
     fn send_truth(&self, now: &Now, t_ns: u64, seq: u64) -> Result<()> {
         let p = self.servo.truth_now();
-        ipc::send(
-            &self.truth,
-            StageTruth {
-                stamp: self.ctx.stamp(now, t_ns, seq),
-                x_um: p.0,
-                y_um: p.1,
-                theta_rad: p.2,
-            },
-        )?;
+        self.truth.send(StageTruth {
+            stamp: self.ctx.stamp(now, t_ns, seq),
+            x_um: p.0,
+            y_um: p.1,
+            theta_rad: p.2,
+        })?;
         Ok(())
     }
 }
@@ -295,17 +286,17 @@ pub fn run(ctx: &Ctx) -> Result<()> {
     let mut m = Motion {
         ctx,
         servo,
-        measurements: Inbox::new(ctx, Channel::Measurement, |m: &Measurement| &m.stamp)?,
-        setpoints: Inbox::new(ctx, Channel::Setpoint, |s: &Setpoint| &s.stamp)?,
-        models: Inbox::new(ctx, Channel::PlantModel, |m: &PlantModel| &m.stamp)?,
+        measurements: Inbox::new(ctx, |m: &Measurement| &m.stamp)?,
+        setpoints: Inbox::new(ctx, |s: &Setpoint| &s.stamp)?,
+        models: Inbox::new(ctx, |m: &PlantModel| &m.stamp)?,
         setpoint: None,
         bad_setpoints: 0,
         last_tick: None,
         resume_after,
         last_watch: crate::servo::Watch::Ok as u32,
         last_rejected: 0,
-        telemetry: ctx.publisher(Channel::Telemetry)?,
-        truth: ctx.publisher(Channel::StageTruth)?,
+        telemetry: ctx.publisher()?,
+        truth: ctx.publisher()?,
     };
     // The pose at t = 0, before the first tick.
     m.send_truth(&Now::START, 0, 0)?;

@@ -20,6 +20,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context as _, Result};
 use iceoryx2::prelude::*;
+use pixelstage_interfaces::contract::Data;
 use pixelstage_interfaces::ipc::{self, Pub, Sub};
 use pixelstage_interfaces::launch::{ClockMode, Launch, WaitKind};
 use pixelstage_interfaces::msg::check::Check;
@@ -92,6 +93,54 @@ pub struct Ctx {
     pub restarts: u32,
     /// The run's log folder, where it leaves its latency histograms.
     pub log_dir: Option<std::path::PathBuf>,
+    /// Channels published on during the tick being handled: set by every
+    /// [`Publisher`] and [`FramePublisher`] of this context as it sends, taken by
+    /// the runtime into the tick's acknowledgement.
+    published: std::sync::Arc<AtomicU64>,
+}
+
+/// A publisher of a data channel through the node runtime: sending marks the
+/// channel in the tick's acknowledgement, so that the clock wakes its subscribers.
+pub struct Publisher<M: Data> {
+    port: Pub<M>,
+    published: std::sync::Arc<AtomicU64>,
+}
+
+impl<M: Data> Publisher<M> {
+    /// Publish `value` (copied into a loaned sample).
+    pub fn send(&self, value: M) -> Result<()> {
+        ipc::send(&self.port, value)?;
+        self.published.fetch_or(M::CHANNEL.bit(), Ordering::Relaxed);
+        Ok(())
+    }
+}
+
+/// A frame in shared memory, written and ready to send.
+pub type FrameSample =
+    iceoryx2::sample_mut::SampleMut<ipc::Svc, [u8], pixelstage_interfaces::msg::FrameHeader>;
+
+/// The frame publisher through the node runtime: like [`Publisher`], sending marks
+/// the frame channel in the tick's acknowledgement.
+pub struct FramePublisher {
+    /// The iceoryx2 port, to loan samples from.
+    pub port: iceoryx2::port::publisher::Publisher<
+        ipc::Svc,
+        [u8],
+        pixelstage_interfaces::msg::FrameHeader,
+    >,
+    published: std::sync::Arc<AtomicU64>,
+}
+
+impl FramePublisher {
+    /// Send a frame written into a loaned sample.
+    pub fn send(&self, sample: FrameSample) -> Result<()> {
+        sample
+            .send()
+            .map_err(|e| anyhow::anyhow!("send frame: {e:?}"))?;
+        self.published
+            .fetch_or(Channel::Frames.bit(), Ordering::Relaxed);
+        Ok(())
+    }
 }
 
 fn env(name: &str) -> Result<String> {
@@ -129,27 +178,40 @@ impl Ctx {
             node,
             restarts,
             log_dir,
+            published: Default::default(),
         })
     }
 
-    /// Publisher of a fixed-size channel.
-    pub fn publisher<T: Debug + ZeroCopySend + 'static>(&self, channel: Channel) -> Result<Pub<T>> {
-        let svc = ipc::pubsub::<T>(&self.node, &self.run_id, channel)?;
-        svc.publisher_builder()
-            .create()
-            .map_err(|e| anyhow::anyhow!("create publisher on {channel:?}: {e:?}"))
+    /// The channels published on since the last call (the runtime's, after each
+    /// tick).
+    fn take_published(&self) -> u64 {
+        self.published.swap(0, Ordering::Relaxed)
     }
 
-    /// Subscriber of a fixed-size channel.
-    pub fn subscriber<T: Debug + ZeroCopySend + 'static>(
-        &self,
-        channel: Channel,
-    ) -> Result<Sub<T>> {
-        let svc = ipc::pubsub::<T>(&self.node, &self.run_id, channel)?;
-        svc.subscriber_builder()
-            .buffer_size(ipc::qos(channel).buffer)
+    /// Publisher of a data channel: its channel and settings come with its type.
+    pub fn publisher<M: Data>(&self) -> Result<Publisher<M>> {
+        Ok(Publisher {
+            port: ipc::publisher::<M>(&self.node, &self.run_id)?,
+            published: self.published.clone(),
+        })
+    }
+
+    /// Subscriber of a data channel.
+    pub fn subscriber<M: Data>(&self) -> Result<Sub<M>> {
+        Ok(ipc::subscriber::<M>(&self.node, &self.run_id)?)
+    }
+
+    /// The frame publisher, for frames of `frame_bytes`.
+    pub fn frame_publisher(&self, frame_bytes: usize) -> Result<FramePublisher> {
+        let port = ipc::frames(&self.node, &self.run_id)?
+            .publisher_builder()
+            .initial_max_slice_len(frame_bytes)
             .create()
-            .map_err(|e| anyhow::anyhow!("create subscriber on {channel:?}: {e:?}"))
+            .map_err(|e| anyhow::anyhow!("create frame publisher: {e:?}"))?;
+        Ok(FramePublisher {
+            port,
+            published: self.published.clone(),
+        })
     }
 
     /// A stamp for a message valid at `t_ns`, published now.
@@ -211,8 +273,20 @@ impl Now {
 pub struct Outcome {
     /// Next tick it must run on its own schedule (`u64::MAX`: only when woken by data).
     pub next_due: u64,
-    /// Mask of channels it published on.
+    /// Channels it published on besides those its [`Publisher`]s and
+    /// [`FramePublisher`] mark themselves (a feeder of raw recorded bytes).
     pub published: u64,
+}
+
+impl Outcome {
+    /// Due again at tick `next_due`; the channels published are the ones its
+    /// publishers marked.
+    pub fn due(next_due: u64) -> Self {
+        Self {
+            next_due,
+            published: 0,
+        }
+    }
 }
 
 /// A service's behaviour, one tick at a time.
@@ -262,7 +336,7 @@ const STREAMS: usize = 8;
 /// whose sequence number or time is below the last of its stream (the same
 /// publisher generation and [`Check::stream`]), is dropped and counted
 /// ([`bad_messages`]), never handed to the worker.
-pub struct Inbox<T: Debug + ZeroCopySend + Copy + Check + 'static> {
+pub struct Inbox<T: Data + Check> {
     sub: Sub<T>,
     held: VecDeque<T>,
     stamp_of: fn(&T) -> &Stamp,
@@ -270,11 +344,12 @@ pub struct Inbox<T: Debug + ZeroCopySend + Copy + Check + 'static> {
     streams: Vec<(u32, u64, u64, u64)>,
 }
 
-impl<T: Debug + ZeroCopySend + Copy + Check + 'static> Inbox<T> {
-    /// Subscribe to `channel`; `stamp_of` finds a message's stamp.
-    pub fn new(ctx: &Ctx, channel: Channel, stamp_of: fn(&T) -> &Stamp) -> Result<Self> {
+impl<T: Data + Check> Inbox<T> {
+    /// Subscribe to `T`'s channel; `stamp_of` finds a message's stamp.
+    pub fn new(ctx: &Ctx, stamp_of: fn(&T) -> &Stamp) -> Result<Self> {
+        let channel = T::CHANNEL;
         Ok(Self {
-            sub: ctx.subscriber(channel)?,
+            sub: ctx.subscriber()?,
             held: VecDeque::with_capacity(ipc::qos(channel).buffer),
             stamp_of,
             channel,
@@ -341,84 +416,37 @@ impl<T: Debug + ZeroCopySend + Copy + Check + 'static> Inbox<T> {
     }
 }
 
-/// Ports of the clock protocol on the worker side.
+/// Ports of the clock protocol on the worker side, and the control it obeys.
 struct ClockPorts {
-    ack: Pub<Ack>,
-    ack_notifier: iceoryx2::port::notifier::Notifier<ipc::Svc>,
-    tick_sub: Sub<Tick>,
-    wake: iceoryx2::port::listener::Listener<ipc::Svc>,
+    clock: pixelstage_interfaces::protocol::clock::Worker,
     control: Sub<Control>,
 }
 
 impl ClockPorts {
-    fn new(ctx: &Ctx) -> Result<Self> {
-        let run = &ctx.run_id;
+    fn new(ctx: &Ctx, control: Sub<Control>) -> Result<Self> {
         // The clock addresses a process by its slot (its index; a swap's replacement
         // in lockstep has one of its own).
-        let slot = ctx.worker_index.to_string();
-        let q = ipc::Qos {
-            history: 0,
-            buffer: 16,
-            max_publishers: 16,
-            max_subscribers: 4,
-        };
-        let ack_svc = ipc::open_typed::<Ack>(&ctx.node, &names::ack_service(run), q)?;
-        let ack = ack_svc
-            .publisher_builder()
-            .create()
-            .map_err(|e| anyhow::anyhow!("create ack publisher: {e:?}"))?;
-        let ack_notifier = ipc::event(&ctx.node, &names::ack_event(run))?
-            .notifier_builder()
-            .create()
-            .map_err(|e| anyhow::anyhow!("create ack notifier: {e:?}"))?;
-        let tq = ipc::Qos {
-            history: 0,
-            buffer: 4,
-            max_publishers: 2,
-            max_subscribers: 2,
-        };
-        let tick_svc = ipc::open_typed::<Tick>(&ctx.node, &names::tick_service(run, &slot), tq)?;
-        let tick_sub = tick_svc
-            .subscriber_builder()
-            .buffer_size(4)
-            .create()
-            .map_err(|e| anyhow::anyhow!("create tick subscriber: {e:?}"))?;
-        let wake = ipc::event(&ctx.node, &names::wake_event(run, &slot))?
-            .listener_builder()
-            .create()
-            .map_err(|e| anyhow::anyhow!("create wake listener: {e:?}"))?;
-        let control = control_service(ctx)?
-            .subscriber_builder()
-            .create()
-            .map_err(|e| anyhow::anyhow!("create control subscriber: {e:?}"))?;
-        Ok(Self {
-            ack,
-            ack_notifier,
-            tick_sub,
-            wake,
-            control,
-        })
+        let clock = pixelstage_interfaces::protocol::clock::Worker::open(
+            &ctx.node,
+            &ctx.run_id,
+            ctx.worker_index as usize,
+        )?;
+        Ok(Self { clock, control })
     }
 
     fn send_ack(&self, ctx: &Ctx, tick: u64, out: Outcome, wake_on: u64) -> Result<()> {
-        ipc::send(
-            &self.ack,
-            Ack {
-                stamp: Stamp {
-                    generation: ctx.generation,
-                    ..Stamp::default()
-                },
-                worker: ctx.worker_index,
-                reserved: 0,
-                tick,
-                next_due: out.next_due,
-                published: out.published,
-                wake_on,
+        self.clock.send_ack(Ack {
+            stamp: Stamp {
+                generation: ctx.generation,
+                ..Stamp::default()
             },
-        )?;
-        self.ack_notifier
-            .notify()
-            .map_err(|e| anyhow::anyhow!("notify ack: {e:?}"))?;
+            worker: ctx.worker_index,
+            reserved: 0,
+            tick,
+            next_due: out.next_due,
+            published: out.published,
+            wake_on,
+        })?;
         Ok(())
     }
 
@@ -430,12 +458,8 @@ impl ClockPorts {
     ) -> Result<Option<Tick>> {
         let start = Instant::now();
         loop {
-            if let Some(t) = self
-                .tick_sub
-                .receive()
-                .map_err(|e| anyhow::anyhow!("receive tick: {e:?}"))?
-            {
-                return Ok(Some(*t));
+            if let Some(t) = self.clock.next_tick()? {
+                return Ok(Some(t));
             }
             if termination_requested() || orphaned() {
                 return Ok(None);
@@ -445,27 +469,9 @@ impl ClockPorts {
                 continue;
             }
             idle()?;
-            ipc::wait_event(&self.wake, Duration::from_millis(50))?;
+            self.clock.wait(Duration::from_millis(50))?;
         }
     }
-}
-
-/// The control service (start / stop) of a run.
-pub fn control_service(
-    ctx: &Ctx,
-) -> Result<iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Svc, Control, ()>>
-{
-    let q = ipc::Qos {
-        history: 1,
-        buffer: 4,
-        max_publishers: 2,
-        max_subscribers: 16,
-    };
-    Ok(ipc::open_typed::<Control>(
-        &ctx.node,
-        &names::control_service(&ctx.run_id),
-        q,
-    )?)
 }
 
 static PARENT: std::sync::OnceLock<libc::pid_t> = std::sync::OnceLock::new();
@@ -480,8 +486,9 @@ fn orphaned() -> bool {
 /// Run `worker` under the clock of the run until the run stops.
 pub fn run<W: Worker>(ctx: &Ctx, worker: &mut W) -> Result<()> {
     let _ = orphaned(); // remember the parent
-    let ports = ClockPorts::new(ctx)?;
-    let mut beat = Beat::new(ctx)?;
+    let sup = pixelstage_interfaces::protocol::supervision::Worker::open(&ctx.node, &ctx.run_id)?;
+    let ports = ClockPorts::new(ctx, sup.control)?;
+    let mut beat = Beat::new(ctx, sup.heartbeat);
     let spin = Duration::from_micros(ctx.spec.run.spin_us);
     let ready = Outcome {
         next_due: worker.first_due(),
@@ -538,9 +545,10 @@ fn run_clock<W: Worker>(
                 if beat.ticks == 1 {
                     tracing::info!(tick = t.tick, "first tick");
                 }
-                let out = worker
+                let mut out = worker
                     .tick(&now)
                     .with_context(|| format!("{} at tick {}", ctx.worker, t.tick))?;
+                out.published |= ctx.take_published();
                 ports.send_ack(ctx, t.tick, out, 0)?;
             }
             Ok(())
@@ -646,25 +654,9 @@ struct Beat {
     seq: u64,
 }
 
-/// The quality of service of the heartbeat service.
-pub const HEARTBEAT_QOS: ipc::Qos = ipc::Qos {
-    history: 1,
-    buffer: 64,
-    max_publishers: 32,
-    max_subscribers: 8,
-};
-
 impl Beat {
-    fn new(ctx: &Ctx) -> Result<Self> {
-        let publisher = ipc::open_typed::<Heartbeat>(
-            &ctx.node,
-            &names::heartbeat_service(&ctx.run_id),
-            HEARTBEAT_QOS,
-        )?
-        .publisher_builder()
-        .create()
-        .map_err(|e| anyhow::anyhow!("create heartbeat publisher: {e:?}"))?;
-        Ok(Self {
+    fn new(ctx: &Ctx, publisher: Pub<Heartbeat>) -> Self {
+        Self {
             publisher,
             period_ns: ctx.spec.run.heartbeat_ms * 1_000_000,
             last_ns: 0,
@@ -672,7 +664,7 @@ impl Beat {
             ticks_at_last: 0,
             late_ns: 0,
             seq: 0,
-        })
+        }
     }
 
     /// Send a heartbeat if one is due.
@@ -859,9 +851,10 @@ fn run_realtime<W: Worker>(
         if last_tick.is_none() {
             tracing::info!(tick, late_us = now.late_ns / 1000, "first tick");
         }
-        let out = worker
+        let mut out = worker
             .tick(&now)
             .with_context(|| format!("{} at tick {tick}", ctx.worker))?;
+        out.published |= ctx.take_published();
         notifiers.notify(ctx, out.published)?;
         beat.ticks += 1;
         beat.late_ns = now.late_ns;

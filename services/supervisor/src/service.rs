@@ -7,13 +7,13 @@
 //! so the LCD shows the target at minus the desired stage position.
 
 use anyhow::Result;
-use pixelstage_interfaces::ipc::{self, Pub};
+
 use pixelstage_interfaces::launch::{ControllerKind, PlannerKind};
 use pixelstage_interfaces::msg::{
     pattern, status, Display, Measurement, PlantModel, Setpoint, Telemetry,
 };
-use pixelstage_interfaces::names::Channel;
-use pixelstage_node::{Ctx, Inbox, Now, Outcome, Worker};
+
+use pixelstage_node::{Ctx, Inbox, Now, Outcome, Publisher, Worker};
 
 use crate::identify::Identifier;
 use crate::path::Trajectory;
@@ -33,7 +33,7 @@ struct Planning {
 struct Identification {
     telemetry: Inbox<Telemetry>,
     axes: [Identifier; 2],
-    models: Pub<PlantModel>,
+    models: Publisher<PlantModel>,
 }
 
 impl Identification {
@@ -70,7 +70,7 @@ impl Identification {
                     kv_mm_s_per_v: m.velocity_gain(),
                     tau_m_s: m.mechanical_time_constant().unwrap_or(f64::NAN),
                 };
-                ipc::send(&self.models, model)?;
+                self.models.send(model)?;
                 sent.push(model);
             }
         }
@@ -84,8 +84,8 @@ struct Supervisor<'a> {
     period: u64,
     tick_ns: u64,
     seq: u64,
-    display: Pub<Display>,
-    setpoint: Pub<Setpoint>,
+    display: Publisher<Display>,
+    setpoint: Publisher<Setpoint>,
     identification: Option<Identification>,
     planning: Option<Planning>,
     /// `planner = "model"`: the setpoint corrected on the model before the run (and
@@ -126,31 +126,25 @@ impl Supervisor<'_> {
         };
         let s_display = desired;
         let stamp = self.ctx.stamp(now, now.t_ns, self.seq);
-        ipc::send(
-            &self.display,
-            Display {
-                stamp,
-                target_x_um: -s_display.pos[0],
-                target_y_um: -s_display.pos[1],
-                pattern: pattern::CROSSHAIR,
-                reserved: 0,
-            },
-        )?;
-        ipc::send(
-            &self.setpoint,
-            Setpoint {
-                stamp,
-                x_um: s.pos[0],
-                y_um: s.pos[1],
-                vx_um_s: s.vel[0],
-                vy_um_s: s.vel[1],
-                end_ns,
-                end_x_um: e.pos[0],
-                end_y_um: e.pos[1],
-                end_vx_um_s: e.vel[0],
-                end_vy_um_s: e.vel[1],
-            },
-        )?;
+        self.display.send(Display {
+            stamp,
+            target_x_um: -s_display.pos[0],
+            target_y_um: -s_display.pos[1],
+            pattern: pattern::CROSSHAIR,
+            reserved: 0,
+        })?;
+        self.setpoint.send(Setpoint {
+            stamp,
+            x_um: s.pos[0],
+            y_um: s.pos[1],
+            vx_um_s: s.vel[0],
+            vy_um_s: s.vel[1],
+            end_ns,
+            end_x_um: e.pos[0],
+            end_y_um: e.pos[1],
+            end_vx_um_s: e.vel[0],
+            end_vy_um_s: e.vel[1],
+        })?;
         self.seq += 1;
         Ok(())
     }
@@ -159,12 +153,8 @@ impl Supervisor<'_> {
 impl Worker for Supervisor<'_> {
     fn tick(&mut self, now: &Now) -> Result<Outcome> {
         self.publish(now)?;
-        let mut published = Channel::Display.bit() | Channel::Setpoint.bit();
         if let Some(id) = &mut self.identification {
             let models = id.run(self.ctx, now)?;
-            if !models.is_empty() {
-                published |= Channel::PlantModel.bit();
-            }
             if let Some(mp) = &mut self.precomp {
                 for m in &models {
                     mp.offer(m.axis as usize, m.b, m.a, m.kv_mm_s_per_v, m.tau_m_s);
@@ -180,10 +170,7 @@ impl Worker for Supervisor<'_> {
                 }
             }
         }
-        Ok(Outcome {
-            next_due: (now.tick / self.period + 1) * self.period,
-            published,
-        })
+        Ok(Outcome::due((now.tick / self.period + 1) * self.period))
     }
 }
 
@@ -206,13 +193,13 @@ pub fn run(ctx: &Ctx) -> Result<()> {
         period: ctx.spec.display_ticks(),
         tick_ns: ctx.spec.tick_ns(),
         seq: 0,
-        display: ctx.publisher(Channel::Display)?,
-        setpoint: ctx.publisher(Channel::Setpoint)?,
+        display: ctx.publisher()?,
+        setpoint: ctx.publisher()?,
         identification: if ctx.spec.motion.controller == ControllerKind::Msp {
             Some(Identification {
-                telemetry: Inbox::new(ctx, Channel::Telemetry, |t: &Telemetry| &t.stamp)?,
+                telemetry: Inbox::new(ctx, |t: &Telemetry| &t.stamp)?,
                 axes: [Identifier::default(), Identifier::default()],
-                models: ctx.publisher(Channel::PlantModel)?,
+                models: ctx.publisher()?,
             })
         } else {
             None
@@ -233,9 +220,7 @@ pub fn run(ctx: &Ctx) -> Result<()> {
                         },
                         l.path.planner_step_um,
                     ),
-                    measurements: Inbox::new(ctx, Channel::Measurement, |m: &Measurement| {
-                        &m.stamp
-                    })?,
+                    measurements: Inbox::new(ctx, |m: &Measurement| &m.stamp)?,
                     every,
                     next: 0,
                 })

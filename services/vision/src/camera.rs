@@ -5,10 +5,9 @@
 //! sample, and read in place by every subscriber.
 
 use anyhow::{anyhow, Result};
-use iceoryx2::port::publisher::Publisher;
-use pixelstage_interfaces::ipc::{self, Svc};
+
 use pixelstage_interfaces::msg::{pixel_format, Display, FrameHeader, StageTruth};
-use pixelstage_interfaces::names::Channel;
+
 use pixelstage_node::{Ctx, Inbox, Now, Outcome, Worker};
 
 use crate::display::Emission;
@@ -27,7 +26,7 @@ struct CameraWorker<'a> {
     /// Recent true poses, oldest first (for motion blur over the exposure).
     history: std::collections::VecDeque<StageTruth>,
     last_display: Display,
-    frames: Publisher<Svc, [u8], FrameHeader>,
+    frames: pixelstage_node::FramePublisher,
     /// Scratch: the poses over the exposure.
     poses: Vec<Pose>,
     period: u64,
@@ -101,6 +100,7 @@ impl Worker for CameraWorker<'_> {
         let (w, h) = (cam.width, cam.height);
         let mut sample = self
             .frames
+            .port
             .loan_slice_uninit(w * h)
             .map_err(|e| anyhow!("loan frame: {e:?}"))?;
         let seed = self.ctx.spec.run.seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ self.seq;
@@ -118,7 +118,7 @@ impl Worker for CameraWorker<'_> {
         );
         // SAFETY: render wrote every byte of the payload.
         let sample = unsafe { sample.assume_init() };
-        sample.send().map_err(|e| anyhow!("send frame: {e:?}"))?;
+        self.frames.send(sample)?;
         Ok(self.sent(now))
     }
 }
@@ -140,6 +140,7 @@ impl CameraWorker<'_> {
         let (w, h) = (cam.width, cam.height);
         let sample = self
             .frames
+            .port
             .loan_slice_uninit(w * h)
             .map_err(|e| anyhow!("loan frame: {e:?}"))?;
         let mut sample = sample.write_from_slice(frame);
@@ -154,17 +155,14 @@ impl CameraWorker<'_> {
             (0.0, 0.0),
             self.last_display.stamp.seq,
         );
-        sample.send().map_err(|e| anyhow!("send frame: {e:?}"))?;
+        self.frames.send(sample)?;
         Ok(self.sent(now))
     }
 
     /// After a frame was sent: count it, and come back a frame period later.
     fn sent(&mut self, now: &Now) -> Outcome {
         self.seq += 1;
-        Outcome {
-            next_due: now.tick + self.period,
-            published: Channel::Frames.bit(),
-        }
+        Outcome::due(now.tick + self.period)
     }
 }
 
@@ -223,18 +221,14 @@ fn pose_at(h: &std::collections::VecDeque<StageTruth>, t: f64) -> Pose {
 pub fn run(ctx: &Ctx) -> Result<()> {
     let l = &ctx.spec;
     let renderer = Renderer::new(Camera::from_launch(l));
-    let frames = ipc::frames(&ctx.node, &ctx.run_id)?
-        .publisher_builder()
-        .initial_max_slice_len(renderer.cam.width * renderer.cam.height)
-        .create()
-        .map_err(|e| anyhow!("create frame publisher: {e:?}"))?;
+    let frames = ctx.frame_publisher(renderer.cam.width * renderer.cam.height)?;
     let mut w = CameraWorker {
         ctx,
         renderer,
         scene: Scene::from_launch(l),
         emission: None,
-        truth: Inbox::new(ctx, Channel::StageTruth, |m: &StageTruth| &m.stamp)?,
-        display: Inbox::new(ctx, Channel::Display, |m: &Display| &m.stamp)?,
+        truth: Inbox::new(ctx, |m: &StageTruth| &m.stamp)?,
+        display: Inbox::new(ctx, |m: &Display| &m.stamp)?,
         history: std::collections::VecDeque::with_capacity(64),
         poses: Vec::with_capacity(16),
         last_display: Display::default(),

@@ -5,10 +5,10 @@ use std::collections::VecDeque;
 
 use anyhow::{anyhow, Result};
 use iceoryx2::port::subscriber::Subscriber;
-use pixelstage_interfaces::ipc::{self, Pub, Svc};
+use pixelstage_interfaces::ipc::{self, Svc};
 use pixelstage_interfaces::msg::{series, status, FrameHeader, Measurement};
 use pixelstage_interfaces::names::Channel;
-use pixelstage_node::{Ctx, Now, Outcome, Worker};
+use pixelstage_node::{Ctx, Now, Outcome, Publisher, Worker};
 
 use crate::locate::fit::{refine_multistart, Model};
 use crate::locate::{ImageView, TargetLocator};
@@ -20,7 +20,7 @@ struct LocatorWorker<'a> {
     cam: Camera,
     locator: TargetLocator,
     frames: Subscriber<Svc, [u8], FrameHeader>,
-    out: Pub<Measurement>,
+    out: Publisher<Measurement>,
     /// Measurements waiting for their release time.
     pending: VecDeque<Measurement>,
     tau_ns: u64,
@@ -200,7 +200,6 @@ impl Worker for LocatorWorker<'_> {
             }
             self.pending.push_back(m);
         }
-        let mut published = 0;
         // Publish on the tick before the release so the servo tick at the release
         // time acts on it.
         while let Some(m) = self.pending.front() {
@@ -209,22 +208,18 @@ impl Worker for LocatorWorker<'_> {
             }
             let mut m = self.pending.pop_front().expect("front exists");
             m.stamp.pub_ns = now.pub_ns();
-            ipc::send(&self.out, m)?;
+            self.out.send(m)?;
             if !now.lockstep {
                 pixelstage_node::latency::record(
                     series::EXPOSURE_TO_MEASUREMENT,
                     m.stamp.pub_ns.saturating_sub(m.stamp.t_ns),
                 );
             }
-            published = Channel::Measurement.bit();
         }
         let next_due = self.pending.front().map_or(u64::MAX, |m| {
             (m.release_ns / self.tick_ns).saturating_sub(1)
         });
-        Ok(Outcome {
-            next_due,
-            published,
-        })
+        Ok(Outcome::due(next_due))
     }
 }
 
@@ -241,7 +236,7 @@ pub fn run(ctx: &Ctx) -> Result<()> {
         cam: Camera::from_launch(l),
         locator: TargetLocator::from_launch(l),
         frames,
-        out: ctx.publisher(Channel::Measurement)?,
+        out: ctx.publisher()?,
         pending: VecDeque::with_capacity(depth),
         tau_ns: l.tau_ticks() * l.tick_ns(),
         tick_ns: l.tick_ns(),
