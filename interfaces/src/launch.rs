@@ -497,6 +497,26 @@ pub enum ControllerKind {
     Dual,
 }
 
+impl ControllerKind {
+    /// Every kind.
+    pub const ALL: [ControllerKind; 4] = [Self::Pi, Self::Smith, Self::Msp, Self::Dual];
+
+    /// Its name in a launch file.
+    pub const fn name(self) -> &'static str {
+        match self {
+            Self::Pi => "pi",
+            Self::Smith => "smith",
+            Self::Msp => "msp",
+            Self::Dual => "dual",
+        }
+    }
+
+    /// The kind named `s` (as in a launch file).
+    pub fn parse(s: &str) -> Option<Self> {
+        Self::ALL.into_iter().find(|k| k.name() == s)
+    }
+}
+
 /// How the PI's gains are given.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]

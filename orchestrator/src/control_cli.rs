@@ -59,6 +59,9 @@ pub fn config(a: &StepArgs) -> Result<StepConfig> {
             a.controller
         )
     })?;
+    if controller == ControllerKind::Dual {
+        bail!("--controller dual: the step simulation has no encoders, which the dual loop needs (pi, smith, msp)");
+    }
     if !(a.p.is_finite() && a.p > 0.0) {
         bail!(
             "--p {}: the proportional gain must be a finite number > 0",

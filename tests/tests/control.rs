@@ -221,6 +221,7 @@ fn step_rejects_bad_gains_and_delays_with_a_clear_message() {
         (vec!["--i", "inf"], "--i inf"),
         (vec!["--delay-ms", "100.5"], "whole number of 1 ms ticks"),
         (vec!["--controller", "pid"], "unknown controller"),
+        (vec!["--controller", "dual"], "has no encoders"),
         (vec!["--plant", "linear"], "unknown plant"),
     ] {
         let o = pixelstage().arg("step").args(&args).output().unwrap();

@@ -10,37 +10,11 @@
 use crate::controller::{Pi, SmithModel};
 use crate::plant::Tf3;
 
-/// Which controller closes the loop.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum ControllerKind {
-    /// PI on the delayed measurement.
-    Pi,
-    /// Smith predictor with a fixed model (Eq. 12 corrected).
-    Smith,
-    /// Modified Smith predictor: its model is replaced by online estimates.
-    Msp,
-}
-
-impl ControllerKind {
-    /// Parse `pi`, `smith` or `msp`.
-    pub fn parse(s: &str) -> Option<Self> {
-        match s {
-            "pi" => Some(Self::Pi),
-            "smith" => Some(Self::Smith),
-            "msp" => Some(Self::Msp),
-            _ => None,
-        }
-    }
-
-    /// The name `parse` takes.
-    pub fn name(self) -> &'static str {
-        match self {
-            Self::Pi => "pi",
-            Self::Smith => "smith",
-            Self::Msp => "msp",
-        }
-    }
-}
+/// Which controller closes the loop: the launch file's kinds, one type for the
+/// motion process and these simulations. `Dual` needs encoders, which these
+/// simulations do not have: it closes the loop like `Pi` here, and the `step`
+/// command refuses it.
+pub use pixelstage_interfaces::launch::ControllerKind;
 
 /// A source of plant models for the modified Smith predictor: it observes the
 /// aligned input and delayed measured output of each tick and may return new
@@ -141,7 +115,7 @@ pub fn simulate(c: &StepConfig, mut estimator: Option<&mut dyn ModelEstimator>) 
             (0.0, 0)
         };
         let fb = match c.controller {
-            ControllerKind::Pi => y_meas,
+            ControllerKind::Pi | ControllerKind::Dual => y_meas,
             ControllerKind::Smith | ControllerKind::Msp => {
                 if k >= d {
                     sm.predict(y_meas, k_meas as u64)
