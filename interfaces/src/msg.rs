@@ -94,14 +94,6 @@ pub struct Control {
     pub reserved: u32,
 }
 
-/// Pattern shown on the display.
-pub mod pattern {
-    /// The crosshair target (two perpendicular bright lines on black).
-    pub const CROSSHAIR: u32 = 0;
-    /// The checkered target (four grey areas meeting at a corner).
-    pub const CHECKER: u32 = 1;
-}
-
 /// Supervisor -> vision: what the LCD shows from `stamp.t_ns` on.
 #[derive(
     Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable,
@@ -116,10 +108,6 @@ pub struct Display {
     pub target_x_um: f64,
     /// See `target_x_um`.
     pub target_y_um: f64,
-    /// One of [`pattern`].
-    pub pattern: u32,
-    /// Reserved, zero.
-    pub reserved: u32,
 }
 
 /// Supervisor -> motion: the desired stage motion over one display period, as the
@@ -490,9 +478,7 @@ pub struct Heartbeat {
 /// Checks of a message's own fields, applied by every receiver before it acts on
 /// one (`pixelstage_node::Inbox`): a message that fails is counted and dropped.
 pub mod check {
-    use super::{
-        pattern, status, Display, Measurement, PlantModel, Setpoint, StageTruth, Telemetry,
-    };
+    use super::{status, Display, Measurement, PlantModel, Setpoint, StageTruth, Telemetry};
 
     /// The largest position a message may carry, um (1 m: beyond any display).
     pub const MAX_POS_UM: f64 = 1e6;
@@ -592,9 +578,6 @@ pub mod check {
         fn problem(&self) -> Option<&'static str> {
             if !positions(&[self.target_x_um, self.target_y_um]) {
                 return Some("a target position that is not finite or beyond 1 m");
-            }
-            if self.pattern > pattern::CHECKER {
-                return Some("an unknown pattern");
             }
             None
         }
@@ -703,7 +686,7 @@ pub mod check {
             .problem()
             .is_some());
             assert!(Display {
-                pattern: 7,
+                target_y_um: f64::INFINITY,
                 ..Display::default()
             }
             .problem()

@@ -33,7 +33,7 @@ use crate::names::Channel;
 /// The first bytes of `messages.bin`.
 pub const MAGIC: [u8; 8] = *b"PXSREC\0\0";
 /// The format version this build writes and reads.
-pub const VERSION: u32 = 1;
+pub const VERSION: u32 = 2;
 /// Kind byte of a tick's published-channel mask.
 pub const PUBLISHED: u8 = 255;
 /// Largest frame entry read back (header and pixels), bytes: a 4096 x 4096 16-bit frame.

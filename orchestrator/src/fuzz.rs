@@ -456,8 +456,6 @@ fn exec(target: Target, input: &[u8], scratch: &Path, rng: &mut Xoshiro256PlusPl
                 stamp,
                 target_x_um: f(4),
                 target_y_um: f(5),
-                pattern: words[6] as u32,
-                reserved: 0,
             }
             .problem();
             let hdr = FrameHeader {

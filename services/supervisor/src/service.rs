@@ -9,9 +9,7 @@
 use anyhow::Result;
 
 use pixelstage_interfaces::launch::{ControllerKind, PlannerKind};
-use pixelstage_interfaces::msg::{
-    pattern, status, Display, Measurement, PlantModel, Setpoint, Telemetry,
-};
+use pixelstage_interfaces::msg::{status, Display, Measurement, PlantModel, Setpoint, Telemetry};
 
 use pixelstage_node::{Ctx, Inbox, Now, Outcome, Publisher, Worker};
 
@@ -130,8 +128,6 @@ impl Supervisor<'_> {
             stamp,
             target_x_um: -s_display.pos[0],
             target_y_um: -s_display.pos[1],
-            pattern: pattern::CROSSHAIR,
-            reserved: 0,
         })?;
         self.setpoint.send(Setpoint {
             stamp,
