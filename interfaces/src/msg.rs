@@ -177,18 +177,68 @@ pub struct FrameHeader {
     pub display_seq: u64,
 }
 
-/// Status of a [`Measurement`].
-pub mod status {
+/// Status of a [`Measurement`]: typed on both sides, a `u32` code on the wire
+/// ([`Status::code`], read back by [`Measurement::status`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+#[repr(u32)]
+pub enum Status {
     /// Target found; the measurement is valid.
-    pub const OK: u32 = 0;
+    Ok = 0,
     /// No target in the frame.
-    pub const NOT_FOUND: u32 = 1;
+    NotFound = 1,
     /// A target-like structure, but too little contrast to trust.
-    pub const LOW_CONTRAST: u32 = 2;
+    LowContrast = 2,
     /// The line fit did not converge or too few edge points.
-    pub const FIT_FAILED: u32 = 3;
+    FitFailed = 3,
     /// Two or more targets of similar strength in the frame.
-    pub const AMBIGUOUS: u32 = 4;
+    Ambiguous = 4,
+}
+
+impl Status {
+    /// Every status.
+    pub const ALL: [Status; 5] = [
+        Status::Ok,
+        Status::NotFound,
+        Status::LowContrast,
+        Status::FitFailed,
+        Status::Ambiguous,
+    ];
+
+    /// Its code on the wire.
+    pub const fn code(self) -> u32 {
+        self as u32
+    }
+
+    /// The status of wire code `code`, if it is one.
+    pub fn from_code(code: u32) -> Option<Self> {
+        Self::ALL.into_iter().find(|s| s.code() == code)
+    }
+
+    /// Its name in reports (`ok`, `not_found`, ...).
+    pub const fn name(self) -> &'static str {
+        match self {
+            Status::Ok => "ok",
+            Status::NotFound => "not_found",
+            Status::LowContrast => "low_contrast",
+            Status::FitFailed => "fit_failed",
+            Status::Ambiguous => "ambiguous",
+        }
+    }
+}
+
+/// The statuses by their wire names, as constants.
+pub mod status {
+    use super::Status;
+    /// [`Status::Ok`].
+    pub const OK: Status = Status::Ok;
+    /// [`Status::NotFound`].
+    pub const NOT_FOUND: Status = Status::NotFound;
+    /// [`Status::LowContrast`].
+    pub const LOW_CONTRAST: Status = Status::LowContrast;
+    /// [`Status::FitFailed`].
+    pub const FIT_FAILED: Status = Status::FitFailed;
+    /// [`Status::Ambiguous`].
+    pub const AMBIGUOUS: Status = Status::Ambiguous;
 }
 
 /// Vision -> motion, supervisor: where the camera saw the target.
@@ -224,10 +274,23 @@ pub struct Measurement {
     pub um_per_px: f64,
     /// Covariance of (pos_x, pos_y), um^2: [xx, xy, yy].
     pub cov_um2: [f64; 3],
-    /// One of [`status`].
+    /// A [`Status`] code ([`Status::code`]); read it with [`Measurement::status`].
     pub status: u32,
     /// Reserved, zero.
     pub reserved: u32,
+}
+
+impl Measurement {
+    /// Its status; `None` for a code that is none (a message from another build,
+    /// or hostile).
+    pub fn status(&self) -> Option<Status> {
+        Status::from_code(self.status)
+    }
+
+    /// Whether its status is [`Status::Ok`].
+    pub fn is_ok(&self) -> bool {
+        self.status == Status::Ok.code()
+    }
 }
 
 /// Motion -> supervisor, recorder: one servo tick.
@@ -475,10 +538,34 @@ pub struct Heartbeat {
     pub name: [u8; 32],
 }
 
+#[cfg(test)]
+mod status_tests {
+    use super::*;
+
+    #[test]
+    fn a_status_survives_the_wire_and_an_unknown_code_is_none() {
+        for st in Status::ALL {
+            let m = Measurement {
+                status: st.code(),
+                ..Measurement::default()
+            };
+            assert_eq!(m.status(), Some(st));
+            assert_eq!(m.is_ok(), st == Status::Ok);
+        }
+        let names: Vec<&str> = Status::ALL.iter().map(|s| s.name()).collect();
+        assert_eq!(
+            names,
+            ["ok", "not_found", "low_contrast", "fit_failed", "ambiguous"]
+        );
+        assert_eq!(Status::from_code(5), None);
+        assert_eq!(Status::from_code(u32::MAX), None);
+    }
+}
+
 /// Checks of a message's own fields, applied by every receiver before it acts on
 /// one (`pixelstage_node::Inbox`): a message that fails is counted and dropped.
 pub mod check {
-    use super::{status, Display, Measurement, PlantModel, Setpoint, StageTruth, Telemetry};
+    use super::{Display, Measurement, PlantModel, Setpoint, StageTruth, Status, Telemetry};
 
     /// The largest position a message may carry, um (1 m: beyond any display).
     pub const MAX_POS_UM: f64 = 1e6;
@@ -528,13 +615,13 @@ pub mod check {
 
     impl Check for Measurement {
         fn problem(&self) -> Option<&'static str> {
-            if self.status > status::AMBIGUOUS {
+            let Some(st) = self.status() else {
                 return Some("an unknown status");
-            }
+            };
             if self.release_ns < self.stamp.t_ns {
                 return Some("released before its exposure");
             }
-            if self.status == status::OK {
+            if st == Status::Ok {
                 if !positions(&[self.err_x_um, self.err_y_um, self.pos_x_um, self.pos_y_um]) {
                     return Some("a position that is not finite or beyond 1 m");
                 }
@@ -654,7 +741,7 @@ pub mod check {
             .is_some());
             // A measurement without a target may carry NaN positions.
             let lost = Measurement {
-                status: status::NOT_FOUND,
+                status: Status::NotFound.code(),
                 pos_x_um: f64::NAN,
                 ..m
             };

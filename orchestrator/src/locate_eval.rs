@@ -119,7 +119,10 @@ pub fn score(
             fit_us = t1.elapsed().as_secs_f64() * 1e6;
             accept(&d, g)
         }
-        Err(m) => Err((0, m.reason().to_string())),
+        Err(m) => Err((
+            pixelstage_interfaces::msg::Status::NotFound,
+            m.reason().to_string(),
+        )),
     };
     let wrap = |d: f64| (d + 45.0).rem_euclid(90.0) - 45.0;
     match r {

@@ -96,14 +96,8 @@ pub enum Method {
     Paper,
 }
 
-fn status_name(s: u32) -> &'static str {
-    match s {
-        status::OK => "ok",
-        status::NOT_FOUND => "not_found",
-        status::LOW_CONTRAST => "low_contrast",
-        status::AMBIGUOUS => "ambiguous",
-        _ => "fit_failed",
-    }
+fn status_name(s: pixelstage_interfaces::msg::Status) -> &'static str {
+    s.name()
 }
 
 fn num(v: f64) -> serde_json::Value {
@@ -242,7 +236,7 @@ pub fn locate_one(
         (true, Some(v)) => Some(TargetLocator::from_launch(l).locate(&v)),
         _ => None,
     };
-    let fail = |status: u32, method: &str, reason: String| serde_json::json!({"status": status_name(status), "method": method, "reason": reason});
+    let fail = |status: pixelstage_interfaces::msg::Status, method: &str, reason: String| serde_json::json!({"status": status_name(status), "method": method, "reason": reason});
     let generic = || locate_generic(frame, pattern);
     let display = |model: &mut Model| match (view, &paper) {
         (Some(v), Some(p)) => display_fit(l, em, &v, p, model),

@@ -35,7 +35,7 @@ fn run_loop(l: &Launch) -> f64 {
                 },
                 pos_x_um: 1.0,
                 pos_y_um: 2.0,
-                status: status::OK,
+                status: status::OK.code(),
                 ..Measurement::default()
             };
             s.accept(&m, k);

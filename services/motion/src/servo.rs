@@ -534,9 +534,7 @@ impl<S: StageIo> ServoLoop<S> {
     /// not acted on if flagged bad, not finite, from the future, older than the
     /// watchdog's age, or further than its range from what was commanded then.
     pub fn accept(&mut self, m: &Measurement, tick: u64) {
-        let ok = m.status == pixelstage_interfaces::msg::status::OK
-            && m.pos_x_um.is_finite()
-            && m.pos_y_um.is_finite();
+        let ok = m.is_ok() && m.pos_x_um.is_finite() && m.pos_y_um.is_finite();
         // A replaced vision process's late messages: once a newer generation has
         // spoken, the older one is not listened to.
         let g = m.stamp.generation as u64;
@@ -844,7 +842,7 @@ mod tests {
                     },
                     pos_x_um: o.truth[0],
                     pos_y_um: o.truth[1],
-                    status: status::OK,
+                    status: status::OK.code(),
                     ..Measurement::default()
                 };
                 pending.push_back((k + tau, m));
@@ -1218,7 +1216,7 @@ mod tests {
     fn stale_or_bad_measurements_are_rejected() {
         let mut s = ServoLoop::from_launch(&launch()).unwrap();
         let bad = Measurement {
-            status: status::NOT_FOUND,
+            status: status::NOT_FOUND.code(),
             ..Measurement::default()
         };
         s.accept(&bad, 10);
@@ -1227,7 +1225,7 @@ mod tests {
                 t_ns: 50_000_000,
                 ..Stamp::default()
             },
-            status: status::OK,
+            status: status::OK.code(),
             ..Measurement::default()
         };
         s.accept(&future, 10);
@@ -1302,7 +1300,7 @@ mod tests {
         let far = Measurement {
             stamp: Stamp::default(),
             pos_x_um: 5000.0,
-            status: status::OK,
+            status: status::OK.code(),
             ..Measurement::default()
         };
         s.accept(&far, 1);
@@ -1356,7 +1354,7 @@ mod tests {
             l.motion.plant = PlantKind::Dcmotor;
             let mut s = ServoLoop::from_launch(&l).unwrap();
             let m = Measurement {
-                status: status::OK,
+                status: status::OK.code(),
                 ..Measurement::default()
             };
             let before = pixelstage_node::alloc_count::count();

@@ -164,7 +164,7 @@ impl Precompensated {
                     },
                     pos_x_um: prev.0 + f.clamp(0.0, 1.0) * (pose.0 - prev.0),
                     pos_y_um: prev.1 + f.clamp(0.0, 1.0) * (pose.1 - prev.1),
-                    status: status::OK,
+                    status: status::OK.code(),
                     ..Measurement::default()
                 };
                 pending.push_back((t_exp + tau_ns, m));

@@ -9,7 +9,7 @@
 use anyhow::Result;
 
 use pixelstage_interfaces::launch::{ControllerKind, PlannerKind};
-use pixelstage_interfaces::msg::{status, Display, Measurement, PlantModel, Setpoint, Telemetry};
+use pixelstage_interfaces::msg::{Display, Measurement, PlantModel, Setpoint, Telemetry};
 
 use pixelstage_node::{Ctx, Inbox, Now, Outcome, Publisher, Worker};
 
@@ -106,7 +106,7 @@ impl Supervisor<'_> {
             Some(pl) => {
                 let planner = &mut pl.planner;
                 pl.measurements.drain(now, |m| {
-                    if m.status == status::OK && m.pos_x_um.is_finite() && m.pos_y_um.is_finite() {
+                    if m.is_ok() && m.pos_x_um.is_finite() && m.pos_y_um.is_finite() {
                         planner.measured(m.stamp.t_ns as f64 * 1e-9, [m.pos_x_um, m.pos_y_um]);
                     }
                 })?;

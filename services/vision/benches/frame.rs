@@ -71,7 +71,7 @@ fn main() {
             let t0 = Instant::now();
             let rf = refine(&cam, &em, &view, init, &mut model);
             t_fit.push(us(t0));
-            assert_eq!(rf.status, 0);
+            assert_eq!(rf.status, pixelstage_interfaces::msg::Status::Ok);
         }
         println!("{pattern:?}, frame {w}x{h}, {n} frames, median per frame:");
         println!(

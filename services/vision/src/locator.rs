@@ -104,7 +104,7 @@ impl LocatorWorker<'_> {
             hdr.height as usize,
             hdr.stride as usize,
         ) else {
-            m.status = status::NOT_FOUND;
+            m.status = status::NOT_FOUND.code();
             return m;
         };
         // The locator tracks; where the display moved the target, move the track too.
@@ -139,7 +139,7 @@ impl LocatorWorker<'_> {
                 f.theta_rad = r.pose.theta_rad;
             }
         }
-        m.status = f.status;
+        m.status = f.status.code();
         m.x_px = f.x_px;
         m.y_px = f.y_px;
         m.theta_rad = f.theta_rad;

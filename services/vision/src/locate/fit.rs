@@ -33,7 +33,7 @@ pub struct Refined {
     /// Iterations run.
     pub iterations: u32,
     /// [`status::OK`] or [`status::FIT_FAILED`].
-    pub status: u32,
+    pub status: pixelstage_interfaces::msg::Status,
     /// Weighted residual per pixel at the solution (about 1 when the model explains
     /// the frame down to its noise; much more when it is not this model's frame).
     pub chi2_per_px: f64,

@@ -19,7 +19,7 @@ pub mod lines;
 pub fn locate_generic(
     f: &frame::Frame,
     pattern: PatternKind,
-) -> Result<generic::GenericFit, (u32, String)> {
+) -> Result<generic::GenericFit, (pixelstage_interfaces::msg::Status, String)> {
     let det = detect::detect(f, pattern).map_err(|m| {
         let s = match m {
             detect::Miss::NotFound(_) => status::NOT_FOUND,
@@ -36,7 +36,7 @@ pub fn locate_generic(
 pub fn accept(
     det: &detect::Detection,
     g: generic::GenericFit,
-) -> Result<generic::GenericFit, (u32, String)> {
+) -> Result<generic::GenericFit, (pixelstage_interfaces::msg::Status, String)> {
     let moved = (g.x - det.x).hypot(g.y - det.y);
     if !g.converged {
         return Err((
@@ -327,8 +327,8 @@ pub struct Found {
     pub sigma_px: [f64; 2],
     /// Edge points used.
     pub points: usize,
-    /// One of [`status`].
-    pub status: u32,
+    /// What was found.
+    pub status: pixelstage_interfaces::msg::Status,
     /// Contrast of the target above the background, DN.
     pub contrast_dn: f64,
     /// Object-side pixel size measured from the reference elements, um/px (NaN
@@ -338,7 +338,7 @@ pub struct Found {
 
 impl Found {
     /// A failed result with `status`.
-    pub fn failed(status: u32) -> Self {
+    pub fn failed(status: pixelstage_interfaces::msg::Status) -> Self {
         Self {
             x_px: f64::NAN,
             y_px: f64::NAN,
