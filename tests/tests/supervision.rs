@@ -107,10 +107,13 @@ fn a_hung_locator_is_found_by_its_missing_heartbeats_and_restarted() {
     assert_eq!(r["process"], "locator", "{s}");
     assert!(r["exit"].as_str().unwrap().contains("no heartbeat"), "{r}");
     let detected = r["detected_mono_ns"].as_u64().unwrap();
-    // Found after the 500 ms timeout (plus up to a heartbeat period), not before.
+    // Found 500 ms after its last heartbeat, not before. That heartbeat was sent
+    // before the SIGSTOP by up to a heartbeat period (100 ms) plus the locator's
+    // wake interval (it beats when it wakes, at least every frame period, 20 ms):
+    // found at least 380 ms after the SIGSTOP (395 ms was seen in CI).
     let after_ms = (detected - stopped) / 1_000_000;
     assert!(
-        (400..1500).contains(&after_ms),
+        (380..1500).contains(&after_ms),
         "detected {after_ms} ms after SIGSTOP"
     );
     assert!(
