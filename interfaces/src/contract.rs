@@ -60,32 +60,27 @@ data! {
     PlantModel => PlantModel,
 }
 
-/// Worker -> master: acknowledgements. Every worker (and a swap's replacement)
-/// publishes; the master alone subscribes.
-impl Message for Ack {
-    const QOS: Qos = Qos {
-        history: 0,
-        buffer: 16,
-        max_publishers: 16,
-        max_subscribers: 4,
-    };
-    fn service(run_id: &str) -> String {
-        names::ack_service(run_id)
+/// A protocol message's quality of service: (history, buffer, publishers,
+/// subscribers).
+const fn qos4(history: usize, buffer: usize, max_publishers: usize, max_subscribers: usize) -> Qos {
+    Qos {
+        history,
+        buffer,
+        max_publishers,
+        max_subscribers,
     }
 }
 
-/// The tick service of one clock slot (see [`tick_service`]); [`Message::service`]
-/// is slot 0's.
-impl Message for Tick {
-    const QOS: Qos = Qos {
-        history: 0,
-        buffer: 4,
-        max_publishers: 2,
-        max_subscribers: 2,
-    };
-    fn service(run_id: &str) -> String {
-        tick_service(run_id, 0)
-    }
+macro_rules! protocol {
+    ($($(#[$doc:meta])* $t:ty => $qos:expr, $service:expr;)*) => {$(
+        $(#[$doc])*
+        impl Message for $t {
+            const QOS: Qos = $qos;
+            fn service(run_id: &str) -> String {
+                ($service)(run_id)
+            }
+        }
+    )*};
 }
 
 /// Master -> worker in clock slot `slot`: its ticks.
@@ -93,55 +88,25 @@ pub fn tick_service(run_id: &str, slot: usize) -> String {
     names::tick_service(run_id, &slot.to_string())
 }
 
-/// Orchestrator -> every worker: start (the realtime epoch) and stop; a late
-/// subscriber gets the last one.
-impl Message for Control {
-    const QOS: Qos = Qos {
-        history: 1,
-        buffer: 4,
-        max_publishers: 2,
-        max_subscribers: 16,
-    };
-    fn service(run_id: &str) -> String {
-        names::control_service(run_id)
-    }
-}
-
-/// Every process -> orchestrator and `pixelstage status`: heartbeats.
-impl Message for Heartbeat {
-    const QOS: Qos = Qos {
-        history: 1,
-        buffer: 64,
-        max_publishers: 32,
-        max_subscribers: 8,
-    };
-    fn service(run_id: &str) -> String {
-        names::heartbeat_service(run_id)
-    }
-}
-
 /// The quality of service of the swap request and reply services.
-const SWAP_QOS: Qos = Qos {
-    history: 0,
-    buffer: 4,
-    max_publishers: 4,
-    max_subscribers: 4,
-};
+const SWAP_QOS: Qos = qos4(0, 4, 4, 4);
 
-/// `pixelstage swap` -> orchestrator.
-impl Message for SwapRequest {
-    const QOS: Qos = SWAP_QOS;
-    fn service(run_id: &str) -> String {
-        names::swap_request_service(run_id)
-    }
-}
-
-/// Orchestrator -> `pixelstage swap`.
-impl Message for SwapReply {
-    const QOS: Qos = SWAP_QOS;
-    fn service(run_id: &str) -> String {
-        names::swap_reply_service(run_id)
-    }
+protocol! {
+    /// Worker -> master: acknowledgements. Every worker (and a swap's replacement)
+    /// publishes; the master alone subscribes.
+    Ack => qos4(0, 16, 16, 4), names::ack_service;
+    /// The tick service of one clock slot (see [`tick_service`]);
+    /// [`Message::service`] is slot 0's.
+    Tick => qos4(0, 4, 2, 2), |run_id| tick_service(run_id, 0);
+    /// Orchestrator -> every worker: start (the realtime epoch) and stop; a late
+    /// subscriber gets the last one.
+    Control => qos4(1, 4, 2, 16), names::control_service;
+    /// Every process -> orchestrator and `pixelstage status`: heartbeats.
+    Heartbeat => qos4(1, 64, 32, 8), names::heartbeat_service;
+    /// `pixelstage swap` -> orchestrator.
+    SwapRequest => SWAP_QOS, names::swap_request_service;
+    /// Orchestrator -> `pixelstage swap`.
+    SwapReply => SWAP_QOS, names::swap_reply_service;
 }
 
 #[cfg(test)]
