@@ -14,10 +14,9 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use pixelstage::report::{plot_series, Series, PALETTE};
-use pixelstage_motion::plant::Tf3;
+use pixelstage_motion::model::{AxisModel, MotorModel};
 use pixelstage_motion::step::{simulate, ControllerKind, StepConfig, StepMetrics};
 use pixelstage_supervisor::identify::Identifier;
-use pixelstage_supervisor::sysid::ArxModel;
 use plotters::style::RGBColor;
 
 const COLORS: [RGBColor; 5] = [PALETTE[0], PALETTE[1], PALETTE[2], PALETTE[3], PALETTE[4]];
@@ -205,31 +204,16 @@ fn main() {
     // 2. MSP against SP: a 0.05 mm step added to the fed-back measurement at 2.5 s,
     // the plant off the controllers' model.
     println!("2. Disturbance of 0.05 mm in the feedback at 2.5 s, Smith gains, 100 ms delay:");
-    let nominal = Tf3::eq12_corrected();
+    let nominal = AxisModel::eq12_corrected();
     let mass2 = {
-        let m = ArxModel::eq12_corrected();
-        let (kv, tm, te) = (
-            m.velocity_gain(),
-            m.mechanical_time_constant().expect("tau_m"),
-            m.electrical_time_constant().expect("tau_e"),
-        );
-        ArxModel::from_continuous(kv, 2.0 * tm, te, 1e-3).expect("model")
+        let mut m = MotorModel::eq12_corrected();
+        m.tau_mech_s *= 2.0;
+        m.sampled(1e-3).expect("model")
     };
-    let plants: [(&str, Tf3); 3] = [
-        ("plant gain 1.27 x model", {
-            let mut p = nominal.clone();
-            p.b = p.b.map(|v| 1.27 * v);
-            p
-        }),
-        ("plant gain 0.8 x model", {
-            let mut p = nominal.clone();
-            p.b = p.b.map(|v| 0.8 * v);
-            p
-        }),
-        (
-            "moving mass doubled (tau_m x 2)",
-            Tf3::new(mass2.b, mass2.a),
-        ),
+    let plants: [(&str, AxisModel); 3] = [
+        ("plant gain 1.27 x model", nominal.with_gain(1.27)),
+        ("plant gain 0.8 x model", nominal.with_gain(0.8)),
+        ("moving mass doubled (tau_m x 2)", mass2),
     ];
     let mut msp_rows = Vec::new();
     let mut msp_plot = Vec::new();
@@ -237,7 +221,7 @@ fn main() {
         let mut row = serde_json::Map::new();
         for c in [ControllerKind::Smith, ControllerKind::Msp] {
             let mut cfg = StepConfig::paper(c, 16.0, 0.5, 100);
-            cfg.plant = plant.clone();
+            cfg.plant = plant;
             cfg.ticks = 5000;
             cfg.disturbance = Some((2500, 0.05));
             let mut est = pixelstage::control_cli::Msp(Identifier::default());

@@ -44,7 +44,7 @@ fn table2(controller: &str, tau_ms: u32) -> (f64, f64) {
 /// margin and 6 dB of gain margin with the integral's zero at a fifth of the
 /// crossover, the measurement tau plus half a 20 ms frame late.
 fn tuned(tau_ms: u32) -> (f64, f64) {
-    let p = pixelstage_motion::plant::Tf3::eq12_corrected();
+    let p = pixelstage_motion::model::AxisModel::eq12_corrected();
     let (kp, ki, _) = pixelstage_motion::margins::tune_pi(&p, 1e-3, tau_ms + 10, 45.0, 6.0, 0.2)
         .expect("a PI meets the margins");
     (kp, ki)
@@ -109,8 +109,8 @@ fn mass_change(trace: &Path, reference: &Path, at_s: f64) -> [f64; 5] {
 /// characteristic equation with a perfect model), and its delay margin.
 fn margins_table() -> String {
     use pixelstage_motion::margins::margins;
-    use pixelstage_motion::plant::Tf3;
-    let p = Tf3::eq12_corrected();
+    use pixelstage_motion::model::AxisModel;
+    let p = AxisModel::eq12_corrected();
     let mut t = String::from(
         "| setting | kp, ti | delay in the loop | gain margin | phase margin | crossover | delay margin |\n|---|---|---|---|---|---|---|\n",
     );

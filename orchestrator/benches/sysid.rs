@@ -11,7 +11,7 @@
 use std::path::PathBuf;
 
 use pixelstage::report::{plot_series, Series};
-use pixelstage_supervisor::sysid::{ArxModel, EstimatorConfig, KalmanArx, OnlineArx, RlsArx};
+use pixelstage_supervisor::sysid::{AxisModel, EstimatorConfig, KalmanArx, OnlineArx, RlsArx};
 use plotters::style::RGBColor;
 
 /// A deterministic Gaussian source (xorshift + Box-Muller).
@@ -38,11 +38,11 @@ struct Trace {
 }
 
 fn run(est: &mut dyn OnlineArx) -> Trace {
-    let nominal = ArxModel::eq12_corrected();
+    let nominal = AxisModel::eq12_corrected();
     let kv = nominal.velocity_gain();
     let tm = nominal.mechanical_time_constant().expect("tau_m");
     let te = nominal.electrical_time_constant().expect("tau_e");
-    let heavy = ArxModel::from_continuous(kv, 2.0 * tm, te, 1e-3).expect("model");
+    let heavy = AxisModel::from_continuous(kv, 2.0 * tm, te, 1e-3).expect("model");
     let mut noise = Noise(0x5EED_1234);
     let (mut y, mut u) = ([0.0f64; 3], [0.0f64; 3]);
     let mut tr = Trace {

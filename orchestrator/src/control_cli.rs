@@ -4,7 +4,7 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context, Result};
-use pixelstage_motion::plant::Tf3;
+use pixelstage_motion::model::AxisModel;
 use pixelstage_motion::step::{simulate, ControllerKind, ModelEstimator, StepConfig, StepMetrics};
 use plotters::style::RGBColor;
 
@@ -96,14 +96,13 @@ pub fn config(a: &StepArgs) -> Result<StepConfig> {
         bail!("--plant-gain {}: must be a finite number > 0", a.plant_gain);
     }
     let plant = match a.plant.as_str() {
-        "corrected" => Tf3::eq12_corrected(),
-        "printed" => Tf3::eq12_printed(),
+        "corrected" => AxisModel::eq12_corrected(),
+        "printed" => AxisModel::eq12_printed(),
         other => bail!("--plant {other:?}: unknown plant (corrected, printed)"),
     };
     let mut c = StepConfig::paper(controller, a.p, a.i, ticks.round() as usize);
-    c.model = plant.clone();
-    c.plant = plant;
-    c.plant.b = c.plant.b.map(|v| v * a.plant_gain);
+    c.model = plant;
+    c.plant = plant.with_gain(a.plant_gain);
     c.ticks = (a.duration / TICK_S).round() as usize;
     if a.i == 0.0 {
         c.i_min = f64::INFINITY;
@@ -134,8 +133,8 @@ pub fn config(a: &StepArgs) -> Result<StepConfig> {
 pub struct Msp(pub Identifier);
 
 impl ModelEstimator for Msp {
-    fn observe(&mut self, u: f64, y: f64) -> Option<([f64; 3], [f64; 3])> {
-        self.0.observe(u, y).map(|m| (m.b, m.a))
+    fn observe(&mut self, u: f64, y: f64) -> Option<AxisModel> {
+        self.0.observe(u, y)
     }
 }
 
@@ -231,6 +230,9 @@ pub fn step(a: &StepArgs) -> Result<bool> {
                 "final_model_velocity_gain_mm_s_per_v".into(),
                 r.adoptions.last().map(|x| x.1).unwrap_or(f64::NAN).into(),
             );
+        }
+        if r.refused > 0 {
+            o.insert("models_refused".into(), r.refused.into());
         }
     } else {
         json.as_object_mut().expect("object").insert(

@@ -2,6 +2,7 @@
 //! the parallel form, and the Smith predictor whose internal model can be replaced
 //! while it runs (the modified Smith predictor adopts online-identified models).
 
+use crate::model::AxisModel;
 use crate::plant::Tf3;
 
 /// How a PI's gains are given.
@@ -143,17 +144,16 @@ impl SmithModel {
         self.tick += 1;
     }
 
-    /// Replace the model's coefficients (the modified Smith predictor adopting an
-    /// identified model); its state (past outputs and inputs) carries over.
-    pub fn set_coefficients(&mut self, b: [f64; 3], a: [f64; 3], version: u64) {
-        self.model.b = b;
-        self.model.a = a;
+    /// Replace the model (the modified Smith predictor adopting an identified
+    /// one); its state (past outputs and inputs) carries over.
+    pub fn set_model(&mut self, m: AxisModel, version: u64) {
+        self.model.model = m;
         self.version = version;
     }
 
-    /// The current coefficients (b, a).
-    pub fn coefficients(&self) -> ([f64; 3], [f64; 3]) {
-        (self.model.b, self.model.a)
+    /// The current model.
+    pub fn model(&self) -> AxisModel {
+        self.model.model
     }
 }
 
@@ -218,8 +218,8 @@ mod tests {
             sm.step(1.0);
         }
         let before = sm.output();
-        let (b, a) = sm.coefficients();
-        sm.set_coefficients(b.map(|v| 2.0 * v), a, 7);
+        let m = sm.model();
+        sm.set_model(m.with_gain(2.0), 7);
         assert_eq!(sm.version, 7);
         assert_eq!(sm.output(), before); // state carried over
         sm.step(1.0);

@@ -42,11 +42,8 @@
 use std::f64::consts::PI;
 use std::fmt;
 
+pub use crate::model::{MotorModel, EQ12_TS_S};
 pub use crate::plant::AxisPlant;
-use crate::plant::{EQ12_DEN as EQ12_DEN_PRINTED, EQ12_NUM};
-
-/// Sample time of Eq. 12, s.
-pub const EQ12_TS_S: f64 = 1e-3;
 
 /// Why a set of parameters was rejected.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -93,76 +90,6 @@ fn non_negative(value: f64, name: &'static str) -> Result<f64, ParamError> {
         Ok(value)
     } else {
         Err(ParamError::Negative(name))
-    }
-}
-
-/// The two stable real poles of Eq. 12 as printed, `(mechanical, electrical)`, i.e.
-/// about `(0.95626, 0.64198)`.
-///
-/// The printed cubic's roots are found exactly (to rounding): Newton's method from
-/// 1.05 gives the unstable root (about 1.01367), deflation leaves a quadratic whose
-/// two roots are then polished by Newton's method on the original cubic. The
-/// corrected Eq. 12 is `(z - 1)(z - p_mech)(z - p_elec)` over the printed numerator.
-pub fn eq12_stable_poles() -> (f64, f64) {
-    let [a0, a1, a2] = EQ12_DEN_PRINTED;
-    let cubic = |z: f64| ((z + a0) * z + a1) * z + a2;
-    let slope = |z: f64| (3.0 * z + 2.0 * a0) * z + a1;
-    let newton = |mut z: f64| {
-        for _ in 0..60 {
-            let d = slope(z);
-            if d == 0.0 {
-                break;
-            }
-            let dz = cubic(z) / d;
-            z -= dz;
-            if dz.abs() < 1e-16 {
-                break;
-            }
-        }
-        z
-    };
-    let r = newton(1.05);
-    // z^3 + a0 z^2 + a1 z + a2 = (z - r)(z^2 + c1 z + c0)
-    let c1 = a0 + r;
-    let c0 = a1 + r * c1;
-    let s = (c1 * c1 - 4.0 * c0).max(0.0).sqrt();
-    let p_mech = newton((-c1 + s) / 2.0);
-    let p_elec = newton((-c1 - s) / 2.0);
-    (p_mech, p_elec)
-}
-
-/// The linear velocity model of an integrating axis:
-/// `x(s) / u(s) = kv / (s (tau_m s + 1)(tau_e s + 1))`.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct LinearAxis {
-    /// Steady velocity per volt, mm/s per V.
-    pub kv_mm_s_per_v: f64,
-    /// Mechanical (slower) time constant, s.
-    pub tau_mech_s: f64,
-    /// Electrical (faster) time constant, s.
-    pub tau_elec_s: f64,
-}
-
-impl LinearAxis {
-    /// The corrected Eq. 12: poles from [`eq12_stable_poles`] mapped by
-    /// `tau = -Ts / ln(p)`, and `kv = B(1) / ((1 - p_mech)(1 - p_elec)) / Ts`.
-    /// About `kv = 0.45971 mm/s/V`, `tau_m = 22.358 ms`, `tau_e = 2.2563 ms`.
-    pub fn eq12_corrected() -> Self {
-        let (pm, pe) = eq12_stable_poles();
-        let b1: f64 = EQ12_NUM.iter().sum();
-        Self {
-            kv_mm_s_per_v: b1 / ((1.0 - pm) * (1.0 - pe)) / EQ12_TS_S,
-            tau_mech_s: -EQ12_TS_S / pm.ln(),
-            tau_elec_s: -EQ12_TS_S / pe.ln(),
-        }
-    }
-
-    /// The discrete poles `(exp(-Ts/tau_m), exp(-Ts/tau_e))` at sample time `ts_s`.
-    pub fn discrete_poles(&self, ts_s: f64) -> (f64, f64) {
-        (
-            (-ts_s / self.tau_mech_s).exp(),
-            (-ts_s / self.tau_elec_s).exp(),
-        )
     }
 }
 
@@ -213,7 +140,7 @@ impl DcMotorParams {
 
     /// A motor whose linear part reproduces the corrected Eq. 12 exactly: continuous
     /// poles `0, -1/tau_m, -1/tau_e` and velocity gain `kv` of
-    /// [`LinearAxis::eq12_corrected`]. Friction off; add it with
+    /// [`MotorModel::eq12_corrected`]. Friction off; add it with
     /// [`Self::with_default_friction`] or [`Self::with_friction`].
     ///
     /// Chosen: R = 2 ohm, viscous rate b/J = 1/s, a 2 mm lead ball screw behind a
@@ -229,7 +156,7 @@ impl DcMotorParams {
     /// viscous drag is then 2.5 % of the back-emf damping.
     pub fn matching_eq12() -> Self {
         Self::solve(
-            &LinearAxis::eq12_corrected(),
+            &MotorModel::eq12_corrected(),
             Self::EQ12_R_OHM,
             Self::EQ12_VISCOUS_RATE_PER_S,
             Self::EQ12_LEAD_MM,
@@ -266,7 +193,7 @@ impl DcMotorParams {
     /// time constant `L/R = 1/(S - beta)` between `1/S` and `tau_e`: the physical
     /// branch. The result has the poles and gain exactly, to rounding.
     pub fn matching(
-        model: &LinearAxis,
+        model: &MotorModel,
         r_ohm: f64,
         viscous_rate_per_s: f64,
         lead_mm: f64,
@@ -288,7 +215,7 @@ impl DcMotorParams {
     }
 
     /// The closed form of [`Self::matching`] without checks.
-    fn solve(model: &LinearAxis, r: f64, beta: f64, lead_mm: f64, gear_ratio: f64) -> Self {
+    fn solve(model: &MotorModel, r: f64, beta: f64, lead_mm: f64, gear_ratio: f64) -> Self {
         let a1 = 1.0 / model.tau_mech_s;
         let a2 = 1.0 / model.tau_elec_s;
         let s = a1 + a2;
@@ -389,10 +316,10 @@ impl DcMotorParams {
         k / (self.r_ohm * self.b_nm_s_per_rad + k * k) * self.mm_per_rad()
     }
 
-    /// The linear part as a [`LinearAxis`], or `None` if its poles are complex.
-    pub fn linear_model(&self) -> Option<LinearAxis> {
+    /// The linear part as a [`MotorModel`], or `None` if its poles are complex.
+    pub fn linear_model(&self) -> Option<MotorModel> {
         let (slow, fast) = self.continuous_poles()?;
-        Some(LinearAxis {
+        Some(MotorModel {
             kv_mm_s_per_v: self.kv_mm_s_per_v(),
             tau_mech_s: -1.0 / slow,
             tau_elec_s: -1.0 / fast,
@@ -775,8 +702,17 @@ impl Encoder {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::model::{AxisModel, EQ12_DEN as EQ12_DEN_PRINTED, EQ12_NUM};
 
     const TS: f64 = EQ12_TS_S;
+
+    /// The two stable real poles of Eq. 12 as printed, `(mechanical, electrical)`:
+    /// the corrected model's motor poles.
+    fn eq12_stable_poles() -> (f64, f64) {
+        AxisModel::eq12_corrected()
+            .motor_poles()
+            .expect("real motor poles")
+    }
 
     type TestResult = Result<(), Box<dyn std::error::Error>>;
 
@@ -818,7 +754,7 @@ mod tests {
 
     /// Exact zero-order-hold numerator of `kv / (s (tm s + 1)(te s + 1))` over
     /// (z - 1)(z - pm)(z - pe), from the sampled analytic unit-step response.
-    fn zoh_numerator(m: &LinearAxis, den: [f64; 3]) -> [f64; 3] {
+    fn zoh_numerator(m: &MotorModel, den: [f64; 3]) -> [f64; 3] {
         let (tm, te, kv) = (m.tau_mech_s, m.tau_elec_s, m.kv_mm_s_per_v);
         let s = |k: f64| {
             let t = k * TS;
@@ -873,7 +809,7 @@ mod tests {
         assert!(cubic(pm).abs() < 1e-15 && cubic(pe).abs() < 1e-15);
         assert!((pm - 0.95626).abs() < 5e-6 && (pe - 0.64198).abs() < 5e-6);
 
-        let m = LinearAxis::eq12_corrected();
+        let m = MotorModel::eq12_corrected();
         println!(
             "tau_m = {:.9} s, tau_e = {:.9} s, kv = {:.9} mm/s/V",
             m.tau_mech_s, m.tau_elec_s, m.kv_mm_s_per_v
@@ -920,7 +856,7 @@ mod tests {
         assert!(p.k_nm_per_a * p.k_nm_per_a / p.r_ohm > 10.0 * p.b_nm_s_per_rad);
         // The closed form is the checked one.
         let checked = DcMotorParams::matching(
-            &LinearAxis::eq12_corrected(),
+            &MotorModel::eq12_corrected(),
             DcMotorParams::EQ12_R_OHM,
             DcMotorParams::EQ12_VISCOUS_RATE_PER_S,
             DcMotorParams::EQ12_LEAD_MM,
@@ -931,7 +867,7 @@ mod tests {
 
     #[test]
     fn matching_rejects_unphysical_requests() -> TestResult {
-        let m = LinearAxis::eq12_corrected();
+        let m = MotorModel::eq12_corrected();
         let beta_max = 1.0 / m.tau_mech_s;
         assert_eq!(
             DcMotorParams::matching(&m, 2.0, beta_max, 2.0, 14.0),
@@ -941,7 +877,7 @@ mod tests {
             DcMotorParams::matching(&m, 0.0, 1.0, 2.0, 14.0),
             Err(ParamError::NotPositive("r_ohm"))
         );
-        let swapped = LinearAxis {
+        let swapped = MotorModel {
             tau_mech_s: m.tau_elec_s,
             tau_elec_s: m.tau_mech_s,
             ..m
@@ -1017,7 +953,7 @@ mod tests {
         assert!(err < 1e-6 && err / scale < 1e-6);
 
         // Steady velocity equals kv.
-        let kv = LinearAxis::eq12_corrected().kv_mm_s_per_v;
+        let kv = MotorModel::eq12_corrected().kv_mm_s_per_v;
         let v = motor.velocity_mm_s();
         println!(
             "steady velocity {v:.12} vs kv {kv:.12}, rel {:.2e}",

@@ -12,7 +12,7 @@
 
 use nalgebra::Complex;
 
-use crate::plant::Tf3;
+use crate::model::AxisModel;
 
 /// Margins of one loop.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -30,7 +30,7 @@ pub struct Margins {
 /// `L(e^{j w T})` of the PI `(kp, ki)` (V per mm, V per mm s) on `plant` (mm per V),
 /// the measurement `delay_ticks` late, ticks of `tick_s`.
 pub fn loop_response(
-    plant: &Tf3,
+    plant: &AxisModel,
     kp: f64,
     ki: f64,
     tick_s: f64,
@@ -47,7 +47,7 @@ pub fn loop_response(
 
 /// The margins of [`loop_response`], from a logarithmic sweep of 20 000 points from
 /// 0.001 rad/s to the Nyquist frequency.
-pub fn margins(plant: &Tf3, kp: f64, ki: f64, tick_s: f64, delay_ticks: u32) -> Margins {
+pub fn margins(plant: &AxisModel, kp: f64, ki: f64, tick_s: f64, delay_ticks: u32) -> Margins {
     let n = 20_000;
     let (w0, w1) = (1e-3f64, std::f64::consts::PI / tick_s * 0.999);
     let mut prev: Option<(f64, f64, f64)> = None; // (w, |L|, unwrapped phase)
@@ -93,7 +93,7 @@ pub fn margins(plant: &Tf3, kp: f64, ki: f64, tick_s: f64, delay_ticks: u32) -> 
 /// integral then costs about `atan(zero_ratio)` of phase). Returns (kp, ki, the
 /// margins), or None if no gain qualifies.
 pub fn tune_pi(
-    plant: &Tf3,
+    plant: &AxisModel,
     tick_s: f64,
     delay_ticks: u32,
     pm_deg: f64,
@@ -128,7 +128,7 @@ mod tests {
         // P(z) = T / (z - 1) written in the Eq.-12 form with two poles at z = 0
         // (a pure integrator delayed by two ticks): (T z^0) / ((z - 1) z^2).
         let t = 1e-3;
-        let p = Tf3::new([0.0, 0.0, t], [-1.0, 0.0, 0.0]);
+        let p = AxisModel::new([0.0, 0.0, t], [-1.0, 0.0, 0.0]);
         // kp = 10 /s: crossover at 10 rad/s, phase -90 deg - (2 ticks) w T - w T / 2
         // (the integrator's own half tick): margin 90 - 2.5 * 0.573 deg.
         let m = margins(&p, 10.0, 0.0, t, 0);
@@ -157,7 +157,7 @@ mod tests {
 
     #[test]
     fn a_tuned_pi_sits_on_its_margins() {
-        let p = Tf3::eq12_corrected();
+        let p = AxisModel::eq12_corrected();
         for d in [110, 310] {
             let (kp, ki, m) = tune_pi(&p, 1e-3, d, 45.0, 6.0, 0.2).expect("a gain qualifies");
             assert!(
@@ -178,7 +178,7 @@ mod tests {
 
     #[test]
     fn table_2_pi_is_well_damped_and_the_smith_gains_on_a_pi_are_not() {
-        let p = Tf3::eq12_corrected();
+        let p = AxisModel::eq12_corrected();
         let ki = |kp: f64, ti_min: f64| kp / (60.0 * ti_min);
         // PI at 100 ms (kp 4.2, 0.5 min), the measurement 110 ticks late (tau plus
         // half a 20 ms frame).

@@ -60,7 +60,8 @@ impl Worker for Motion<'_> {
         })?;
         let took = servo.measurements > before;
         self.models.drain(now, |m| {
-            match servo.adopt_model(m.axis as usize, m.b, m.a, m.stamp.seq) {
+            let model = crate::model::AxisModel::new(m.b, m.a);
+            match servo.adopt_model(m.axis as usize, model, m.stamp.seq) {
                 Ok(()) | Err(ModelRefusal::NotUsed) => {}
                 Err(why) => tracing::warn!(
                     axis = m.axis,

@@ -18,7 +18,7 @@ use pixelstage_interfaces::launch::{ControllerKind, FeedbackKind, Launch, PiForm
 use pixelstage_interfaces::msg::{Measurement, Setpoint};
 
 use crate::controller::{Pi, SmithModel};
-use crate::plant::{MotorModel, Tf3};
+use crate::model::{AxisModel, MotorModel};
 use crate::stage_io::{Pose, SimStage, StageIo};
 
 /// One axis's controller: feedback controller, feed-forward, predictor model,
@@ -79,7 +79,7 @@ const STAGES: usize = 4;
 impl Dob {
     /// An observer of the nominal plant `model` with each of its four low-pass
     /// stages at `hz`, its estimate bounded by `limit_v`.
-    pub fn new(model: &Tf3, hz: f64, tick_s: f64, limit_v: f64) -> Self {
+    pub fn new(model: &AxisModel, hz: f64, tick_s: f64, limit_v: f64) -> Self {
         Self {
             b: model.b,
             a: model.a,
@@ -465,7 +465,8 @@ impl<S: StageIo> ServoLoop<S> {
         // steady velocity gain.
         let blend_ticks = (FF_BLEND_S / tick_s).round() as u64;
         let ff = if m.feedforward {
-            MotorModel::from_tf(&Tf3::eq12_corrected(), tick_s)
+            AxisModel::eq12_corrected()
+                .motor(tick_s)
                 .map(|m| Feedforward::new(&m, blend_ticks))
         } else {
             None
@@ -479,9 +480,15 @@ impl<S: StageIo> ServoLoop<S> {
         let axis = || AxisControl {
             pi: pi(),
             ff,
-            model: SmithModel::new(Tf3::eq12_corrected(), len),
-            dob: (m.dob_hz > 0.0)
-                .then(|| Dob::new(&Tf3::eq12_corrected(), m.dob_hz, tick_s, m.drive_limit_v)),
+            model: SmithModel::new(AxisModel::eq12_corrected().into(), len),
+            dob: (m.dob_hz > 0.0).then(|| {
+                Dob::new(
+                    &AxisModel::eq12_corrected(),
+                    m.dob_hz,
+                    tick_s,
+                    m.drive_limit_v,
+                )
+            }),
         };
         let max_age_ticks = if m.watchdog_age_ms > 0.0 {
             (m.watchdog_age_ms * 1e6 / l.tick_ns() as f64).round() as u64
@@ -690,25 +697,24 @@ impl<S: StageIo> ServoLoop<S> {
         out
     }
 
-    /// Adopt identified coefficients `(b, a)` for axis `i` (the modified Smith
-    /// predictor): its predictor (which also carries the watchdog's prediction) and,
-    /// when its poles are a motor's two real time constants, its feed-forward,
-    /// blended in over [`FF_BLEND_S`]. Refused (and counted in `rejected_models`)
-    /// unless the controller is `msp` and the model a stable integrating one:
-    /// finite, a positive gain within [`KV_RANGE`] of the nominal, its other poles
-    /// inside the unit circle, its mechanical time constant within [`TAU_RANGE`]
-    /// of the nominal. A refused model changes nothing.
+    /// Adopt the identified model `m` for axis `i` (the modified Smith predictor):
+    /// its predictor (which also carries the watchdog's prediction) and, when its
+    /// poles are a motor's two real time constants, its feed-forward, blended in
+    /// over [`FF_BLEND_S`]. Refused (and counted in `rejected_models`) unless the
+    /// controller is `msp` and the model a stable integrating one: finite, a
+    /// positive gain within [`KV_RANGE`] of the nominal, its other poles inside the
+    /// unit circle, its mechanical time constant within [`TAU_RANGE`] of the
+    /// nominal. A refused model changes nothing.
     pub fn adopt_model(
         &mut self,
         i: usize,
-        b: [f64; 3],
-        a: [f64; 3],
+        m: AxisModel,
         version: u64,
     ) -> Result<(), ModelRefusal> {
         if self.controller != ControllerKind::Msp || i > 1 {
             return Err(ModelRefusal::NotUsed);
         }
-        let motor = match Self::plausible(b, a, self.tick_s) {
+        let motor = match Self::plausible(&m, self.tick_s) {
             Ok(m) => m,
             Err(r) => {
                 self.rejected_models += 1;
@@ -716,7 +722,7 @@ impl<S: StageIo> ServoLoop<S> {
             }
         };
         let axis = &mut self.control[i];
-        axis.model.set_coefficients(b, a, version);
+        axis.model.set_model(m, version);
         if let (Some(ff), Some(m)) = (axis.ff.as_mut(), motor) {
             ff.retarget(&m, self.now_tick);
         }
@@ -724,38 +730,33 @@ impl<S: StageIo> ServoLoop<S> {
         Ok(())
     }
 
-    /// Whether an identified `(b, a)` is plausible, and the motor it describes when
+    /// Whether an identified model is plausible, and the motor it describes when
     /// its poles are those of two real time constants (then it drives the
     /// feed-forward too).
-    fn plausible(
-        b: [f64; 3],
-        a: [f64; 3],
-        tick_s: f64,
-    ) -> Result<Option<MotorModel>, ModelRefusal> {
-        if !b.iter().chain(&a).all(|v| v.is_finite()) {
+    fn plausible(m: &AxisModel, tick_s: f64) -> Result<Option<MotorModel>, ModelRefusal> {
+        if !m.b.iter().chain(&m.a).all(|v| v.is_finite()) {
             return Err(ModelRefusal::NotFinite);
         }
-        let candidate = Tf3::new(b, a);
-        if candidate.num_at_one() <= 0.0 {
+        if m.num_at_one() <= 0.0 {
             return Err(ModelRefusal::NoGain);
         }
-        let Some((p1, p2)) = candidate
+        let Some((p1, p2)) = m
             .motor_poles()
             .filter(|(p1, p2)| p1.abs() < 1.0 && p2.abs() < 1.0)
         else {
             return Err(ModelRefusal::Unstable);
         };
         // The steady velocity gain against the nominal model's.
-        let kv = candidate.num_at_one() / ((1.0 - p1) * (1.0 - p2));
-        let nominal = Tf3::eq12_corrected();
+        let kv = m.num_at_one() / ((1.0 - p1) * (1.0 - p2));
+        let nominal = AxisModel::eq12_corrected();
         let kv0 = nominal.motor_poles().map_or(kv, |(q1, q2)| {
             nominal.num_at_one() / ((1.0 - q1) * (1.0 - q2))
         });
         if !(kv0 / KV_RANGE..=kv0 * KV_RANGE).contains(&kv) {
             return Err(ModelRefusal::GainOutOfRange);
         }
-        let motor = MotorModel::from_tf(&candidate, tick_s);
-        if let (Some(m), Some(m0)) = (motor, MotorModel::from_tf(&nominal, tick_s)) {
+        let motor = m.motor(tick_s);
+        if let (Some(m), Some(m0)) = (motor, nominal.motor(tick_s)) {
             let t0 = m0.tau_mech_s;
             if !(t0 / TAU_RANGE..=t0 * TAU_RANGE).contains(&m.tau_mech_s) {
                 return Err(ModelRefusal::TimeConstantOutOfRange);
@@ -1049,8 +1050,8 @@ mod tests {
     fn the_observer_sees_a_known_input_disturbance_and_survives_bad_readings() {
         // The nominal plant with 0.5 V added to its input: the estimate converges to
         // it; a NaN reading leaves the estimate as it was.
-        let g = Tf3::eq12_corrected();
-        let mut plant = g.clone();
+        let g = AxisModel::eq12_corrected();
+        let mut plant = crate::plant::Tf3::from(g);
         let mut o = Dob::new(&g, 20.0, 1e-3, 12.0);
         for k in 0..400 {
             let est = o.update(plant.output());
@@ -1076,12 +1077,11 @@ mod tests {
     #[test]
     fn an_adopted_model_moves_the_feed_forward_without_a_step() {
         let mut s = msp_loop();
-        let nominal = Tf3::eq12_corrected();
+        let nominal = AxisModel::eq12_corrected();
         let before = s.control[0].ff.unwrap();
         // The plant is 1.27 times the model: its identified numerator is.
-        let b = nominal.b.map(|v| v * 1.27);
         s.now_tick = 1000;
-        assert_eq!(s.adopt_model(0, b, nominal.a, 1), Ok(()));
+        assert_eq!(s.adopt_model(0, nominal.with_gain(1.27), 1), Ok(()));
         let ff = s.control[0].ff.unwrap();
         let (g0, g1) = (before.gains(0), ff.gains(u64::MAX));
         // The new velocity gain is the old over 1.27; the other axis is untouched.
@@ -1106,7 +1106,7 @@ mod tests {
         // A second model mid-blend starts from where the gains are: still no step.
         s.now_tick = 1000 + blend / 2;
         let mid = s.control[0].ff.unwrap().drive_v(s.now_tick, 1.0, 0.0);
-        assert_eq!(s.adopt_model(0, nominal.b, nominal.a, 2), Ok(()));
+        assert_eq!(s.adopt_model(0, nominal, 2), Ok(()));
         let again = s.control[0].ff.unwrap().drive_v(s.now_tick, 1.0, 0.0);
         assert_eq!(mid, again);
         assert_eq!(s.models_adopted, 2);
@@ -1114,7 +1114,7 @@ mod tests {
 
     #[test]
     fn implausible_models_are_refused_with_their_reason_and_change_nothing() {
-        let nominal = Tf3::eq12_corrected();
+        let nominal = AxisModel::eq12_corrected();
         let (b, a) = (nominal.b, nominal.a);
         let mut nan = b;
         nan[1] = f64::NAN;
@@ -1138,7 +1138,11 @@ mod tests {
         for (b, a, why) in cases {
             let mut s = msp_loop();
             let (ff, out) = (s.control[0].ff, s.control[0].model.output());
-            assert_eq!(s.adopt_model(0, b, a, 1), Err(why), "{b:?} {a:?}");
+            assert_eq!(
+                s.adopt_model(0, AxisModel::new(b, a), 1),
+                Err(why),
+                "{b:?} {a:?}"
+            );
             assert_eq!((s.models_adopted, s.rejected_models), (0, 1));
             assert_eq!(s.control[0].ff, ff);
             assert_eq!(s.control[0].model.version, 0);
@@ -1146,9 +1150,9 @@ mod tests {
         }
         // Only the modified Smith predictor takes models, and not for a third axis.
         let mut pi = ServoLoop::from_launch(&launch()).unwrap();
-        assert_eq!(pi.adopt_model(0, b, a, 1), Err(ModelRefusal::NotUsed));
+        assert_eq!(pi.adopt_model(0, nominal, 1), Err(ModelRefusal::NotUsed));
         assert_eq!(
-            msp_loop().adopt_model(2, b, a, 1),
+            msp_loop().adopt_model(2, nominal, 1),
             Err(ModelRefusal::NotUsed)
         );
         assert_eq!(pi.rejected_models, 0);
@@ -1370,8 +1374,7 @@ mod tests {
                 s.tick(k, &d);
             }
             s.coast(3);
-            let b = Tf3::eq12_corrected().b;
-            let _ = s.adopt_model(0, b, Tf3::eq12_corrected().a, 1);
+            let _ = s.adopt_model(0, AxisModel::eq12_corrected(), 1);
             let after = pixelstage_node::alloc_count::count();
             assert_eq!(after - before, 0, "{controller:?}: allocations in the loop");
         }

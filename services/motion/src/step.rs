@@ -1,28 +1,49 @@
-//! The paper's step-response simulations (Fig. 27-29), in process: controller and
-//! plant alone at a 1 ms tick, a unit step of the reference at t = 0 from rest, the
-//! delay in the feedback path only (d = tau / Ts samples), and the metrics taken on
-//! the undelayed plant output.
+//! The paper's step-response simulations (Fig. 27-29), in process: the motion
+//! process's own servo loop ([`ServoLoop`]) on a stage that is the plant alone
+//! ([`StepStage`]) at a 1 ms tick, a unit step of the reference at t = 0 from
+//! rest, the delay in the feedback path only (a measurement of the plant's
+//! output every tick, d = tau / Ts ticks late), and the metrics taken on the
+//! undelayed plant output.
 //!
-//! Also the modified-Smith-predictor study: a step disturbance added to the fed-back
-//! measurement, optionally with the plant's gain off the controller's model, and an
-//! online estimator that gives the predictor new models as it runs.
+//! The paper's loops compare the reference now with the delayed measurement;
+//! the servo loop compares the command at the exposure with it (its
+//! time-consistent error) and drives nothing before its first measurement. For
+//! a step the two agree once the measurement of the step's own time arrives;
+//! before that the paper's loop acts on the reference minus a measured 0 (the
+//! stage at rest). The servo loop gives exactly that when it starts d ticks
+//! before the step with the step already commanded: no measurement reaches it
+//! in those ticks, so it drives 0 V and the plant stays at rest, and the
+//! measurements of those ticks (position 0, command the step) then arrive as
+//! the paper's first d. Without a delay the measurement is of the tick itself,
+//! which the servo loop reads from its encoders: the undelayed loop runs on
+//! encoder feedback.
+//!
+//! Also the modified-Smith-predictor study: a step disturbance added to the
+//! fed-back measurement, optionally with the plant's gain off the controller's
+//! model, and an online estimator that gives the predictor new models as it
+//! runs (adopted, or refused, by the servo loop as in the motion process).
 
-use crate::controller::{Pi, SmithModel};
+use pixelstage_interfaces::launch::{FeedbackKind, Launch, PiFormKind};
+use pixelstage_interfaces::msg::{Measurement, Stamp, Status};
+
+use crate::model::AxisModel;
 use crate::plant::Tf3;
+use crate::servo::{Desired, ServoLoop};
+use crate::stage_io::{Sample, StageIo};
 
 /// Which controller closes the loop: the launch file's kinds, one type for the
-/// motion process and these simulations. `Dual` needs encoders, which these
-/// simulations do not have: it closes the loop like `Pi` here, and the `step`
-/// command refuses it.
+/// motion process and these simulations. `Dual` needs encoders besides the
+/// vision measurements, which these simulations do not model: it closes the loop
+/// like `Pi` here, and the `step` command refuses it.
 pub use pixelstage_interfaces::launch::ControllerKind;
 
 /// A source of plant models for the modified Smith predictor: it observes the
-/// aligned input and delayed measured output of each tick and may return new
-/// coefficients `(b, a)` (Eq. 12 form).
+/// aligned input and delayed measured output of each tick and may return a new
+/// model.
 pub trait ModelEstimator {
     /// One tick's drive command `u` (V) and the measured output `y` (mm) of the same
     /// tick (both as they reach the estimator, i.e. `d` ticks late).
-    fn observe(&mut self, u: f64, y: f64) -> Option<([f64; 3], [f64; 3])>;
+    fn observe(&mut self, u: f64, y: f64) -> Option<AxisModel>;
 }
 
 /// One step experiment.
@@ -37,9 +58,9 @@ pub struct StepConfig {
     /// Feedback delay, ticks.
     pub delay_ticks: usize,
     /// The plant.
-    pub plant: Tf3,
+    pub plant: AxisModel,
     /// The Smith predictor's (initial) model.
-    pub model: Tf3,
+    pub model: AxisModel,
     /// Run length, ticks.
     pub ticks: usize,
     /// Tick, s.
@@ -61,14 +82,72 @@ impl StepConfig {
             p,
             i_min,
             delay_ticks,
-            plant: Tf3::eq12_corrected(),
-            model: Tf3::eq12_corrected(),
+            plant: AxisModel::eq12_corrected(),
+            model: AxisModel::eq12_corrected(),
             ticks: 5000,
             tick_s: 1e-3,
             step_mm: 1.0,
             drive_limit_v: f64::INFINITY,
             disturbance: None,
         }
+    }
+
+    /// The motion section of a launch file that makes the servo loop this
+    /// experiment's controller: the gains and limit, vision feedback with the
+    /// delay (encoder feedback without one), no feed-forward or observer, and a
+    /// watchdog that neither refuses nor outlives the delayed measurements.
+    fn launch(&self) -> Launch {
+        let mut l = Launch::parse(Launch::DEFAULT_TEXT, "sim.toml")
+            .expect("the built-in launch file parses");
+        let tick_ms = self.tick_s * 1e3;
+        l.run.tick_us = (self.tick_s * 1e6).round() as u64;
+        l.vision.tau_ms = self.delay_ticks as f64 * tick_ms;
+        let m = &mut l.motion;
+        m.controller = match self.controller {
+            ControllerKind::Dual => ControllerKind::Pi,
+            k => k,
+        };
+        m.kp = self.p;
+        m.ti_min = self.i_min;
+        m.pi_form = PiFormKind::Labview;
+        m.drive_limit_v = self.drive_limit_v;
+        m.feedforward = false;
+        m.dob_hz = 0.0;
+        m.feedback = if self.delay_ticks == 0 {
+            FeedbackKind::Encoder
+        } else {
+            FeedbackKind::Vision
+        };
+        m.watchdog_age_ms = (self.delay_ticks + 1) as f64 * tick_ms;
+        m.watchdog_max_err_um = f64::INFINITY;
+        m.watchdog_predict_ms = (self.ticks + self.delay_ticks + 1) as f64 * tick_ms;
+        l
+    }
+}
+
+/// The stage of a step experiment: the plant alone, driven exactly (no
+/// H-bridge, encoder quantisation or machine errors) and read as the plant's
+/// output plus the experiment's feedback disturbance; axis y is not moved.
+#[derive(Debug, Clone)]
+pub struct StepStage {
+    /// The plant of axis x.
+    pub plant: Tf3,
+    /// Added to what axis x reads, mm (the disturbance on the fed-back signal).
+    pub offset_mm: f64,
+    tick_ns: u64,
+}
+
+impl StageIo for StepStage {
+    fn sense(&mut self, tick: u64) -> Sample {
+        Sample {
+            t_ns: tick * self.tick_ns,
+            axes_um: [(self.plant.output() + self.offset_mm) * 1e3, 0.0],
+        }
+    }
+
+    fn drive(&mut self, u_v: [f64; 2]) -> [f64; 2] {
+        self.plant.step(u_v[0]);
+        [u_v[0], 0.0]
     }
 }
 
@@ -84,77 +163,95 @@ pub struct StepResponse {
     pub feedback: Vec<f64>,
     /// Models the predictor adopted: (tick, velocity gain of the model, mm/s/V).
     pub adoptions: Vec<(usize, f64)>,
+    /// Models the servo loop refused as implausible.
+    pub refused: usize,
 }
 
-/// Run one experiment. `estimator` feeds the modified Smith predictor (ignored for
-/// the other controllers).
+/// Run one experiment on the servo loop. `estimator` feeds the modified Smith
+/// predictor (ignored for the other controllers).
 pub fn simulate(c: &StepConfig, mut estimator: Option<&mut dyn ModelEstimator>) -> StepResponse {
-    let n = c.ticks;
-    let d = c.delay_ticks;
-    let mut plant = c.plant.clone();
-    let mut pi = Pi::labview(c.p, c.i_min, c.drive_limit_v);
-    let mut sm = SmithModel::new(c.model.clone(), d + 2);
+    let (n, d) = (c.ticks, c.delay_ticks);
+    let l = c.launch();
+    let stage = StepStage {
+        plant: c.plant.into(),
+        offset_mm: 0.0,
+        tick_ns: l.tick_ns(),
+    };
+    let mut servo = ServoLoop::with_stage(&l, stage);
+    servo.control[0].model.set_model(c.model, 0);
+    let step = Desired {
+        x_um: c.step_mm * 1e3,
+        ..Desired::default()
+    };
+    // The d ticks before the step (see the module's text): nothing measured yet,
+    // so the loop drives 0 V and the plant stays at rest.
+    for k in 0..d as u64 {
+        servo.tick(k, &step);
+    }
     let mut r = StepResponse {
         y: Vec::with_capacity(n),
         u: Vec::with_capacity(n),
         feedback: Vec::with_capacity(n),
-        adoptions: Vec::new(),
+        ..StepResponse::default()
     };
-    // The fed-back signal (plant output plus any disturbance) of every tick so far.
-    let mut fed = Vec::with_capacity(n);
+    // The fed-back signal (plant output plus any disturbance) of every tick since
+    // the loop started, the d ticks before the step at rest.
+    let mut fed = vec![0.0; d];
+    fed.reserve(n);
+    let mut version = 0;
     for k in 0..n {
-        let y = plant.output();
+        let tick = (k + d) as u64;
+        let y = servo.stage.plant.output();
         let dist = match c.disturbance {
             Some((at, size)) if k >= at => size,
             _ => 0.0,
         };
         fed.push(y + dist);
-        let (y_meas, k_meas) = if k >= d {
-            (fed[k - d], k - d)
-        } else {
-            (0.0, 0)
-        };
-        let fb = match c.controller {
-            ControllerKind::Pi | ControllerKind::Dual => y_meas,
-            ControllerKind::Smith | ControllerKind::Msp => {
-                if k >= d {
-                    sm.predict(y_meas, k_meas as u64)
-                } else {
-                    // Nothing measured yet: the model alone.
-                    sm.output()
-                }
-            }
-        };
-        let u = pi.update(c.step_mm - fb, c.tick_s, 0.0);
+        servo.stage.offset_mm = dist;
+        if d > 0 {
+            // The measurement exposed d ticks ago, released now.
+            let exposed = tick - d as u64;
+            servo.accept(&measurement(fed[k], exposed * l.tick_ns()), tick);
+        }
+        // A model identified from what has reached the estimator is adopted
+        // before the tick, as the motion process does: the predictor's output now
+        // is its state's, and the new coefficients move it from this tick on.
         if c.controller == ControllerKind::Msp && k >= d {
             if let Some(est) = estimator.as_deref_mut() {
-                if let Some((b, a)) = est.observe(r.u.get(k - d).copied().unwrap_or(0.0), y_meas) {
-                    let version = sm.version + 1;
-                    sm.set_coefficients(b, a, version);
-                    let kv = velocity_gain(b, a, c.tick_s);
-                    r.adoptions.push((k, kv));
+                if let Some(m) = est.observe(r.u[k - d], fed[k]) {
+                    version += 1;
+                    if servo.adopt_model(0, m, version).is_ok() {
+                        let [c0, c1] = m.velocity_denominator();
+                        r.adoptions
+                            .push((k, m.num_at_one() / (1.0 + c0 + c1) / c.tick_s));
+                    } else {
+                        r.refused += 1;
+                    }
                 }
             }
         }
+        let out = servo.tick(tick, &step);
+        let u = out.u[0];
         r.y.push(y);
         r.u.push(u);
-        r.feedback.push(fb);
-        plant.step(u);
-        sm.step(u);
+        r.feedback.push((out.cmd[0] - out.ctrl_err[0]) * 1e-3);
     }
     r
 }
 
-/// Steady velocity gain (mm/s per V) of an integrating model, NaN otherwise.
-pub fn velocity_gain(b: [f64; 3], a: [f64; 3], tick_s: f64) -> f64 {
-    // A(z) = (z - 1)(z^2 + c1 z + c0): the velocity gain is B(1) / (1 + c1 + c0) / Ts.
-    let c1 = a[0] + 1.0;
-    let c0 = a[1] + c1;
-    let den = 1.0 + c1 + c0;
-    if (1.0 + a[0] + a[1] + a[2]).abs() > 1e-6 || den.abs() < 1e-15 {
-        return f64::NAN;
+/// A good measurement of axis x at `pos_mm`, exposed at `t_ns`.
+fn measurement(pos_mm: f64, t_ns: u64) -> Measurement {
+    Measurement {
+        stamp: Stamp {
+            t_ns,
+            ..Stamp::default()
+        },
+        release_ns: t_ns,
+        pos_x_um: pos_mm * 1e3,
+        pos_y_um: 0.0,
+        status: Status::Ok.code(),
+        ..Measurement::default()
     }
-    b.iter().sum::<f64>() / den / tick_s
 }
 
 /// Step-response metrics of `y` (sampled every `tick_s`) towards `target` from 0.
@@ -231,6 +328,103 @@ impl StepMetrics {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::controller::{Pi, SmithModel};
+
+    /// The paper's loop written out by hand (as these simulations were before they
+    /// ran on the servo loop): the error is the reference now minus the delayed
+    /// measurement (0 before the first), or the Smith prediction from it.
+    fn paper_loop(c: &StepConfig, mut est: Option<&mut dyn ModelEstimator>) -> Vec<f64> {
+        let d = c.delay_ticks;
+        let mut plant = Tf3::from(c.plant);
+        let mut pi = Pi::labview(c.p, c.i_min, c.drive_limit_v);
+        let mut sm = SmithModel::new(c.model.into(), d + 2);
+        let (mut fed, mut u_hist, mut y) = (Vec::new(), Vec::new(), Vec::new());
+        for k in 0..c.ticks {
+            let dist = c
+                .disturbance
+                .map_or(0.0, |(at, v)| if k >= at { v } else { 0.0 });
+            fed.push(plant.output() + dist);
+            let (y_meas, k_meas) = if k >= d {
+                (fed[k - d], k - d)
+            } else {
+                (0.0, 0)
+            };
+            let fb = match c.controller {
+                ControllerKind::Smith | ControllerKind::Msp if k >= d => {
+                    sm.predict(y_meas, k_meas as u64)
+                }
+                ControllerKind::Smith | ControllerKind::Msp => sm.output(),
+                _ => y_meas,
+            };
+            let u = pi.update(c.step_mm - fb, c.tick_s, 0.0);
+            if c.controller == ControllerKind::Msp && k >= d {
+                if let Some(m) = est
+                    .as_deref_mut()
+                    .and_then(|e| e.observe(u_hist[k - d], y_meas))
+                {
+                    sm.set_model(m, sm.version + 1);
+                }
+            }
+            y.push(plant.output());
+            u_hist.push(u);
+            plant.step(u);
+            sm.step(u);
+        }
+        y
+    }
+
+    /// A crude estimator for the comparison: after 1 s it proposes the plant's
+    /// true model (1.3 times the nominal gain), then nothing.
+    struct Oracle(usize, AxisModel);
+
+    impl ModelEstimator for Oracle {
+        fn observe(&mut self, _u: f64, _y: f64) -> Option<AxisModel> {
+            self.0 += 1;
+            (self.0 == 1000).then_some(self.1)
+        }
+    }
+
+    #[test]
+    fn the_servo_loop_closes_the_papers_loop_to_rounding() {
+        let truth = AxisModel::eq12_corrected().with_gain(1.3);
+        for (kind, p, d) in [
+            (ControllerKind::Pi, 4.2, 100),
+            (ControllerKind::Pi, 16.0, 1),
+            (ControllerKind::Pi, 4.2, 0),
+            (ControllerKind::Smith, 16.0, 100),
+            (ControllerKind::Smith, 14.0, 300),
+            (ControllerKind::Msp, 16.0, 100),
+        ] {
+            let mut c = StepConfig::paper(kind, p, 0.5, d);
+            c.ticks = 3000;
+            c.plant = truth;
+            c.drive_limit_v = 12.0;
+            c.disturbance = Some((2000, 0.05));
+            let want = paper_loop(&c, Some(&mut Oracle(0, truth)));
+            let got = simulate(&c, Some(&mut Oracle(0, truth)));
+            let worst = want
+                .iter()
+                .zip(&got.y)
+                .map(|(a, b)| (a - b).abs())
+                .fold(0.0, f64::max);
+            assert!(worst < 1e-9, "{kind:?} P={p} d={d}: {worst:e} mm");
+            let adopted = got.adoptions.len();
+            assert_eq!(
+                adopted,
+                usize::from(kind == ControllerKind::Msp),
+                "{kind:?}"
+            );
+        }
+    }
+
+    #[test]
+    fn an_implausible_model_is_refused_by_the_servo_loop_and_changes_nothing() {
+        let c = StepConfig::paper(ControllerKind::Msp, 16.0, 0.5, 100);
+        let bad = AxisModel::eq12_corrected().with_gain(-1.0);
+        let refused = simulate(&c, Some(&mut Oracle(0, bad)));
+        assert_eq!((refused.adoptions.len(), refused.refused), (0, 1));
+        assert_eq!(refused.y, simulate(&c, None).y);
+    }
 
     fn metrics(c: &StepConfig) -> StepMetrics {
         let r = simulate(c, None);
@@ -282,8 +476,8 @@ mod tests {
     #[test]
     fn printed_plant_is_reported_unstable() {
         let mut c = StepConfig::paper(ControllerKind::Smith, 16.0, 0.5, 100);
-        c.plant = Tf3::eq12_printed();
-        c.model = Tf3::eq12_printed();
+        c.plant = AxisModel::eq12_printed();
+        c.model = AxisModel::eq12_printed();
         assert!(!metrics(&c).stable);
     }
 
@@ -297,14 +491,5 @@ mod tests {
         // Within the integral's slow tail (Ti = 30 s leaves ~0.4 % of the step).
         assert!((end - 0.95).abs() < 6e-3, "{end}");
         assert!(r.y[2999] > 0.99, "{}", r.y[2999]);
-    }
-
-    #[test]
-    fn velocity_gain_of_the_corrected_model() {
-        let g = Tf3::eq12_corrected();
-        let kv = velocity_gain(g.b, g.a, 1e-3);
-        let m = crate::plant::MotorModel::from_tf(&g, 1e-3).unwrap();
-        assert!((kv - m.kv_mm_s_per_v).abs() < 1e-9 * kv.abs());
-        assert!(velocity_gain(Tf3::eq12_printed().b, Tf3::eq12_printed().a, 1e-3).is_nan());
     }
 }

@@ -2,13 +2,13 @@
 //! ([`crate::sysid::KalmanArx`]) on one axis's drive command and measured position,
 //! and the rule for when its estimate is worth publishing as a new plant model.
 
-use crate::sysid::{ArxModel, EstimatorConfig, KalmanArx, OnlineArx, UpdateStatus};
+use crate::sysid::{AxisModel, EstimatorConfig, KalmanArx, OnlineArx, UpdateStatus};
 
 /// One axis's identifier.
 #[derive(Debug, Clone)]
 pub struct Identifier {
     kf: KalmanArx,
-    published: ArxModel,
+    published: AxisModel,
     every: u32,
     since: u32,
     min_change: f64,
@@ -31,7 +31,7 @@ impl Identifier {
     pub fn new(every: u32, min_change: f64) -> Self {
         Self {
             kf: KalmanArx::new(EstimatorConfig::default(), [1e-9; crate::sysid::NP]),
-            published: ArxModel::eq12_corrected(),
+            published: AxisModel::eq12_corrected(),
             every: every.max(1),
             since: 0,
             min_change,
@@ -41,13 +41,13 @@ impl Identifier {
     }
 
     /// The current estimate.
-    pub fn model(&self) -> ArxModel {
+    pub fn model(&self) -> AxisModel {
         self.kf.model()
     }
 
     /// One sample: drive command `u` (V) and the measured position `y` (mm) of the
     /// same tick. Returns a model to publish when one is due.
-    pub fn observe(&mut self, u: f64, y_mm: f64) -> Option<ArxModel> {
+    pub fn observe(&mut self, u: f64, y_mm: f64) -> Option<AxisModel> {
         let up = self.kf.update(u, y_mm);
         if up.status == UpdateStatus::Gated {
             self.gated += 1;
@@ -87,8 +87,8 @@ mod tests {
     fn identifies_a_plant_stronger_than_its_model_and_publishes_it() {
         // The plant's gain is 1.27 times Eq. 12's; a PRBS-like drive excites it.
         let truth = {
-            let m = ArxModel::eq12_corrected();
-            ArxModel {
+            let m = AxisModel::eq12_corrected();
+            AxisModel {
                 a: m.a,
                 b: m.b.map(|v| 1.27 * v),
             }
@@ -111,7 +111,7 @@ mod tests {
             }
         }
         let m = last.expect("a model was published");
-        let kv = m.velocity_gain() / ArxModel::eq12_corrected().velocity_gain();
+        let kv = m.velocity_gain() / AxisModel::eq12_corrected().velocity_gain();
         assert!((kv - 1.27).abs() < 0.01, "identified gain ratio {kv}");
         assert!(id.version >= 1);
     }

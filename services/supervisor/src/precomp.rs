@@ -15,6 +15,7 @@ use std::collections::VecDeque;
 
 use pixelstage_interfaces::launch::{Launch, PlantKind};
 use pixelstage_interfaces::msg::{status, Measurement, Setpoint, Stamp};
+use pixelstage_motion::model::AxisModel;
 use pixelstage_motion::plant::Tf3;
 use pixelstage_motion::servo::{Desired, ServoLoop};
 
@@ -37,7 +38,7 @@ pub struct Precompensated {
 const GAIN: f64 = 0.8;
 
 /// An identified plant per axis, `(b, a)` of its [`Tf3`] (None: the nominal one).
-pub type AxisModels = [Option<([f64; 3], [f64; 3])>; 2];
+pub type AxisModels = [Option<AxisModel>; 2];
 
 impl Precompensated {
     /// Plan the corrected setpoint of `path` for run `l` with `iterations` passes,
@@ -133,9 +134,9 @@ impl Precompensated {
         let exposure_ns = (l.camera.exposure_us * 1e3) as u64;
         let mut servo = ServoLoop::from_launch(l)?;
         for (i, m) in models.iter().enumerate() {
-            if let Some((b, a)) = *m {
-                if servo.adopt_model(i, b, a, 0).is_ok() {
-                    servo.stage.axes[i].plant = Box::new(Tf3::new(b, a));
+            if let Some(m) = *m {
+                if servo.adopt_model(i, m, 0).is_ok() {
+                    servo.stage.axes[i].plant = Box::new(Tf3::from(m));
                 }
             }
         }
@@ -303,7 +304,7 @@ impl ModelPlanner {
         if !changed {
             return false;
         }
-        let models = self.latest.map(|m| m.map(|m| (m.b, m.a)));
+        let models = self.latest.map(|m| m.map(|m| AxisModel::new(m.b, m.a)));
         let plan = match Precompensated::plan_on(l, path, self.iterations, &models) {
             Ok(p) => p,
             Err(e) => {
@@ -365,9 +366,9 @@ mod tests {
         l.motion.controller = pixelstage_interfaces::launch::ControllerKind::Msp;
         l.motion.dob_hz = 0.0;
         let path = crate::trajectory(&l).unwrap();
-        let g = Tf3::eq12_corrected();
-        let real = Tf3::new(g.b.map(|b| 1.27 * b), g.a);
-        let models: AxisModels = [Some((real.b, real.a)), Some((real.b, real.a))];
+        let g = AxisModel::eq12_corrected();
+        let real = g.with_gain(1.27);
+        let models: AxisModels = [Some(real), Some(real)];
         let on_real = Precompensated::plan_on(&l, &path, 6, &models).unwrap();
         let nominal = Precompensated::plan(&l, &path, 6).unwrap();
         let last = |p: &Precompensated| *p.rms_um.last().unwrap();
@@ -378,11 +379,11 @@ mod tests {
             nominal.rms_um
         );
         // An implausible model (no gain) is not planned on: the nominal plan.
-        let bad: AxisModels = [Some(([0.0; 3], g.a)), None];
+        let bad: AxisModels = [Some(AxisModel::new([0.0; 3], g.a)), None];
         let p = Precompensated::plan_on(&l, &path, 6, &bad).unwrap();
         assert_eq!(p.pos, nominal.pos);
 
-        let mm = pixelstage_motion::plant::MotorModel::from_tf(&real, 1e-3).unwrap();
+        let mm = real.motor(1e-3).unwrap();
         let m = (mm.kv_mm_s_per_v, mm.tau_mech_s);
         let mut mp = ModelPlanner::new(&l, &path, 6).unwrap();
         assert!(!mp.update(1.0, &l, &path), "nothing identified yet");

@@ -38,7 +38,7 @@ impl Identification {
     /// Feed the telemetry released to `now`; publish the models that are due, and
     /// return them.
     fn run(&mut self, ctx: &Ctx, now: &Now) -> Result<Vec<PlantModel>> {
-        let mut due: [Option<(crate::sysid::ArxModel, u64)>; 2] = [None, None];
+        let mut due: [Option<(crate::sysid::AxisModel, u64)>; 2] = [None, None];
         let axes = &mut self.axes;
         self.telemetry.drain(now, |t| {
             for (i, (u, enc)) in [(t.u_x_v, t.enc_x_um), (t.u_y_v, t.enc_y_um)]

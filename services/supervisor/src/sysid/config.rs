@@ -1,8 +1,8 @@
 //! The estimators' settings: what is estimated, the noise structure assumed,
 //! the robustness knobs, and the replacement of unusable settings.
 
-use super::model::ArxModel;
 use super::params::physical_of;
+use super::AxisModel;
 use super::CHI2_1DOF_999;
 
 /// The parameter vector the filters estimate.
@@ -10,7 +10,7 @@ use super::CHI2_1DOF_999;
 pub enum Parameterisation {
     /// Default, grey box: `theta = ln([kv, tau_m, tau_e] / reference)`, the
     /// model being the ZOH of `kv / (s (tau_m s + 1)(tau_e s + 1))`
-    /// ([`ArxModel::from_continuous`]). Three well-identified parameters;
+    /// ([`AxisModel::from_continuous`]). Three well-identified parameters;
     /// `tau_m >= 1.05 tau_e` is enforced.
     Physical,
     /// Black box: the five normalised coefficients `[alpha1, alpha0, b0, b1,
@@ -62,11 +62,11 @@ pub struct EstimatorConfig {
     pub structure: Structure,
     /// Model the estimate starts from (forced integrating; replaced by the
     /// reference, then by Eq. 12, if not representable or admissible).
-    pub initial: ArxModel,
+    pub initial: AxisModel,
     /// Model whose parameter magnitudes normalise the estimated parameters
     /// (replaced by Eq. 12 if not plausible, or, physical, without two real
     /// velocity poles in (0, 1)).
-    pub reference: ArxModel,
+    pub reference: AxisModel,
     /// Initial variance of each estimated parameter (relative variance:
     /// 0.1 is a 32 % standard deviation).
     pub initial_variance: f64,
@@ -122,8 +122,8 @@ impl Default for EstimatorConfig {
         Self {
             parameterisation: Parameterisation::Physical,
             structure: Structure::OutputError,
-            initial: ArxModel::eq12_corrected(),
-            reference: ArxModel::eq12_corrected(),
+            initial: AxisModel::eq12_corrected(),
+            reference: AxisModel::eq12_corrected(),
             initial_variance: 0.1,
             meas_noise_var: 1e-8,
             noise_estimate: NoiseEstimate::HighFrequency,
@@ -190,7 +190,7 @@ pub(super) fn sanitise(mut cfg: EstimatorConfig) -> EstimatorConfig {
     }
     let phys = cfg.parameterisation == Parameterisation::Physical;
     if !cfg.reference.is_plausible() || (phys && physical_of(&cfg.reference).is_none()) {
-        cfg.reference = ArxModel::eq12_corrected();
+        cfg.reference = AxisModel::eq12_corrected();
     }
     cfg
 }

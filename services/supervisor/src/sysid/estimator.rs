@@ -4,7 +4,7 @@
 
 use super::config::EstimatorConfig;
 use super::filter::{Algo, Filter};
-use super::model::ArxModel;
+use super::AxisModel;
 use super::NP;
 
 /// What an update did with its sample.
@@ -84,7 +84,7 @@ pub trait OnlineArx {
     fn update(&mut self, u: f64, y: f64) -> Update;
     /// The current estimate in Eq.-12 form (always integrating and, by the
     /// stability projection, plausible).
-    fn model(&self) -> ArxModel;
+    fn model(&self) -> AxisModel;
     /// Variances of the estimated parameters: physical, the first three are
     /// those of `ln kv`, `ln tau_m`, `ln tau_e`
     /// ([`PHYSICAL_NAMES`](super::PHYSICAL_NAMES); the rest 0); free, those
@@ -196,7 +196,7 @@ macro_rules! impl_online_arx {
             fn update(&mut self, u: f64, y: f64) -> Update {
                 self.core.step(u, y)
             }
-            fn model(&self) -> ArxModel {
+            fn model(&self) -> AxisModel {
                 self.core.model()
             }
             fn covariance_diag(&self) -> [f64; NP] {

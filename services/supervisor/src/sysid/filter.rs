@@ -12,8 +12,8 @@ use nalgebra::{SMatrix, SVector};
 
 use super::config::{sanitise, EstimatorConfig, NoiseEstimate, Parameterisation, Structure};
 use super::estimator::{Counters, Update, UpdateStatus};
-use super::model::ArxModel;
 use super::params::{Params, Vec5};
+use super::AxisModel;
 use super::{CHI2_1DOF_999, NP};
 
 /// Drive voltages beyond this magnitude are treated as invalid input (V).
@@ -85,7 +85,7 @@ impl Filter {
         each!(self, c => c.step(u, y))
     }
 
-    pub fn model(&self) -> ArxModel {
+    pub fn model(&self) -> AxisModel {
         each!(self, c => c.par.model())
     }
 
@@ -218,7 +218,7 @@ impl<const D: usize> Core<D> {
             nis_avg: 1.0,
             counters: Counters::default(),
         };
-        let start = [cfg.initial, cfg.reference, ArxModel::eq12_corrected()]
+        let start = [cfg.initial, cfg.reference, AxisModel::eq12_corrected()]
             .into_iter()
             .filter_map(|m| {
                 let th = core.par.theta_of_model(&m)?;

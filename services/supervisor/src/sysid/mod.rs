@@ -13,9 +13,11 @@
 //!
 //! `p1` (about 0.956, `tau_m` about 22.4 ms) is the mechanical pole, `p2`
 //! (about 0.642, `tau_e` about 2.26 ms) the electrical one, and the pole at
-//! exactly 1 is the integrator from velocity to position. [`ArxModel`] holds
-//! the six coefficients; [`ArxModel::eq12_corrected`] is the paper's model
-//! with its printed pole 1.01367 replaced by 1.
+//! exactly 1 is the integrator from velocity to position. [`AxisModel`] (the
+//! motion crate's one model of an axis, shared by the plants, the controllers
+//! and these estimators) holds the six coefficients;
+//! [`AxisModel::eq12_corrected`] is the paper's model with its printed pole
+//! 1.01367 replaced by 1.
 //!
 //! # What the estimators estimate
 //!
@@ -34,7 +36,7 @@
 //! 3. by default ([`Parameterisation::Physical`]) estimate only
 //!    `theta = ln([kv, tau_m, tau_e] / reference)` of the DC-motor axis
 //!    `kv / (s (tau_m s + 1)(tau_e s + 1))`, whose ZOH discretisation
-//!    ([`ArxModel::from_continuous`]) gives the six coefficients: Eq. 12 is
+//!    ([`AxisModel::from_continuous`]) gives the six coefficients: Eq. 12 is
 //!    this model to 0.35 % on `b`. Three well-identified, O(1), physically
 //!    meaningful parameters (the mass doubling is `ln tau_m += ln 2`), and
 //!    `Q` is a relative random walk. [`Parameterisation::Free`] estimates the
@@ -96,8 +98,8 @@
 //!
 //! # Where things are
 //!
-//! * `model`: the ARX model ([`ArxModel`]), its poles and physical
-//!   parameters;
+//! * the model itself, its poles and physical parameters:
+//!   `pixelstage_motion::model` ([`AxisModel`]);
 //! * `config`: the estimators' settings ([`EstimatorConfig`]) and their
 //!   sanitising;
 //! * `params`: the map from the estimated parameters to the model's
@@ -110,17 +112,16 @@
 mod config;
 mod estimator;
 mod filter;
-mod model;
 mod params;
 #[cfg(test)]
 mod tests;
 
 pub use config::{EstimatorConfig, NoiseEstimate, Parameterisation, Structure};
 pub use estimator::{Counters, KalmanArx, OnlineArx, RlsArx, Update, UpdateStatus};
-pub use model::{ArxModel, Complex};
+pub use pixelstage_motion::model::{AxisModel, Complex};
 
 /// Sample period of the Eq.-12 model, seconds.
-pub const TS: f64 = 1e-3;
+pub const TS: f64 = pixelstage_motion::model::EQ12_TS_S;
 
 /// Size of the parameter arrays: the five coefficient-space parameters
 /// `[alpha1, alpha0, b0, b1, b2]`.

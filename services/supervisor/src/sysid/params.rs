@@ -10,7 +10,7 @@
 use nalgebra::{SMatrix, SVector};
 
 use super::config::{EstimatorConfig, Parameterisation};
-use super::model::ArxModel;
+use super::AxisModel;
 use super::{NP, TS};
 
 /// A coefficient- or parameter-space vector (physical: first three used).
@@ -29,7 +29,7 @@ const JAC_STEP: f64 = 1e-5;
 
 /// Coefficient-space parameters `[alpha1, alpha0, b/ys]` of an integrating
 /// model (internal units).
-fn internal_params(m: &ArxModel, ys: f64) -> Vec5 {
+fn internal_params(m: &AxisModel, ys: f64) -> Vec5 {
     let [c0, c1] = m.velocity_denominator();
     Vec5::new(
         c0 + 2.0,
@@ -41,7 +41,7 @@ fn internal_params(m: &ArxModel, ys: f64) -> Vec5 {
 }
 
 /// `(kv, tau_m, tau_e)` of a model with two real velocity poles in (0, 1).
-pub(super) fn physical_of(m: &ArxModel) -> Option<[f64; 3]> {
+pub(super) fn physical_of(m: &AxisModel) -> Option<[f64; 3]> {
     let kv = m.velocity_gain();
     let tm = m.mechanical_time_constant()?;
     let te = m.electrical_time_constant()?;
@@ -99,7 +99,7 @@ impl Params {
     }
 
     /// Parameter vector of an (integrating-forced) model, if representable.
-    pub fn theta_of_model(&self, m: &ArxModel) -> Option<Vec5> {
+    pub fn theta_of_model(&self, m: &AxisModel) -> Option<Vec5> {
         match self.parameterisation {
             Parameterisation::Free => Some(internal_params(m, self.ys).component_div(&self.scale)),
             Parameterisation::Physical => {
@@ -132,7 +132,7 @@ impl Params {
                 if tm < te * PHYS_TAU_RATIO {
                     return None;
                 }
-                let m = ArxModel::from_continuous(kv, tm, te, TS)?;
+                let m = AxisModel::from_continuous(kv, tm, te, TS)?;
                 internal_params(&m, self.ys).component_div(&self.scale)
             }
         };
@@ -210,9 +210,9 @@ impl Params {
     }
 
     /// The current point as an Eq.-12-form model.
-    pub fn model(&self) -> ArxModel {
+    pub fn model(&self) -> AxisModel {
         let (c0, c1) = self.velocity_den(&self.coef);
         let t = self.parameters();
-        ArxModel::from_velocity_denominator([c0, c1], [t[2], t[3], t[4]])
+        AxisModel::from_velocity_denominator([c0, c1], [t[2], t[3], t[4]])
     }
 }

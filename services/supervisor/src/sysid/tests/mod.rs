@@ -68,13 +68,13 @@ impl Prbs {
 
 /// The true axis: an Eq.-12-form model with its own state.
 struct Plant {
-    m: ArxModel,
+    m: AxisModel,
     y: [f64; 3],
     u: [f64; 3],
 }
 
 impl Plant {
-    fn new(m: ArxModel) -> Self {
+    fn new(m: AxisModel) -> Self {
         Self {
             m,
             y: [0.0; 3],
@@ -95,8 +95,8 @@ impl Plant {
 
 const SIGMA: f64 = 1e-4; // 0.1 um position noise, mm
 
-pub(super) fn nominal() -> ArxModel {
-    ArxModel::eq12_corrected()
+pub(super) fn nominal() -> AxisModel {
+    AxisModel::eq12_corrected()
 }
 
 /// (kv, tau_m, tau_e) of Eq. 12.
@@ -110,13 +110,13 @@ pub(super) fn physical() -> (f64, f64, f64) {
 }
 
 /// A deliberately wrong starting model: kv x1.5, tau_m x0.5, tau_e x2.
-fn wrong_start() -> ArxModel {
+fn wrong_start() -> AxisModel {
     let (kv, tm, te) = physical();
-    ArxModel::from_continuous(1.5 * kv, 0.5 * tm, 2.0 * te, TS).unwrap()
+    AxisModel::from_continuous(1.5 * kv, 0.5 * tm, 2.0 * te, TS).unwrap()
 }
 
 /// Relative errors (kv, tau_m, mechanical pole) of `m` against `truth`.
-fn errors(m: &ArxModel, truth: &ArxModel) -> (f64, f64, f64) {
+fn errors(m: &AxisModel, truth: &AxisModel) -> (f64, f64, f64) {
     let kv = (m.velocity_gain() / truth.velocity_gain() - 1.0).abs();
     let tau = match (
         m.mechanical_time_constant(),
@@ -139,7 +139,7 @@ fn open_loop(
     n: usize,
     amp: f64,
     seed: u64,
-    after: Option<(usize, ArxModel)>,
+    after: Option<(usize, AxisModel)>,
     glitch: impl Fn(usize) -> f64,
     mut tick: impl FnMut(usize, f64, f64),
 ) {
@@ -178,7 +178,7 @@ fn settle_time(trace: &[(f64, f64, f64)], tol: f64) -> Option<f64> {
 fn traces(
     n: usize,
     seed: u64,
-    after: Option<(usize, ArxModel)>,
+    after: Option<(usize, AxisModel)>,
     glitch: impl Fn(usize) -> f64,
     ests: &mut [&mut dyn OnlineArx],
 ) -> Vec<Vec<(f64, f64, f64)>> {
@@ -205,7 +205,7 @@ fn fmt_t(t: Option<f64>) -> String {
     t.map_or_else(|| "never".to_string(), |t| format!("{t:.3} s"))
 }
 
-fn doubled_mass() -> ArxModel {
+fn doubled_mass() -> AxisModel {
     let (kv, tm, te) = physical();
-    ArxModel::from_continuous(kv, 2.0 * tm, te, TS).unwrap()
+    AxisModel::from_continuous(kv, 2.0 * tm, te, TS).unwrap()
 }

@@ -251,7 +251,7 @@ fn the_gate_does_not_lock_out_a_genuine_gain_change() {
     // The amplifier gain doubles at 3 s: kv x2 (a large, abrupt change
     // whose first innovations all fail the gate).
     let (kv, tm, te) = physical();
-    let after = ArxModel::from_continuous(2.0 * kv, tm, te, TS).unwrap();
+    let after = AxisModel::from_continuous(2.0 * kv, tm, te, TS).unwrap();
     let mut kf = KalmanArx::default();
     let tr = traces(8000, 9, Some((3000, after)), |_| 0.0, &mut [&mut kf]);
     let post: Vec<_> = tr[0][3000..]
