@@ -4,30 +4,106 @@
 
 use core::fmt::Debug;
 
-use iceoryx2::port::publisher::Publisher;
-use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::node::{NodeCreationFailure, NodeListFailure};
+use iceoryx2::port::listener::{ListenerCreateError, ListenerWaitError};
+use iceoryx2::port::notifier::{NotifierCreateError, NotifierNotifyError};
+use iceoryx2::port::publisher::{Publisher, PublisherCreateError};
+use iceoryx2::port::subscriber::{Subscriber, SubscriberCreateError};
+use iceoryx2::port::{LoanError, ReceiveError, SendError};
 use iceoryx2::prelude::*;
+use iceoryx2::service::builder::event::EventOpenOrCreateError;
+use iceoryx2::service::builder::publish_subscribe::{
+    PublishSubscribeOpenError, PublishSubscribeOpenOrCreateError,
+};
 use iceoryx2::service::port_factory::publish_subscribe::PortFactory;
+use iceoryx2::service::service_name::ServiceNameError;
+use iceoryx2_cal::named_concept::NamedConceptRemoveError;
 
 use crate::contract::{self, Message};
 use crate::msg::{FrameHeader, Tick};
 use crate::names::{self, Channel};
 
-/// An iceoryx2 call failed; `what` says which.
-#[derive(Debug, thiserror::Error)]
-#[error("iceoryx2: {what}: {detail}")]
+/// An iceoryx2 call failed: `what` says which, `failure` what iceoryx2 answered.
+///
+/// Its `Display` is the whole message (`iceoryx2: <what>: <iceoryx2's error>`), so
+/// it reports no [`std::error::Error::source`]: a source would print iceoryx2's
+/// error twice in the `{:#}` chains the processes log. The typed error is the
+/// [`IpcError::failure`] field.
+#[derive(Debug, Clone, thiserror::Error)]
+#[error("iceoryx2: {what}: {failure}")]
 pub struct IpcError {
     /// The operation, with the service or node it was on.
     pub what: String,
-    /// iceoryx2's own description.
-    pub detail: String,
+    /// iceoryx2's own error, by the kind of operation that failed.
+    pub failure: IpcFailure,
 }
 
-/// Turn any iceoryx2 error into an [`IpcError`] naming the operation.
-pub fn ctx<T, E: Debug>(r: Result<T, E>, what: impl FnOnce() -> String) -> Result<T, IpcError> {
+/// iceoryx2's error of each kind of operation pixelstage calls, with iceoryx2's own
+/// error enum (and, as `Display`, iceoryx2's own message).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+pub enum IpcFailure {
+    /// A name that must be a semantic string: a node name, or the domain prefix
+    /// (a file name) in the config.
+    #[error(transparent)]
+    Name(#[from] SemanticStringError),
+    /// A service name.
+    #[error(transparent)]
+    ServiceName(#[from] ServiceNameError),
+    /// Node creation.
+    #[error(transparent)]
+    NodeCreate(#[from] NodeCreationFailure),
+    /// Listing the nodes of a domain.
+    #[error(transparent)]
+    NodeList(#[from] NodeListFailure),
+    /// Opening a publish-subscribe service that must exist.
+    #[error(transparent)]
+    PubSubOpen(#[from] PublishSubscribeOpenError),
+    /// Opening or creating a publish-subscribe service.
+    #[error(transparent)]
+    PubSubOpenOrCreate(#[from] PublishSubscribeOpenOrCreateError),
+    /// Opening or creating an event service.
+    #[error(transparent)]
+    EventOpenOrCreate(#[from] EventOpenOrCreateError),
+    /// Publisher creation.
+    #[error(transparent)]
+    PublisherCreate(#[from] PublisherCreateError),
+    /// Subscriber creation.
+    #[error(transparent)]
+    SubscriberCreate(#[from] SubscriberCreateError),
+    /// Notifier creation.
+    #[error(transparent)]
+    NotifierCreate(#[from] NotifierCreateError),
+    /// Listener creation.
+    #[error(transparent)]
+    ListenerCreate(#[from] ListenerCreateError),
+    /// Loaning a sample.
+    #[error(transparent)]
+    Loan(#[from] LoanError),
+    /// Sending a sample.
+    #[error(transparent)]
+    Send(#[from] SendError),
+    /// Receiving a sample.
+    #[error(transparent)]
+    Receive(#[from] ReceiveError),
+    /// Notifying an event.
+    #[error(transparent)]
+    Notify(#[from] NotifierNotifyError),
+    /// A listener's wait (its `Display` would print `Self::…`, hence the name here).
+    #[error("ListenerWaitError::{0:?}")]
+    ListenerWait(#[from] ListenerWaitError),
+    /// Removing a domain's management segment.
+    #[error(transparent)]
+    RemoveMgmtSegment(#[from] NamedConceptRemoveError),
+}
+
+/// Turn an iceoryx2 error into an [`IpcError`] naming the operation.
+pub fn ctx<T, E: Into<IpcFailure>>(
+    r: Result<T, E>,
+    what: impl FnOnce() -> String,
+) -> Result<T, IpcError> {
     r.map_err(|e| IpcError {
         what: what(),
-        detail: format!("{e:?}"),
+        failure: e.into(),
     })
 }
 
@@ -295,12 +371,67 @@ pub fn wait_event(
     listener: &iceoryx2::port::listener::Listener<Svc>,
     timeout: core::time::Duration,
 ) -> Result<(), IpcError> {
-    use iceoryx2::port::listener::ListenerWaitError;
     match listener.timed_wait(|_| {}, timeout) {
         Ok(_) | Err(ListenerWaitError::InterruptSignal) => Ok(()),
-        Err(e) => Err(IpcError {
-            what: "wait for event".to_string(),
-            detail: format!("{e:?}"),
-        }),
+        Err(e) => ctx(Err(e), || "wait for event".to_string()),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn bad_domain_prefix_is_a_name_failure() {
+        let e = run_config("a/b").unwrap_err();
+        assert!(
+            matches!(
+                e.failure,
+                IpcFailure::Name(SemanticStringError::InvalidContent)
+            ),
+            "{e:?}"
+        );
+        let msg = e.to_string();
+        assert!(
+            msg.starts_with("iceoryx2: domain prefix \"pxs_a/b_\": "),
+            "{msg}"
+        );
+        assert!(
+            msg.ends_with("SemanticStringError::InvalidContent"),
+            "{msg}"
+        );
+    }
+
+    #[test]
+    fn too_long_node_name_is_a_name_failure() {
+        let name = "n".repeat(NodeName::max_len() + 1);
+        let e = node("ipc-error-test", &name).unwrap_err();
+        assert!(
+            matches!(
+                e.failure,
+                IpcFailure::Name(SemanticStringError::ExceedsMaximumLength)
+            ),
+            "{e:?}"
+        );
+        assert!(e.what.starts_with("node name "), "{e:?}");
+        assert!(e.to_string().contains("ExceedsMaximumLength"), "{e}");
+    }
+
+    #[test]
+    fn ctx_keeps_the_variant() {
+        let r: Result<(), _> = ctx(Err(LoanError::OutOfMemory), || "loan sample".to_string());
+        let e = r.unwrap_err();
+        assert_eq!(e.failure, IpcFailure::Loan(LoanError::OutOfMemory));
+        assert_eq!(
+            e.to_string(),
+            "iceoryx2: loan sample: LoanError::OutOfMemory"
+        );
+        let r: Result<(), _> = ctx(Err(ListenerWaitError::InternalFailure), || {
+            "wait for event".to_string()
+        });
+        assert_eq!(
+            r.unwrap_err().to_string(),
+            "iceoryx2: wait for event: ListenerWaitError::InternalFailure"
+        );
     }
 }
