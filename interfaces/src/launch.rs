@@ -655,6 +655,18 @@ impl Default for MotionSection {
     }
 }
 
+impl std::str::FromStr for Role {
+    type Err = String;
+
+    /// [`Role::parse`], with an error that lists the roles.
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        Role::parse(s).ok_or_else(|| {
+            let names: Vec<&str> = Role::EVERY.iter().map(|r| r.as_str()).collect();
+            format!("unknown role {s:?} ({})", names.join(", "))
+        })
+    }
+}
+
 /// What a process is for.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
@@ -685,6 +697,20 @@ impl Role {
             Role::Supervisor => "supervisor",
             Role::Sink => "sink",
         }
+    }
+
+    /// Every role there is.
+    pub const EVERY: [Role; 5] = [
+        Role::Motion,
+        Role::Camera,
+        Role::Locator,
+        Role::Supervisor,
+        Role::Sink,
+    ];
+
+    /// The role named `s` as written in launch files.
+    pub fn parse(s: &str) -> Option<Role> {
+        Self::EVERY.into_iter().find(|r| r.as_str() == s)
     }
 
     /// The data channels a process of this role publishes on (a channel mask).

@@ -216,7 +216,7 @@ fn hist(values: &[u64]) -> Histogram<u64> {
 pub fn run(exe: &Path, args: &BenchLatencyArgs) -> Result<()> {
     let out = match &args.out {
         Some(o) => o.clone(),
-        None => PathBuf::from("out").join(format!("bench-latency-{}", crate::utc_stamp())),
+        None => PathBuf::from("out").join(format!("bench-latency-{}", crate::run::stamp_now())),
     };
     std::fs::create_dir_all(&out).with_context(|| format!("cannot create {}", out.display()))?;
     let duration = if args.quick {
@@ -242,7 +242,7 @@ pub fn run(exe: &Path, args: &BenchLatencyArgs) -> Result<()> {
             quiet: true,
             ..crate::RunArgs::default()
         };
-        crate::run_launch(&launch, &text, format!("{}.toml", sc.name), &run_args)
+        crate::run::run_launch(&launch, &text, format!("{}.toml", sc.name), &run_args)
             .with_context(|| format!("scenario {}", sc.name))?;
         drop(_burn);
         let hists = latency::collect(&dir.join("logs"))?;

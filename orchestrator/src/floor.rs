@@ -4,7 +4,7 @@
 //! sender writes the payload, stamps CLOCK_MONOTONIC into the message's header and
 //! sends; the receiver takes the time when the payload is readable in its own
 //! address space and acknowledges with one byte, so messages never queue. The
-//! receiver is `pixelstage floor-receiver`, started by [`measure`]. The `-paced`
+//! receiver is `pixelstage-bench-helper floor-receiver`, started by [`measure`]. The `-paced`
 //! variants send one message per 20 ms frame period, as the camera does, so the
 //! receiver sleeps between messages the way the locator does.
 
@@ -148,7 +148,7 @@ pub fn measure(
     let sock = std::env::temp_dir().join(format!("{run}.sock"));
     let _ = std::fs::remove_file(&sock);
     let spawn = || -> anyhow::Result<Child> {
-        Ok(Command::new(exe)
+        Ok(Command::new(helper(exe))
             .args([
                 "floor-receiver",
                 transport,
@@ -273,7 +273,17 @@ fn alive(child: &mut Child, t0: std::time::Instant) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// A busy loop on every core: one `pixelstage burn` process per CPU (killed on drop).
+/// The program of the bench's helper processes, beside the `pixelstage`
+/// executable `exe`.
+pub fn helper(exe: &Path) -> std::path::PathBuf {
+    exe.with_file_name(HELPER)
+}
+
+/// The name of the bench's helper program (`orchestrator/src/bin`).
+pub const HELPER: &str = "pixelstage-bench-helper";
+
+/// A busy loop on every core: one `pixelstage-bench-helper burn` process per CPU
+/// (killed on drop).
 pub struct Burners(Vec<Child>);
 
 impl Burners {
@@ -282,7 +292,7 @@ impl Burners {
         let cores = std::thread::available_parallelism().map_or(2, |n| n.get());
         Burners(
             (0..cores)
-                .filter_map(|_| Command::new(exe).arg("burn").spawn().ok())
+                .filter_map(|_| Command::new(helper(exe)).arg("burn").spawn().ok())
                 .collect(),
         )
     }
@@ -297,7 +307,7 @@ impl Drop for Burners {
     }
 }
 
-/// The busy loop of `pixelstage burn`: spins for at most `seconds`.
+/// The busy loop of `pixelstage-bench-helper burn`: spins for at most `seconds`.
 pub fn burn(seconds: f64) {
     let t0 = pixelstage_interfaces::time::monotonic_ns();
     while pixelstage_interfaces::time::monotonic_ns() - t0 < (seconds * 1e9) as u64 {

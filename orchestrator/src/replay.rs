@@ -33,27 +33,13 @@ pub const ENV_FEED: &str = "PIXELSTAGE_REPLAY_FEED";
 /// The feeder's process name.
 pub const FEEDER: &str = "replay-feeder";
 
-/// A role `replay` can run again.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
-pub enum RoleArg {
-    /// The servo loop and the plant.
-    Motion,
-    /// The path, display and identification.
-    Supervisor,
-    /// The camera (needs a record of its display and stage inputs only).
-    Camera,
-    /// The locator (needs a record made with frames).
-    Locator,
-}
-
-impl RoleArg {
-    fn role(self) -> Role {
-        match self {
-            RoleArg::Motion => Role::Motion,
-            RoleArg::Supervisor => Role::Supervisor,
-            RoleArg::Camera => Role::Camera,
-            RoleArg::Locator => Role::Locator,
+/// A role `replay` can run again (every role but the sink).
+fn parse_role(s: &str) -> Result<Role, String> {
+    match s.parse::<Role>()? {
+        Role::Sink => {
+            Err("the sink records nothing to replay (motion, supervisor, camera, locator)".into())
         }
+        r => Ok(r),
     }
 }
 
@@ -62,9 +48,11 @@ impl RoleArg {
 pub struct ReplayArgs {
     /// Output folder of a run made with `--record` (or `--record-frames`).
     pub run_dir: PathBuf,
-    /// The process role(s) to run again; the others' messages come from the record.
-    #[arg(long, value_enum, value_delimiter = ',', required = true)]
-    pub role: Vec<RoleArg>,
+    /// The process role(s) to run again; the others' messages come from the record:
+    /// motion, supervisor, camera (needs a record of its display and stage inputs
+    /// only), locator (needs a record made with frames).
+    #[arg(long, value_parser = parse_role, value_delimiter = ',', required = true)]
+    pub role: Vec<Role>,
     /// Output folder of the replay; default: RUN_DIR/replay-<roles>.
     #[arg(long)]
     pub out: Option<PathBuf>,
@@ -558,7 +546,7 @@ pub fn replay(
             args.run_dir.display()
         )
     })?;
-    let mut roles: Vec<Role> = args.role.iter().map(|r| r.role()).collect();
+    let mut roles: Vec<Role> = args.role.clone();
     roles.sort_by_key(|r| Role::ALL.iter().position(|x| x == r));
     roles.dedup();
     let outputs = roles.iter().fold(0, |m, r| m | r.outputs());

@@ -1,0 +1,445 @@
+//! The `pixelstage` command line: its subcommands and their arguments, each
+//! handed to the module that does the work.
+
+use std::cell::RefCell;
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use anyhow::{bail, Context};
+use clap::{Parser, Subcommand};
+use pixelstage_interfaces::launch::Role;
+
+use crate::{bench_latency, control_cli, fuzz, replay, run, status, vision_cli};
+
+/// Vision-feedback positioning of a two-axis stage.
+#[derive(Debug, Parser)]
+#[command(name = "pixelstage", version, about)]
+pub struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Fuzz a parser, the PNG decoder and locators, or the message checks with
+    /// mutated inputs (stable Rust; findings saved in --out): prints what it ran and
+    /// found, exits 1 on a crash or hang.
+    Fuzz {
+        /// What to fuzz (all: every target in turn).
+        #[arg(value_enum)]
+        target: Option<fuzz::Target>,
+        /// Inputs per target.
+        #[arg(long, default_value_t = 10_000)]
+        iters: u64,
+        /// Seed of the mutations (a run is reproducible from it).
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Folder for crashing or hanging inputs.
+        #[arg(long, default_value = "out/fuzz")]
+        out: PathBuf,
+    },
+    /// Run an experiment: start every process of the launch file, drive the clock,
+    /// record trace.csv, summary.json and plots into the output folder.
+    Run(run::RunArgs),
+    /// Render what the camera sees of a target into a PNG and print its ground truth
+    /// as JSON (display and camera from the launch file).
+    Render {
+        /// Target pattern.
+        #[arg(long, value_enum, default_value = "crosshair")]
+        pattern: PatternArg,
+        /// Target centre in the world (camera frame), um.
+        #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
+        x_um: f64,
+        /// Target centre in the world, um.
+        #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
+        y_um: f64,
+        /// Target rotation, degrees.
+        #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
+        theta_deg: f64,
+        /// Noise seed; without it the frame is noise-free.
+        #[arg(long)]
+        seed: Option<u64>,
+        /// Launch file for [display] and [camera]; default: the built-in one.
+        #[arg(long)]
+        launch: Option<PathBuf>,
+        /// Output PNG.
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Locate the target in PNG frames; one JSON object per line per file.
+    Locate {
+        /// Target pattern.
+        #[arg(long, value_enum, default_value = "crosshair")]
+        pattern: PatternArg,
+        /// fit (the better-posed of the two model fits: generic, needing only the
+        /// frame, and display, needing the launch file's display and camera),
+        /// generic, display, or paper (the paper's method).
+        #[arg(long, value_enum, default_value = "fit")]
+        method: MethodArg,
+        /// Launch file for [display] and [camera] (the fit's model); default: built in.
+        #[arg(long)]
+        launch: Option<PathBuf>,
+        /// PNG files (8- or 16-bit grayscale).
+        #[arg(required = true)]
+        files: Vec<PathBuf>,
+    },
+    /// Simulate controller and plant alone (the paper's Fig. 27-29): unit step at
+    /// t = 0, 1 ms tick, delay in the feedback path; prints the metrics as JSON and
+    /// writes response.csv and response.png.
+    Step(control_cli::StepArgs),
+    /// The same path on the same machine errors under encoder feedback and under
+    /// vision feedback: errors side by side (compare.json, compare.png).
+    CompareFeedback {
+        /// Launch file; default: the built-in deploy/compare-feedback.toml.
+        #[arg(long)]
+        launch: Option<PathBuf>,
+        /// Output folder.
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Print no progress.
+        #[arg(long, short)]
+        quiet: bool,
+    },
+    /// The runs going on this machine: their processes and the servo loop's latest
+    /// telemetry, read from their iceoryx2 services (works from any terminal).
+    Status {
+        /// Only this run.
+        #[arg(long)]
+        run_id: Option<String>,
+        /// One JSON object per run.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Replace the running process of ROLE by a `[[standby]]` entry of the launch
+    /// file, without stopping the rest (realtime runs): start it, let it attach,
+    /// hand over, stop the old one.
+    Swap {
+        /// motion | camera | locator | supervisor
+        role: String,
+        /// The standby entry's name.
+        #[arg(
+            long = "with",
+            required_unless_present = "binary",
+            conflicts_with = "binary"
+        )]
+        with: Option<String>,
+        /// Instead of a standby entry: this program (or "builtin"), with the running
+        /// process's launch entry otherwise.
+        #[arg(long)]
+        binary: Option<String>,
+        /// The program's arguments (with --binary; everything after --args).
+        #[arg(long, num_args = 0.., allow_hyphen_values = true, requires = "binary")]
+        args: Vec<String>,
+        /// The run; default: the only one going.
+        #[arg(long)]
+        run_id: Option<String>,
+    },
+    /// Benchmarks of the running system.
+    #[command(subcommand)]
+    Bench(BenchCommand),
+    /// Validate a launch file without running it: its fields, its path (or
+    /// --toolpath), its programs and frame folders; prints what it would run.
+    Check {
+        /// The launch file.
+        file: PathBuf,
+        /// A toolpath to check with it, as `run --toolpath` would run it.
+        #[arg(long)]
+        toolpath: Option<PathBuf>,
+    },
+    /// Run some of a recorded run's processes again against the recorded messages
+    /// of the others (lockstep) and check they publish the same, bit for bit: prints
+    /// each channel and the first difference, exits 1 when the replay diverged.
+    Replay(replay::ReplayArgs),
+    /// Run one service in this process (used by `run` for builtin processes).
+    #[command(hide = true)]
+    Service {
+        /// motion | camera | locator | supervisor | sink | replay-feeder
+        #[arg(value_parser = parse_service)]
+        role: Service,
+    },
+}
+
+/// `pixelstage bench ...`.
+#[derive(Debug, Subcommand)]
+enum BenchCommand {
+    /// Latency per channel and end to end of the system in realtime mode: idle, under
+    /// a CPU load on every core with and without realtime priority, with extra frame
+    /// subscribers, at frame sizes from 640 x 480 to 2048 x 2048, per waiting
+    /// strategy; against the iceoryx2 floor and a Unix socket measured in the same
+    /// run. Table (results.md), JSON and percentile plots.
+    Latency(bench_latency::BenchLatencyArgs),
+}
+
+#[derive(Debug, Clone, Copy, clap::ValueEnum)]
+enum PatternArg {
+    Crosshair,
+    Checker,
+}
+
+impl PatternArg {
+    fn kind(self) -> pixelstage_interfaces::launch::PatternKind {
+        match self {
+            PatternArg::Crosshair => pixelstage_interfaces::launch::PatternKind::Crosshair,
+            PatternArg::Checker => pixelstage_interfaces::launch::PatternKind::Checker,
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, clap::ValueEnum)]
+enum MethodArg {
+    Fit,
+    Generic,
+    Display,
+    Paper,
+}
+
+impl MethodArg {
+    fn method(self) -> vision_cli::Method {
+        match self {
+            Self::Fit => vision_cli::Method::Fit,
+            Self::Generic => vision_cli::Method::Generic,
+            Self::Display => vision_cli::Method::Display,
+            Self::Paper => vision_cli::Method::Paper,
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy, clap::ValueEnum)]
+enum ClockArg {
+    Lockstep,
+    Realtime,
+}
+
+/// What `service` runs: a role's service, or the replay's feeder.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Service {
+    /// The service of a launch-file role.
+    Role(Role),
+    /// The feeder of `pixelstage replay` (publishes the recorded messages).
+    ReplayFeeder,
+}
+
+fn parse_service(s: &str) -> Result<Service, String> {
+    if s == replay::FEEDER {
+        return Ok(Service::ReplayFeeder);
+    }
+    s.parse::<Role>().map(Service::Role)
+}
+
+/// Entry point of the `pixelstage` executable.
+pub fn main_entry() -> ExitCode {
+    let cli = Cli::parse();
+    match cli.command {
+        Command::Service { role } => {
+            let f = match role {
+                Service::Role(Role::Motion) => pixelstage_motion::service::run,
+                Service::Role(Role::Camera) => pixelstage_vision::camera::run,
+                Service::Role(Role::Locator) => pixelstage_vision::locator::run,
+                Service::Role(Role::Supervisor) => pixelstage_supervisor::service::run,
+                Service::Role(Role::Sink) => pixelstage_vision::sink::run,
+                Service::ReplayFeeder => replay::feeder_main,
+            };
+            pixelstage_node::service_main(f)
+        }
+        Command::Bench(BenchCommand::Latency(a)) => {
+            let r = std::env::current_exe()
+                .context("cannot find the pixelstage executable")
+                .and_then(|exe| bench_latency::run(&exe, &a));
+            match r {
+                Ok(()) => ExitCode::SUCCESS,
+                Err(e) => {
+                    eprintln!("error: {e:#}");
+                    ExitCode::FAILURE
+                }
+            }
+        }
+        Command::Fuzz {
+            target,
+            iters,
+            seed,
+            out,
+        } => {
+            let targets = target.map_or(fuzz::Target::ALL.to_vec(), |t| vec![t]);
+            let mut found = false;
+            for t in targets {
+                match fuzz::run(t, iters.min(100_000_000), seed, &out) {
+                    Ok(r) => {
+                        println!(
+                            "fuzz {:?}: {} inputs in {:.1} s ({:.0}/s), slowest {:.3} s, {} crashes, {} hangs",
+                            r.target,
+                            r.execs,
+                            r.wall_s,
+                            r.execs as f64 / r.wall_s.max(1e-9),
+                            r.slowest_s,
+                            r.crashes.len(),
+                            r.hangs.len()
+                        );
+                        for (p, msg) in &r.crashes {
+                            println!("  crash {}: {msg}", p.display());
+                        }
+                        for (p, s) in &r.hangs {
+                            println!("  hang {}: {s:.2} s", p.display());
+                        }
+                        found |= !r.crashes.is_empty() || !r.hangs.is_empty();
+                    }
+                    Err(e) => {
+                        eprintln!("error: {e:#}");
+                        return ExitCode::FAILURE;
+                    }
+                }
+            }
+            if found {
+                ExitCode::FAILURE
+            } else {
+                ExitCode::SUCCESS
+            }
+        }
+        Command::Render {
+            pattern,
+            x_um,
+            y_um,
+            theta_deg,
+            seed,
+            launch,
+            out,
+        } => {
+            let r = vision_cli::load(launch.as_deref(), pattern.kind())
+                .and_then(|l| vision_cli::render(&l, x_um, y_um, theta_deg, seed, &out));
+            match r {
+                Ok(truth) => {
+                    println!("{truth}");
+                    ExitCode::SUCCESS
+                }
+                Err(e) => {
+                    eprintln!("error: {e:#}");
+                    ExitCode::FAILURE
+                }
+            }
+        }
+        Command::Locate {
+            pattern,
+            method,
+            launch,
+            files,
+        } => {
+            let r = vision_cli::load(launch.as_deref(), pattern.kind())
+                .and_then(|l| vision_cli::locate(&l, method.method(), &files));
+            match r {
+                Ok(true) => ExitCode::SUCCESS,
+                Ok(false) => ExitCode::FAILURE,
+                Err(e) => {
+                    eprintln!("error: {e:#}");
+                    ExitCode::FAILURE
+                }
+            }
+        }
+        Command::Step(args) => match control_cli::step(&args) {
+            Ok(true) => ExitCode::SUCCESS,
+            Ok(false) => {
+                eprintln!("error: the loop is unstable with these gains and this delay");
+                ExitCode::FAILURE
+            }
+            Err(e) => {
+                eprintln!("error: {e:#}");
+                ExitCode::from(2)
+            }
+        },
+        Command::Swap {
+            role,
+            with,
+            binary,
+            args,
+            run_id,
+        } => {
+            let target = match (with, binary) {
+                (Some(entry), _) => status::SwapTarget::Entry(entry),
+                (None, Some(binary)) => status::SwapTarget::Program { binary, args },
+                (None, None) => unreachable!("clap requires one"),
+            };
+            match status::swap(&role, &target, run_id.as_deref()) {
+                Ok(true) => ExitCode::SUCCESS,
+                Ok(false) => ExitCode::FAILURE,
+                Err(e) => {
+                    eprintln!("error: {e:#}");
+                    ExitCode::FAILURE
+                }
+            }
+        }
+        Command::Status { run_id, json } => match status::status(run_id.as_deref(), json) {
+            Ok(()) => ExitCode::SUCCESS,
+            Err(e) => {
+                eprintln!("error: {e:#}");
+                ExitCode::FAILURE
+            }
+        },
+        Command::CompareFeedback { launch, out, quiet } => {
+            pixelstage_node::init_logging();
+            pixelstage_node::install_termination_handler();
+            match run::compare_feedback(launch, out, quiet) {
+                Ok(run::Outcome::Completed) => ExitCode::SUCCESS,
+                Ok(run::Outcome::Interrupted) => ExitCode::from(130),
+                Err(e) => {
+                    eprintln!("error: {e:#}");
+                    ExitCode::FAILURE
+                }
+            }
+        }
+        Command::Check { file, toolpath } => match run::check(file, toolpath) {
+            Ok(line) => {
+                println!("{line}");
+                ExitCode::SUCCESS
+            }
+            Err(e) => {
+                eprintln!("error: {e:#}");
+                ExitCode::FAILURE
+            }
+        },
+        Command::Replay(args) => {
+            pixelstage_node::init_logging();
+            pixelstage_node::install_termination_handler();
+            let out = RefCell::new(PathBuf::new());
+            let r = replay::replay(&args, |launch, text, dir| {
+                *out.borrow_mut() = dir.to_path_buf();
+                let a = run::RunArgs {
+                    out: Some(dir.to_path_buf()),
+                    quiet: args.quiet,
+                    record: true,
+                    // A replayed camera's frames are its output, compared too.
+                    record_frames: args.role.contains(&Role::Camera),
+                    ..run::RunArgs::default()
+                };
+                let name = format!("{} (replay)", args.run_dir.join("launch.toml").display());
+                match run::run_launch(launch, text, name, &a)?.0 {
+                    run::Outcome::Completed => Ok(()),
+                    run::Outcome::Interrupted => bail!("the replay was interrupted"),
+                }
+            });
+            match r {
+                Ok(report) => {
+                    replay::print(&report, &out.borrow());
+                    if report.bit_exact {
+                        ExitCode::SUCCESS
+                    } else {
+                        ExitCode::FAILURE
+                    }
+                }
+                Err(e) => {
+                    eprintln!("error: {e:#}");
+                    ExitCode::from(2)
+                }
+            }
+        }
+        Command::Run(args) => {
+            pixelstage_node::init_logging();
+            pixelstage_node::install_termination_handler();
+            match run::run(args) {
+                Ok(run::Outcome::Completed) => ExitCode::SUCCESS,
+                Ok(run::Outcome::Interrupted) => ExitCode::from(130),
+                Err(e) => {
+                    eprintln!("error: {e:#}");
+                    ExitCode::FAILURE
+                }
+            }
+        }
+    }
+}
