@@ -1055,6 +1055,111 @@ pub fn service_main(f: impl FnOnce(&Ctx) -> Result<()>) -> std::process::ExitCod
 #[cfg(test)]
 mod tests {
     use super::*;
+    use pixelstage_interfaces::msg::Setpoint;
+
+    fn lockstep_at(tick: u64) -> Now {
+        Now {
+            tick,
+            t_ns: tick * 1_000_000,
+            lockstep: true,
+            epoch_ns: 0,
+            late_ns: 0,
+        }
+    }
+
+    #[test]
+    fn in_lockstep_a_message_may_be_used_only_on_a_tick_after_it_was_published() {
+        let at = |pub_ns| Stamp {
+            pub_ns,
+            ..Stamp::default()
+        };
+        let now = lockstep_at(5);
+        assert!(now.may_use(&at(4_999_999)));
+        assert!(!now.may_use(&at(5_000_000)), "published during this tick");
+        assert!(!now.may_use(&at(6_000_000)));
+        // Realtime: whatever has arrived.
+        let rt = Now {
+            lockstep: false,
+            ..now
+        };
+        assert!(rt.may_use(&at(6_000_000)));
+        assert_eq!(Now::START.pub_ns(), 0);
+        assert_eq!(now.pub_ns(), 5_000_000);
+        let o = Outcome::due(7);
+        assert_eq!((o.next_due, o.published), (7, 0));
+    }
+
+    /// A context on its own run's domain, as a service process has (no spec file).
+    fn test_ctx(run: &str) -> Ctx {
+        Ctx {
+            run_id: run.to_string(),
+            worker: "test".to_string(),
+            worker_index: 0,
+            generation: 0,
+            spec: Launch::parse(Launch::DEFAULT_TEXT, "sim.toml").expect("built-in launch"),
+            node: ipc::node(run, "test").expect("node"),
+            restarts: 0,
+            log_dir: None,
+            published: Default::default(),
+        }
+    }
+
+    #[test]
+    fn an_inbox_holds_each_message_to_a_later_tick_and_drops_what_goes_back() {
+        let run = format!("nodet{}", std::process::id());
+        let ctx = test_ctx(&run);
+        let out = ctx.publisher::<Setpoint>().expect("publisher");
+        let mut inbox = Inbox::<Setpoint>::new(&ctx, |m| &m.stamp).expect("inbox");
+        let sp = |generation, seq, t_ms: u64, pub_ms: u64| Setpoint {
+            stamp: Stamp {
+                generation,
+                seq,
+                t_ns: t_ms * 1_000_000,
+                pub_ns: pub_ms * 1_000_000,
+                ..Stamp::default()
+            },
+            end_ns: (t_ms + 10) * 1_000_000,
+            x_um: seq as f64,
+            ..Setpoint::default()
+        };
+        let drained = |inbox: &mut Inbox<Setpoint>, now: &Now| {
+            let mut got = Vec::new();
+            inbox.drain(now, |m| got.push(m.stamp.seq)).expect("drain");
+            got
+        };
+        // Sending marks the channel for the tick's acknowledgement.
+        out.send(sp(0, 1, 5, 5)).unwrap();
+        assert_eq!(ctx.take_published(), Channel::Setpoint.bit());
+        assert_eq!(ctx.take_published(), 0);
+        // Published during tick 5: held through it, released on tick 6.
+        assert!(drained(&mut inbox, &lockstep_at(5)).is_empty());
+        assert_eq!(drained(&mut inbox, &lockstep_at(6)), vec![1]);
+        let bad_before = bad_messages()[Channel::ALL
+            .iter()
+            .position(|c| *c == Channel::Setpoint)
+            .unwrap()];
+        // A sequence number and a time that go back within the stream, and a
+        // message that fails its check: dropped. Another generation is another
+        // stream. The rest come out in order.
+        out.send(sp(0, 2, 6, 6)).unwrap();
+        out.send(sp(0, 1, 7, 6)).unwrap();
+        out.send(sp(0, 3, 5, 6)).unwrap();
+        let mut nan = sp(0, 4, 8, 6);
+        nan.x_um = f64::NAN;
+        out.send(nan).unwrap();
+        out.send(sp(1, 1, 2, 6)).unwrap();
+        out.send(sp(0, 5, 9, 7)).unwrap();
+        assert_eq!(drained(&mut inbox, &lockstep_at(7)), vec![2, 1]);
+        let latest = inbox.latest(&lockstep_at(8)).unwrap().map(|m| m.stamp.seq);
+        assert_eq!(latest, Some(5));
+        let bad_after = bad_messages()[Channel::ALL
+            .iter()
+            .position(|c| *c == Channel::Setpoint)
+            .unwrap()];
+        assert_eq!(bad_after - bad_before, 3);
+        drop((out, inbox, ctx));
+        assert!(ipc::remove_domain_if_empty(&run).unwrap());
+    }
 
     #[test]
     fn faults_parse_for_their_generation_and_bad_ones_are_named() {

@@ -128,7 +128,7 @@ impl LocatorWorker<'_> {
             };
             let r = refine_multistart(&self.cam, &em, &view, init, model);
             // Only where the model explains the frame down to its noise.
-            if r.status == status::OK && r.chi2_per_px < 4.0 {
+            if r.explains_frame() {
                 let (u, v) = self.cam.project(r.pose.x_um + dx, r.pose.y_um + dy);
                 f.x_px = u;
                 f.y_px = v;
@@ -149,14 +149,10 @@ impl LocatorWorker<'_> {
             if f.um_per_px.is_finite() {
                 m.um_per_px = f.um_per_px;
             }
-            let (u0, v0) = self.cam.principal_point();
-            let (cx, cy) = ((f.x_px - u0) * m.um_per_px, -(f.y_px - v0) * m.um_per_px);
-            let (sn, cs) = f.theta_rad.sin_cos();
-            let (dx, dy) = (hdr.display_x_um, hdr.display_y_um);
-            m.err_x_um = -cx;
-            m.err_y_um = -cy;
-            m.pos_x_um = cx - (cs * dx - sn * dy);
-            m.pos_y_um = cy - (sn * dx + cs * dy);
+            let target = self.cam.unproject_at(f.x_px, f.y_px, m.um_per_px);
+            let display = (hdr.display_x_um, hdr.display_y_um);
+            [m.err_x_um, m.err_y_um] = [-target.0, -target.1];
+            [m.pos_x_um, m.pos_y_um] = stage_position(target, f.theta_rad, display);
             let s = self.cam.um_per_px;
             m.cov_um2 = [
                 (f.sigma_px[0] * s).powi(2),
@@ -252,9 +248,80 @@ pub fn run(ctx: &Ctx) -> Result<()> {
     pixelstage_node::run(ctx, &mut w)
 }
 
+/// Where the stage is, um: the target seen at `target` in the world (um, from
+/// [`Camera::unproject_at`]) with rotation `theta_rad`, where the display showed
+/// it at `display` (um, in the LCD's own frame). The LCD carries the target, so
+/// the stage is the target's world position less the display offset turned by
+/// the LCD's rotation.
+pub fn stage_position(target: (f64, f64), theta_rad: f64, display: (f64, f64)) -> [f64; 2] {
+    let (sn, cs) = theta_rad.sin_cos();
+    let (dx, dy) = display;
+    [
+        target.0 - (cs * dx - sn * dy),
+        target.1 - (sn * dx + cs * dy),
+    ]
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_stage_is_where_the_target_is_less_the_turned_display_offset() {
+        let l = pixelstage_interfaces::launch::Launch::parse(
+            pixelstage_interfaces::launch::Launch::DEFAULT_TEXT,
+            "sim.toml",
+        )
+        .unwrap();
+        let cam = Camera::from_launch(&l);
+        // A stage at (120, -35) um showing the target at (400, 250) um on an LCD
+        // turned by 0.01 rad: the target is at stage + R d in the world.
+        let (stage, d, th) = ((120.0, -35.0), (400.0, 250.0), 0.01f64);
+        let (sn, cs) = th.sin_cos();
+        let world = (stage.0 + cs * d.0 - sn * d.1, stage.1 + sn * d.0 + cs * d.1);
+        let (u, v) = cam.project(world.0, world.1);
+        let target = cam.unproject_at(u, v, cam.um_per_px);
+        assert_eq!(target, cam.unproject(u, v));
+        let p = stage_position(target, th, d);
+        assert!(
+            (p[0] - stage.0).abs() < 1e-9 && (p[1] - stage.1).abs() < 1e-9,
+            "{p:?}"
+        );
+        // A magnification measured 1 % high moves the world point out from the
+        // principal point by 1 %.
+        let far = cam.unproject_at(u, v, cam.um_per_px * 1.01);
+        assert!((far.0 - 1.01 * target.0).abs() < 1e-9);
+    }
+
+    #[test]
+    fn only_a_converged_fit_that_explains_the_frame_replaces_the_locators_pose() {
+        use crate::locate::fit::Refined;
+        let good = Refined {
+            pose: Pose::default(),
+            gain: 1.0,
+            offset_dn: 0.0,
+            sigma_px: [0.01; 2],
+            iterations: 5,
+            status: status::OK,
+            chi2_per_px: 1.1,
+        };
+        assert!(good.explains_frame());
+        let poor = Refined {
+            chi2_per_px: Refined::CHI2_PER_PX_MAX,
+            ..good
+        };
+        assert!(!poor.explains_frame());
+        let failed = Refined {
+            status: status::FIT_FAILED,
+            ..good
+        };
+        assert!(!failed.explains_frame());
+        let nan = Refined {
+            chi2_per_px: f64::NAN,
+            ..good
+        };
+        assert!(!nan.explains_frame());
+    }
 
     #[test]
     fn frame_headers_that_disagree_with_their_payload_are_named() {

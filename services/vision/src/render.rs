@@ -98,8 +98,15 @@ impl Camera {
 
     /// World point, um, seen at image position (px).
     pub fn unproject(&self, u: f64, v: f64) -> (f64, f64) {
+        self.unproject_at(u, v, self.um_per_px)
+    }
+
+    /// World point, um, seen at image position (px) with `um_per_px` in place of
+    /// the model's magnification (one measured in the frame, from its reference
+    /// elements).
+    pub fn unproject_at(&self, u: f64, v: f64, um_per_px: f64) -> (f64, f64) {
         let (cx, cy) = self.principal_point();
-        ((u - cx) * self.um_per_px, -(v - cy) * self.um_per_px)
+        ((u - cx) * um_per_px, -(v - cy) * um_per_px)
     }
 
     /// Temporal noise variance of a pixel with `signal_dn` above dark, DN^2 (shot and

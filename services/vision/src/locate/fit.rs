@@ -39,6 +39,18 @@ pub struct Refined {
     pub chi2_per_px: f64,
 }
 
+impl Refined {
+    /// The largest [`Refined::chi2_per_px`] of a fit that explains the frame: above
+    /// it the frame is not this model's (another target, a blur the model lacks).
+    pub const CHI2_PER_PX_MAX: f64 = 4.0;
+
+    /// Whether the fit converged and explains the frame down to its noise
+    /// ([`Refined::CHI2_PER_PX_MAX`]): then its pose may replace the locator's.
+    pub fn explains_frame(&self) -> bool {
+        self.status == status::OK && self.chi2_per_px < Self::CHI2_PER_PX_MAX
+    }
+}
+
 #[inline]
 fn phi_cdf(z: f64) -> f64 {
     0.5 * libm::erfc(-z * std::f64::consts::FRAC_1_SQRT_2)
@@ -258,7 +270,7 @@ pub fn refine_multistart(
     model: &mut Model,
 ) -> Refined {
     let first = refine(cam, em, img, init, model);
-    if first.status == status::OK && first.chi2_per_px < 4.0 {
+    if first.explains_frame() {
         return first;
     }
     let px = if em.cols() > 1 {
@@ -292,7 +304,7 @@ pub fn refine_multistart(
             && (best.status != status::OK || r.chi2_per_px < best.chi2_per_px);
         if better {
             best = r;
-            if best.chi2_per_px < 4.0 {
+            if best.chi2_per_px < Refined::CHI2_PER_PX_MAX {
                 break;
             }
         }
