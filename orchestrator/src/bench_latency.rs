@@ -214,6 +214,13 @@ fn hist(values: &[u64]) -> Histogram<u64> {
 /// Run the benchmark; `exe` is the `pixelstage` executable (for the floor's receiver
 /// and the CPU load).
 pub fn run(exe: &Path, args: &BenchLatencyArgs) -> Result<()> {
+    let helper = floor::helper(exe);
+    if !helper.is_file() {
+        anyhow::bail!(
+            "{} not found: the bench's helper processes (the floor's receiver, the CPU load) are that program beside pixelstage; build it with `cargo build --release -p pixelstage --bins`",
+            helper.display()
+        );
+    }
     let out = match &args.out {
         Some(o) => o.clone(),
         None => PathBuf::from("out").join(format!("bench-latency-{}", crate::run::stamp_now())),
@@ -236,7 +243,7 @@ pub fn run(exe: &Path, args: &BenchLatencyArgs) -> Result<()> {
         );
         let (launch, text) = sc.launch(duration)?;
         let dir = out.join(&sc.name);
-        let _burn = sc.load.then(|| floor::Burners::start(exe));
+        let _burn = sc.load.then(|| floor::Burners::start(exe)).transpose()?;
         let run_args = crate::RunArgs {
             out: Some(dir.clone()),
             quiet: true,
@@ -290,7 +297,7 @@ pub fn run(exe: &Path, args: &BenchLatencyArgs) -> Result<()> {
     let mut floors = Vec::new();
     let mut floor_curves: Vec<(String, Histogram<u64>)> = Vec::new();
     for load in [false, true] {
-        let _burn = load.then(|| floor::Burners::start(exe));
+        let _burn = load.then(|| floor::Burners::start(exe)).transpose()?;
         for &(w, h) in &sizes {
             let size = (w * h) as usize;
             for transport in [

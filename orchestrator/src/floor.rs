@@ -8,6 +8,7 @@
 //! variants send one message per 20 ms frame period, as the camera does, so the
 //! receiver sleeps between messages the way the locator does.
 
+use anyhow::Context as _;
 use std::io::{Read, Write};
 use std::os::unix::net::{UnixListener, UnixStream};
 use std::path::Path;
@@ -287,14 +288,20 @@ pub const HELPER: &str = "pixelstage-bench-helper";
 pub struct Burners(Vec<Child>);
 
 impl Burners {
-    /// Start them.
-    pub fn start(exe: &Path) -> Self {
+    /// Start them; an error naming the program if one cannot be started (a load
+    /// that silently is not there would measure an idle machine).
+    pub fn start(exe: &Path) -> anyhow::Result<Self> {
         let cores = std::thread::available_parallelism().map_or(2, |n| n.get());
-        Burners(
-            (0..cores)
-                .filter_map(|_| Command::new(helper(exe)).arg("burn").spawn().ok())
-                .collect(),
-        )
+        let program = helper(exe);
+        let mut b = Burners(Vec::with_capacity(cores));
+        for _ in 0..cores {
+            let child = Command::new(&program)
+                .arg("burn")
+                .spawn()
+                .with_context(|| format!("cannot start {} burn", program.display()))?;
+            b.0.push(child);
+        }
+        Ok(b)
     }
 }
 

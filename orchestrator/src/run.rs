@@ -433,7 +433,6 @@ impl Prepared<'_> {
 
 /// `pixelstage compare-feedback`: the launch file's path on its machine errors, once
 /// under encoder feedback and once under vision feedback; errors side by side.
-/// `pixelstage compare-feedback`.
 pub fn compare_feedback(
     launch_path: Option<PathBuf>,
     out: Option<PathBuf>,

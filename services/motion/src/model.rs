@@ -23,8 +23,9 @@
 //! feed-forward invert one, the supervisor's identification estimates one and
 //! publishes it. [`MotorModel`] is its continuous form, `kv / (s (tau_m s + 1)
 //! (tau_e s + 1))`: what the feed-forward inverts and what the DC motor
-//! ([`crate::dcmotor`]) is built to match. One root finder ([`AxisModel::poles`])
-//! serves them all.
+//! ([`crate::dcmotor`]) is built to match. One set of root finders serves them
+//! all: Newton's method on the cubic (the printed pole, and the polish of
+//! [`AxisModel::poles`]) and the stable quadratic formula (the velocity poles).
 //!
 //! ```
 //! use pixelstage_motion::model::{AxisModel, EQ12_TS_S};

@@ -216,27 +216,60 @@ pub fn simulate(c: &StepConfig, mut estimator: Option<&mut dyn ModelEstimator>) 
         // A model identified from what has reached the estimator is adopted
         // before the tick, as the motion process does: the predictor's output now
         // is its state's, and the new coefficients move it from this tick on.
-        if c.controller == ControllerKind::Msp && k >= d {
-            if let Some(est) = estimator.as_deref_mut() {
-                if let Some(m) = est.observe(r.u[k - d], fed[k]) {
-                    version += 1;
-                    if servo.adopt_model(0, m, version).is_ok() {
-                        let [c0, c1] = m.velocity_denominator();
-                        r.adoptions
-                            .push((k, m.num_at_one() / (1.0 + c0 + c1) / c.tick_s));
-                    } else {
-                        r.refused += 1;
-                    }
-                }
-            }
+        // Without a delay the tick's own drive is what goes with its measurement,
+        // so the estimator sees the two after the tick.
+        let msp = c.controller == ControllerKind::Msp;
+        if msp && d > 0 && k >= d {
+            let u_then = r.u[k - d];
+            offer(
+                &mut servo,
+                estimator.as_deref_mut(),
+                (u_then, fed[k], k),
+                c.tick_s,
+                &mut r,
+                &mut version,
+            );
         }
         let out = servo.tick(tick, &step);
         let u = out.u[0];
+        if msp && d == 0 {
+            offer(
+                &mut servo,
+                estimator.as_deref_mut(),
+                (u, fed[k], k),
+                c.tick_s,
+                &mut r,
+                &mut version,
+            );
+        }
         r.y.push(y);
         r.u.push(u);
         r.feedback.push((out.cmd[0] - out.ctrl_err[0]) * 1e-3);
     }
     r
+}
+
+/// Give the estimator tick `k`'s drive `u` and measurement `y`; a model it returns
+/// is offered to the servo loop, which adopts it or refuses it.
+fn offer(
+    servo: &mut ServoLoop<StepStage>,
+    estimator: Option<&mut (dyn ModelEstimator + '_)>,
+    (u, y, k): (f64, f64, usize),
+    tick_s: f64,
+    r: &mut StepResponse,
+    version: &mut u64,
+) {
+    let Some(m) = estimator.and_then(|e| e.observe(u, y)) else {
+        return;
+    };
+    *version += 1;
+    if servo.adopt_model(0, m, *version).is_ok() {
+        let [c0, c1] = m.velocity_denominator();
+        r.adoptions
+            .push((k, m.num_at_one() / (1.0 + c0 + c1) / tick_s));
+    } else {
+        r.refused += 1;
+    }
 }
 
 /// A good measurement of axis x at `pos_mm`, exposed at `t_ns`.
@@ -360,7 +393,7 @@ mod tests {
             if c.controller == ControllerKind::Msp && k >= d {
                 if let Some(m) = est
                     .as_deref_mut()
-                    .and_then(|e| e.observe(u_hist[k - d], y_meas))
+                    .and_then(|e| e.observe(if d == 0 { u } else { u_hist[k - d] }, y_meas))
                 {
                     sm.set_model(m, sm.version + 1);
                 }
@@ -373,14 +406,19 @@ mod tests {
         y
     }
 
-    /// A crude estimator for the comparison: after 1 s it proposes the plant's
-    /// true model (1.3 times the nominal gain), then nothing.
-    struct Oracle(usize, AxisModel);
+    /// A crude estimator for the comparison: it keeps what it is given, and on its
+    /// 1000th observation proposes the plant's true model (1.3 times the nominal
+    /// gain), then nothing.
+    struct Oracle(Vec<(f64, f64)>, AxisModel);
+
+    fn oracle(m: AxisModel) -> Oracle {
+        Oracle(Vec::new(), m)
+    }
 
     impl ModelEstimator for Oracle {
-        fn observe(&mut self, _u: f64, _y: f64) -> Option<AxisModel> {
-            self.0 += 1;
-            (self.0 == 1000).then_some(self.1)
+        fn observe(&mut self, u: f64, y: f64) -> Option<AxisModel> {
+            self.0.push((u, y));
+            (self.0.len() == 1000).then_some(self.1)
         }
     }
 
@@ -393,15 +431,27 @@ mod tests {
             (ControllerKind::Pi, 4.2, 0),
             (ControllerKind::Smith, 16.0, 100),
             (ControllerKind::Smith, 14.0, 300),
+            (ControllerKind::Smith, 16.0, 0),
             (ControllerKind::Msp, 16.0, 100),
+            (ControllerKind::Msp, 16.0, 1),
+            (ControllerKind::Msp, 16.0, 0),
         ] {
             let mut c = StepConfig::paper(kind, p, 0.5, d);
             c.ticks = 3000;
             c.plant = truth;
             c.drive_limit_v = 12.0;
             c.disturbance = Some((2000, 0.05));
-            let want = paper_loop(&c, Some(&mut Oracle(0, truth)));
-            let got = simulate(&c, Some(&mut Oracle(0, truth)));
+            let (mut seen_paper, mut seen_loop) = (oracle(truth), oracle(truth));
+            let want = paper_loop(&c, Some(&mut seen_paper));
+            let got = simulate(&c, Some(&mut seen_loop));
+            // The estimator saw the same drive and measurement, tick by tick.
+            assert_eq!(seen_paper.0.len(), seen_loop.0.len(), "{kind:?} d={d}");
+            for (a, b) in seen_paper.0.iter().zip(&seen_loop.0) {
+                assert!(
+                    (a.0 - b.0).abs() < 1e-6 && (a.1 - b.1).abs() < 1e-9,
+                    "{a:?} {b:?}"
+                );
+            }
             let worst = want
                 .iter()
                 .zip(&got.y)
@@ -421,7 +471,7 @@ mod tests {
     fn an_implausible_model_is_refused_by_the_servo_loop_and_changes_nothing() {
         let c = StepConfig::paper(ControllerKind::Msp, 16.0, 0.5, 100);
         let bad = AxisModel::eq12_corrected().with_gain(-1.0);
-        let refused = simulate(&c, Some(&mut Oracle(0, bad)));
+        let refused = simulate(&c, Some(&mut oracle(bad)));
         assert_eq!((refused.adoptions.len(), refused.refused), (0, 1));
         assert_eq!(refused.y, simulate(&c, None).y);
     }
