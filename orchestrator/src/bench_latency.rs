@@ -347,19 +347,15 @@ pub fn run(exe: &Path, args: &BenchLatencyArgs) -> Result<()> {
             "floor": floors,
         }))?,
     )?;
-    let curves: Vec<(&str, &Histogram<u64>)> =
-        frames_curves.iter().map(|(k, h)| (k.as_str(), h)).collect();
     latency::plot(
         &out.join("frames-per-scenario.png"),
         "frame channel, publish to receive at the locator",
-        &curves,
+        frames_curves.iter().map(|(k, h)| (k, h)),
     )?;
-    let curves: Vec<(&str, &Histogram<u64>)> =
-        floor_curves.iter().map(|(k, h)| (k.as_str(), h)).collect();
     latency::plot(
         &out.join("floor.png"),
         "raw floor and Unix socket, idle",
-        &curves,
+        floor_curves.iter().map(|(k, h)| (k, h)),
     )?;
     println!(
         "results in {}: results.md, results.json, frames-per-scenario.png, floor.png, and one folder per run (summary.json, latency.png)",

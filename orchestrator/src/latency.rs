@@ -101,13 +101,17 @@ pub fn curve(h: &Histogram<u64>) -> Vec<(f64, f64)> {
     pts
 }
 
-/// Plot the percentile curves of several histograms into one PNG.
-pub fn plot(file: &Path, title: &str, curves: &[(&str, &Histogram<u64>)]) -> Result<()> {
+/// Plot the percentile curves of several labelled histograms into one PNG.
+pub fn plot<'a, K: AsRef<str> + 'a>(
+    file: &Path,
+    title: &str,
+    curves: impl IntoIterator<Item = (&'a K, &'a Histogram<u64>)>,
+) -> Result<()> {
     let series: Vec<Series> = curves
-        .iter()
+        .into_iter()
         .enumerate()
         .map(|(i, (label, h))| Series {
-            label,
+            label: label.as_ref(),
             points: curve(h),
             color: report::PALETTE[i % report::PALETTE.len()],
             markers: false,

@@ -41,12 +41,10 @@ pub(crate) fn report(e: &RunEnd) -> Result<Summary> {
     }
     let hists = latency::collect(&out.join("logs"))?;
     if !hists.is_empty() {
-        let curves: Vec<(&str, &hdrhistogram::Histogram<u64>)> =
-            hists.iter().map(|(k, h)| (k.as_str(), h)).collect();
         latency::plot(
             &out.join("latency.png"),
             "latency per channel and chain",
-            &curves,
+            &hists,
         )?;
         outputs.push("latency.png".to_string());
     }

@@ -147,47 +147,37 @@ impl Default for EstimatorConfig {
 /// Replace unusable settings by their defaults.
 pub(super) fn sanitise(mut cfg: EstimatorConfig) -> EstimatorConfig {
     let d = EstimatorConfig::default();
-    let pos = |x: f64| x.is_finite() && x > 0.0;
-    let nonneg = |x: f64| x.is_finite() && x >= 0.0;
-    if !pos(cfg.position_scale) {
-        cfg.position_scale = d.position_scale;
+    fn pos(x: f64) -> bool {
+        x.is_finite() && x > 0.0
     }
-    if !pos(cfg.initial_variance) {
-        cfg.initial_variance = d.initial_variance;
+    fn nonneg(x: f64) -> bool {
+        x.is_finite() && x >= 0.0
     }
-    if !pos(cfg.meas_noise_var) {
-        cfg.meas_noise_var = d.meas_noise_var;
+    /// `x` back to its default `d` unless `ok(x)`.
+    fn keep(x: &mut f64, d: f64, ok: impl Fn(f64) -> bool) {
+        if !ok(*x) {
+            *x = d;
+        }
     }
-    if !(pos(cfg.noise_memory) && cfg.noise_memory < 1.0) {
-        cfg.noise_memory = d.noise_memory;
-    }
+    keep(&mut cfg.position_scale, d.position_scale, pos);
+    keep(&mut cfg.initial_variance, d.initial_variance, pos);
+    keep(&mut cfg.meas_noise_var, d.meas_noise_var, pos);
+    keep(&mut cfg.noise_memory, d.noise_memory, |x| pos(x) && x < 1.0);
     if cfg.gate.is_some_and(|g| !pos(g)) {
         cfg.gate = d.gate;
     }
-    if !nonneg(cfg.lockout_inflation) {
-        cfg.lockout_inflation = d.lockout_inflation;
-    }
-    if !nonneg(cfg.min_excitation) {
-        cfg.min_excitation = d.min_excitation;
-    }
-    if cfg.mismatch_threshold.is_nan() || cfg.mismatch_threshold <= 0.0 {
-        cfg.mismatch_threshold = d.mismatch_threshold;
-    }
-    if !(pos(cfg.mismatch_memory) && cfg.mismatch_memory <= 1.0) {
-        cfg.mismatch_memory = d.mismatch_memory;
-    }
-    if !(pos(cfg.fading) && cfg.fading <= 1.0) {
-        cfg.fading = d.fading;
-    }
-    if !pos(cfg.max_variance) {
-        cfg.max_variance = d.max_variance;
-    }
-    if !nonneg(cfg.position_noise_var) {
-        cfg.position_noise_var = d.position_noise_var;
-    }
-    if !nonneg(cfg.velocity_noise_var) {
-        cfg.velocity_noise_var = d.velocity_noise_var;
-    }
+    keep(&mut cfg.lockout_inflation, d.lockout_inflation, nonneg);
+    keep(&mut cfg.min_excitation, d.min_excitation, nonneg);
+    keep(&mut cfg.mismatch_threshold, d.mismatch_threshold, |x| {
+        !(x.is_nan() || x <= 0.0)
+    });
+    keep(&mut cfg.mismatch_memory, d.mismatch_memory, |x| {
+        pos(x) && x <= 1.0
+    });
+    keep(&mut cfg.fading, d.fading, |x| pos(x) && x <= 1.0);
+    keep(&mut cfg.max_variance, d.max_variance, pos);
+    keep(&mut cfg.position_noise_var, d.position_noise_var, nonneg);
+    keep(&mut cfg.velocity_noise_var, d.velocity_noise_var, nonneg);
     let phys = cfg.parameterisation == Parameterisation::Physical;
     if !cfg.reference.is_plausible() || (phys && physical_of(&cfg.reference).is_none()) {
         cfg.reference = AxisModel::eq12_corrected();
