@@ -119,12 +119,8 @@ impl GenericFit {
         let p = Vec13::from_column_slice(&self.params);
         let px = fit_region(f, &self.detection, &p);
         let mask = vec![false; px.len()];
-        let mut prob = Problem {
-            pattern: self.pattern,
-            px: &px,
-            tab: EdgeTable::default(),
-        };
-        let n = prob.normal(&p, noise, &mask, false);
+        let mut scratch = Scratch::default();
+        let n = Problem::new(self.pattern, &px, &mut scratch).normal(&p, noise, &mask, false);
         (n.chi2 - prior_chi2(&p)) / px.len().max(1) as f64
     }
 }
@@ -179,19 +175,30 @@ impl FieldFrame {
     }
 }
 
+/// What a fit reuses from pass to pass: the edge table and the residual vectors (a
+/// fresh allocation the size of a pass is a few hundred page faults).
+#[derive(Default)]
+struct Scratch {
+    tab: EdgeTable,
+    spare: Vec<Vec<(f64, f64)>>,
+}
+
 /// The fit problem.
 struct Problem<'a> {
     pattern: PatternKind,
     px: &'a [Px],
-    tab: EdgeTable,
+    s: &'a mut Scratch,
 }
 
 impl<'a> Problem<'a> {
-    fn new(pattern: PatternKind, px: &'a [Px]) -> Self {
-        Problem {
-            pattern,
-            px,
-            tab: EdgeTable::default(),
+    fn new(pattern: PatternKind, px: &'a [Px], s: &'a mut Scratch) -> Self {
+        Problem { pattern, px, s }
+    }
+
+    /// Keep the residual vector of normal equations no longer needed.
+    fn recycle(&mut self, n: Normal) {
+        if self.s.spare.len() < 4 && n.res.capacity() > 0 {
+            self.s.spare.push(n.res);
         }
     }
 }
@@ -232,8 +239,8 @@ impl Problem<'_> {
         match self.pattern {
             PatternKind::Crosshair => {
                 let (wh, wv, bg, amp) = (p[4], p[5], p[6], p[7]);
-                let (hp, hm) = (self.tab.at(v + 0.5 * wh), self.tab.at(v - 0.5 * wh));
-                let (vp, vm) = (self.tab.at(u + 0.5 * wv), self.tab.at(u - 0.5 * wv));
+                let (hp, hm) = (self.s.tab.at(v + 0.5 * wh), self.s.tab.at(v - 0.5 * wh));
+                let (vp, vm) = (self.s.tab.at(u + 0.5 * wv), self.s.tab.at(u - 0.5 * wv));
                 let h = hp.s - hm.s;
                 let vv = vp.s - vm.s;
                 let pp = h + vv - h * vv;
@@ -250,7 +257,7 @@ impl Problem<'_> {
                 j[7] = g * pp;
             }
             PatternKind::Checker => {
-                let (eu, ev) = (self.tab.at(u), self.tab.at(v));
+                let (eu, ev) = (self.s.tab.at(u), self.s.tab.at(v));
                 let (l0, l1, l2, l3) = (p[4], p[5], p[6], p[7]);
                 let q = [
                     (1.0 - eu.s) * (1.0 - ev.s),
@@ -285,13 +292,22 @@ impl Problem<'_> {
     /// Normal equations over the unmasked entries with noise model `(a, b)`; with
     /// `want_res` the residuals of every entry too.
     fn normal(&mut self, p: &Vec13, noise: (f64, f64), mask: &[bool], want_res: bool) -> Normal {
-        self.tab.set(p[SG], p[TH], p[QQ]);
+        self.s.tab.set(p[SG], p[TH], p[QQ]);
+        let mut res = match want_res {
+            true => self.s.spare.pop().unwrap_or_default(),
+            false => Vec::new(),
+        };
+        res.clear();
+        if want_res {
+            // At least one, so that an empty region's residuals are asked for too.
+            res.reserve(self.px.len().max(1));
+        }
         #[cfg(target_arch = "x86_64")]
         if has_avx2_fma() {
             // SAFETY: the CPU has AVX2 and FMA.
-            return unsafe { self.normal_avx2(p, noise, mask, want_res) };
+            return unsafe { self.normal_avx2(p, noise, mask, res) };
         }
-        self.normal_body(p, noise, mask, want_res)
+        self.normal_body(p, noise, mask, res)
     }
 
     /// [`Self::normal_body`] compiled for AVX2 and FMA.
@@ -305,14 +321,22 @@ impl Problem<'_> {
         p: &Vec13,
         noise: (f64, f64),
         mask: &[bool],
-        want_res: bool,
+        res: Vec<(f64, f64)>,
     ) -> Normal {
-        self.normal_body(p, noise, mask, want_res)
+        self.normal_body(p, noise, mask, res)
     }
 
-    /// [`Self::normal`] with the edge table set.
+    /// [`Self::normal`] with the edge table set; the residuals pushed to `res`
+    /// where it has room reserved (asked for), else none.
     #[inline(always)]
-    fn normal_body(&self, p: &Vec13, noise: (f64, f64), mask: &[bool], want_res: bool) -> Normal {
+    fn normal_body(
+        &self,
+        p: &Vec13,
+        noise: (f64, f64),
+        mask: &[bool],
+        mut res: Vec<(f64, f64)>,
+    ) -> Normal {
+        let want_res = res.capacity() > 0;
         // J^T W J in single precision over blocks of entries (the Jacobians gathered
         // by parameter, their products summed eight lanes at a time), added up in
         // double; J^T W r and chi2 in double.
@@ -325,7 +349,6 @@ impl Problem<'_> {
         let mut j = [0.0; NP];
         let sc = p[TH].sin_cos();
         let avx = has_avx2_fma();
-        let mut res = Vec::with_capacity(if want_res { self.px.len() } else { 0 });
         for (i, q) in self.px.iter().enumerate() {
             let mu = self.model(p, sc, q, &mut j);
             let r = q.v - mu;
@@ -514,6 +537,9 @@ fn clamp(p: &mut Vec13, pattern: PatternKind) {
     p[QQ] = p[QQ].clamp(0.0, 36.0);
 }
 
+/// The chi2 drop per entry under which a Gauss-Newton step is taken unconfirmed.
+const PREDICTED_DROP: f64 = 2e-3;
+
 /// Levenberg-Marquardt from `p` until the centre moves less than `tol` px. With
 /// `adapt` (the variance floor) the noise model is re-estimated from the residuals
 /// at each accepted point, so the weights converge with the fit (iteratively
@@ -529,7 +555,9 @@ fn lm(
     tol: f64,
     max_evals: u32,
 ) -> (u32, bool, Normal) {
-    let mut lambda = 1e-3;
+    // Phase 1 starts far from the optimum; the later ones near it, where the
+    // damping would only slow the correlated directions (blur against pillbox).
+    let mut lambda = if adapt.is_some() { 1e-7 } else { 1e-3 };
     let mut cur = prob.normal(p, *noise, mask, adapt.is_some());
     let mut evals = 1;
     // The noise for the next step from the residuals at `p`; chi2 at `p` restated
@@ -558,6 +586,24 @@ fn lm(
             continue;
         };
         let mut d = chol.solve(&cur.b);
+        // The Gauss-Newton step, undamped (damping shortens it most along the
+        // correlated directions, blur against pillbox). What is left after a step
+        // of `s` is of order `s^2 / L`, `L` the scale on which the model bends (the
+        // blur, about a pixel; 0.1 px to be safe), so a step under `sqrt(0.1 tol)`
+        // lands within `tol`; and where it would lower chi2 by under
+        // `PREDICTED_DROP` an entry, the residuals (the noise model, the outliers)
+        // are those of the solution. Then it is taken without a pass to confirm it
+        // (which would move the centre by about a micro-pixel).
+        let gn = adapt
+            .and_then(|_| cur.a.cholesky())
+            .map(|c| c.solve(&cur.b))
+            .map(|g| (g, g.dot(&cur.b), g[CX].abs().max(g[CY].abs())));
+        let close = (PREDICTED_DROP * prob.px.len() as f64).max(1e-2);
+        if let Some((g, _, _)) = gn.filter(|&(_, drop, c)| drop < close && c < (0.1 * tol).sqrt()) {
+            *p += g;
+            clamp(p, prob.pattern);
+            return (evals, true, cur);
+        }
         // Trust region on the geometry.
         let scale = (d[CX].abs().max(d[CY].abs()) / 3.0)
             .max(d[TH].abs() / 0.05)
@@ -571,7 +617,8 @@ fn lm(
             let moved = (np[CX] - p[CX]).abs().max((np[CY] - p[CY]).abs());
             let drop = cur.chi2 - next.chi2;
             *p = np;
-            cur = next;
+            let old = std::mem::replace(&mut cur, next);
+            prob.recycle(old);
             *noise = step_noise;
             lambda = (lambda / 3.0).max(1e-9);
             // Gauss-Newton converges quadratically: what is left after a step of
@@ -582,7 +629,15 @@ fn lm(
             }
             reweigh(&mut cur, &mut step_noise, p);
         } else {
-            lambda *= 4.0;
+            prob.recycle(next);
+            // Rejected, though the full step would move the centre by under `tol`
+            // and chi2 by under one: at the minimum to the precision of the sums
+            // (`J^T W J` is summed in single precision).
+            if gn.is_some_and(|(_, drop, c)| drop < 1.0 && c < tol) {
+                return (evals, true, cur);
+            }
+            // A rejected near-undamped step falls back to the usual damping at once.
+            lambda = (lambda * 4.0).max(1e-3);
             if lambda > 1e8 {
                 // No step lowers chi2: at the minimum to the precision of the sums.
                 return (evals, true, cur);
@@ -775,7 +830,7 @@ fn along_range(f: &Frame, l: &LineEst, margin: f64) -> (f64, f64) {
 
 /// The band of pixels around a line (half-width `half` across, `margin` px in from
 /// ends that are in the frame), skipping pixels `skip` says are taken; of those,
-/// every `every`-th.
+/// the whole profiles across the line at every `every`-th column (row) along it.
 fn band(
     f: &Frame,
     l: &LineEst,
@@ -785,7 +840,6 @@ fn band(
     every: usize,
     out: &mut Vec<Px>,
 ) {
-    let mut seen = 0usize;
     let field = FieldFrame::of(f);
     let (lo, hi) = along_range(f, l, margin);
     if hi <= lo {
@@ -798,6 +852,7 @@ fn band(
     } else {
         (f.height, f.width)
     };
+    let mut seen = 0usize;
     for o in 0..outer {
         let of = o as f64;
         // Position along the line where it crosses this column (row).
@@ -1017,15 +1072,12 @@ pub fn fit(f: &Frame, det: &Detection) -> GenericFit {
     let floor = 1.0 / 12.0;
     let mut noise = ((det.noise_dn * det.noise_dn).max(floor), 0.0);
     let mut evals = 0;
+    let mut scratch = Scratch::default();
     // Phase 1: a wide band (blur unknown), an eighth of its pixels, uniform weights.
     {
         let px = region(f, det, 2.5, 0.0, [p[4], p[5]], 8);
         let mask = vec![false; px.len()];
-        let mut prob = Problem {
-            pattern: det.pattern,
-            px: &px,
-            tab: EdgeTable::default(),
-        };
+        let mut prob = Problem::new(det.pattern, &px, &mut scratch);
         let (e, _, _) = lm(&mut prob, &mut p, &mut noise, None, &mask, 1e-2, 40);
         evals += e;
     }
@@ -1035,28 +1087,29 @@ pub fn fit(f: &Frame, det: &Detection) -> GenericFit {
     // then goes on with all of them, which leaves one or two steps to take.
     let mut px = fit_region(f, det, &p);
     let mut mask = vec![false; px.len()];
-    let refine = |px: &[Px], p: &mut Vec13, noise: &mut (f64, f64), mask: &[bool], tol| {
-        lm(
-            &mut Problem::new(det.pattern, px),
-            p,
-            noise,
-            Some(floor),
-            mask,
-            tol,
-            30,
-        )
-    };
+    let refine =
+        |s: &mut Scratch, px: &[Px], p: &mut Vec13, noise: &mut (f64, f64), mask: &[bool], tol| {
+            lm(
+                &mut Problem::new(det.pattern, px, s),
+                p,
+                noise,
+                Some(floor),
+                mask,
+                tol,
+                30,
+            )
+        };
     if px.len() >= 4 * MIN_QUARTER {
         let quarter: Vec<Px> = px.iter().step_by(4).copied().collect();
         let qmask = vec![false; quarter.len()];
         let (mut qp, mut qnoise) = (p, noise);
-        let (e, c, _) = refine(&quarter, &mut qp, &mut qnoise, &qmask, 1e-3);
+        let (e, c, _) = refine(&mut scratch, &quarter, &mut qp, &mut qnoise, &qmask, 1e-3);
         evals += e;
         if c {
             (p, noise) = (qp, qnoise);
         }
     }
-    let (e, mut converged, mut fin) = refine(&px, &mut p, &mut noise, &mask, 1e-4);
+    let (e, mut converged, mut fin) = refine(&mut scratch, &px, &mut p, &mut noise, &mask, 1e-4);
     evals += e;
     let outliers_of = |fin: &Normal, mask: &[bool], noise: (f64, f64)| -> Vec<usize> {
         fin.res
@@ -1073,7 +1126,7 @@ pub fn fit(f: &Frame, det: &Detection) -> GenericFit {
             // what is masked is the marks' own area.
             px = region(f, det, p[SG], p[QQ].max(0.0).sqrt(), [p[4], p[5]], 1);
             mask = vec![false; px.len()];
-            fin = Problem::new(det.pattern, &px).normal(&p, noise, &mask, true);
+            fin = Problem::new(det.pattern, &px, &mut scratch).normal(&p, noise, &mask, true);
             evals += 1;
             blobs = compact_clusters(&px, &outliers_of(&fin, &mask, noise), 8.0, 48.0);
         }
@@ -1108,7 +1161,7 @@ pub fn fit(f: &Frame, det: &Detection) -> GenericFit {
             mask.iter_mut().for_each(|m| *m = false);
             break;
         }
-        let (e, c, n) = refine(&px, &mut p, &mut noise, &mask, 1e-4);
+        let (e, c, n) = refine(&mut scratch, &px, &mut p, &mut noise, &mask, 1e-4);
         evals += e;
         converged = c;
         fin = n;
@@ -1119,7 +1172,7 @@ pub fn fit(f: &Frame, det: &Detection) -> GenericFit {
     let level = px.iter().map(|q| q.v).sum::<f64>() / px.len().max(1) as f64;
     let var = |n: (f64, f64)| n.0 + n.1 * level.max(0.0);
     if (var(final_noise) / var(noise) - 1.0).abs() > 0.02 {
-        fin = Problem::new(det.pattern, &px).normal(&p, final_noise, &mask, true);
+        fin = Problem::new(det.pattern, &px, &mut scratch).normal(&p, final_noise, &mask, true);
         evals += 1;
     }
     noise = final_noise;
