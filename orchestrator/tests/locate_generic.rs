@@ -5,7 +5,7 @@
 //! too much in them.
 
 use pixelstage::locate_eval::{
-    foreign_dir, score_folder, score_synth, summarise, synth_frames, Summary,
+    foreign_dir, load_truth, score_folder, score_synth, summarise, synth_frames, Summary,
 };
 use pixelstage_interfaces::launch::PatternKind;
 use pixelstage_interfaces::msg::status;
@@ -50,6 +50,31 @@ fn every_foreign_frame_is_located_at_the_cramer_rao_bound() {
             r.theta_err_deg
         );
     }
+}
+
+#[test]
+fn the_generic_fit_takes_few_passes_on_every_foreign_frame() {
+    // Evaluations of the model over its region, a deterministic count: before the
+    // fit stopped on the Gauss-Newton step they were 9.4 a frame on average, and a
+    // frame whose last step the sums could not resolve took over twenty.
+    let dir = foreign_dir();
+    let truth = load_truth(&dir).expect("truth.json");
+    let mut evals = Vec::new();
+    for t in &truth {
+        let f = pixelstage_vision::png::read_frame(&dir.join(&t.file)).expect("frame");
+        let d = pixelstage_vision::locate::detect::detect(&f, t.pattern).expect("detected");
+        let g = pixelstage_vision::locate::generic::fit(&f, &d);
+        assert!(g.converged, "{}: {g:?}", t.file);
+        assert!(
+            g.iterations <= 12,
+            "{}: {} evaluations",
+            t.file,
+            g.iterations
+        );
+        evals.push(g.iterations as f64);
+    }
+    let mean = evals.iter().sum::<f64>() / evals.len() as f64;
+    assert!(mean <= 8.0, "{mean:.2} evaluations a frame");
 }
 
 #[test]
