@@ -117,11 +117,14 @@ impl GenericFit {
     /// frame, comparable with another model's under the same noise.
     pub fn chi2_under(&self, f: &Frame, noise: (f64, f64)) -> f64 {
         let p = Vec13::from_column_slice(&self.params);
-        let px = fit_region(f, &self.detection, &p);
+        let mut scratch = Scratch::take();
+        let px = fit_region(f, &self.detection, &p, &mut scratch);
         let mask = vec![false; px.len()];
-        let mut scratch = Scratch::default();
         let n = Problem::new(self.pattern, &px, &mut scratch).normal(&p, noise, &mask, false);
-        (n.chi2 - prior_chi2(&p)) / px.len().max(1) as f64
+        let chi2 = (n.chi2 - prior_chi2(&p)) / px.len().max(1) as f64;
+        scratch.give(px);
+        scratch.put();
+        chi2
     }
 }
 
@@ -175,12 +178,55 @@ impl FieldFrame {
     }
 }
 
-/// What a fit reuses from pass to pass: the edge table and the residual vectors (a
-/// fresh allocation the size of a pass is a few hundred page faults).
+/// What a fit reuses from pass to pass, and a thread's fits from frame to frame:
+/// the edge table, the residual vectors, the regions' entries and the cell index
+/// (a fresh allocation the size of a region costs a few hundred page faults, which
+/// took a third of a fit's time).
 #[derive(Default)]
 struct Scratch {
     tab: EdgeTable,
     spare: Vec<Vec<(f64, f64)>>,
+    regions: Vec<Vec<Px>>,
+    index: Vec<u32>,
+}
+
+/// Largest buffer a thread keeps between fits, entries (a few MB: a region of a
+/// large frame is allocated afresh rather than held on to).
+const KEEP: usize = 1 << 18;
+
+thread_local! {
+    static SCRATCH: std::cell::RefCell<Scratch> = std::cell::RefCell::default();
+}
+
+impl Scratch {
+    /// This thread's scratch (taken: a fit in progress holds it).
+    fn take() -> Scratch {
+        SCRATCH.with(|s| std::mem::take(&mut *s.borrow_mut()))
+    }
+
+    /// Hand this thread's scratch back, without buffers over [`KEEP`].
+    fn put(mut self) {
+        self.spare.retain(|v| v.capacity() <= KEEP);
+        self.regions.retain(|v| v.capacity() <= KEEP);
+        if self.index.capacity() > 16 * KEEP {
+            self.index = Vec::new();
+        }
+        SCRATCH.with(|s| *s.borrow_mut() = self);
+    }
+
+    /// An empty buffer for a region's entries.
+    fn region_buf(&mut self) -> Vec<Px> {
+        let mut v = self.regions.pop().unwrap_or_default();
+        v.clear();
+        v
+    }
+
+    /// Keep a region's buffer for the next one.
+    fn give(&mut self, v: Vec<Px>) {
+        if self.regions.len() < 4 {
+            self.regions.push(v);
+        }
+    }
 }
 
 /// The fit problem.
@@ -913,8 +959,9 @@ fn region(
     radius: f64,
     widths: [f64; 2],
     every: usize,
+    s: &mut Scratch,
 ) -> Vec<Px> {
-    let mut px = Vec::with_capacity(4096);
+    let mut px = s.region_buf();
     let reach = 4.0 * sigma + radius + 2.5;
     let halves = match det.pattern {
         PatternKind::Crosshair => [0.5 * widths[0] + reach, 0.5 * widths[1] + reach],
@@ -960,18 +1007,23 @@ const CELL: f64 = 8.0;
 /// [`CELL`] px and region, into one entry each: there the model is one level times
 /// the gain field, so a block's mean carries what its pixels say of the levels and
 /// the field, and nothing of the geometry is lost.
-fn aggregate(f: &Frame, px: Vec<Px>, p: &Vec13, pattern: PatternKind) -> Vec<Px> {
+fn aggregate(f: &Frame, px: Vec<Px>, p: &Vec13, pattern: PatternKind, sc: &mut Scratch) -> Vec<Px> {
     let reach = EdgeTable::reach_for(p[SG], p[TH], p[QQ]);
     let far = reach + 1.0 + 0.5 * p[SG] + 0.5 * p[QQ].max(0.0).sqrt();
     let (s, c) = p[TH].sin_cos();
-    let mut out = Vec::with_capacity(px.len());
+    let mut out = sc.region_buf();
     // Sums per (cell, region): n, x, y, v, basis, in the order the cells are first
-    // met; `index` maps a cell and one of 16 regions to its sums.
+    // met; `index` maps a cell and one of 16 regions to its sums (all unset between
+    // calls: the slots used are reset at the end).
     let gx = f.width.div_ceil(CELL as usize);
     let gy = f.height.div_ceil(CELL as usize);
-    let mut index = vec![u32::MAX; gx * gy * 16];
+    let mut index = std::mem::take(&mut sc.index);
+    if index.len() < gx * gy * 16 {
+        index.resize(gx * gy * 16, u32::MAX);
+    }
     let mut blocks: Vec<[f64; 9]> = Vec::new();
-    for q in px {
+    let mut slots: Vec<usize> = Vec::new();
+    for &q in &px {
         let (dx, dy) = (q.x - p[CX], q.y - p[CY]);
         let u = dx * c - dy * s;
         let v = dx * s + dy * c;
@@ -996,6 +1048,7 @@ fn aggregate(f: &Frame, px: Vec<Px>, p: &Vec13, pattern: PatternKind) -> Vec<Px>
         if *slot == u32::MAX {
             *slot = blocks.len() as u32;
             blocks.push([0.0; 9]);
+            slots.push(cell * 16 + region as usize);
         }
         let at = *slot as usize;
         for (acc, x) in blocks[at]
@@ -1015,14 +1068,57 @@ fn aggregate(f: &Frame, px: Vec<Px>, p: &Vec13, pattern: PatternKind) -> Vec<Px>
             basis: std::array::from_fn(|k| b[4 + k] / n),
         }
     }));
+    for k in slots {
+        index[k] = u32::MAX;
+    }
+    sc.index = index;
+    sc.give(px);
     out
+}
+
+/// Mask the entries of `px` in and around the compact clusters of the outliers
+/// `out` (indices into `px`): every entry within 3 px + 3 blur of a cluster's member
+/// (a mark, dust, a hot pixel, a second small object). Outliers spread along the edges are the model
+/// missing the profile; masking them would only make the fit lopsided. Returns
+/// whether anything new was masked; over a tenth of the pixels is not a few marks,
+/// and then the mask is left as it was and false returned.
+fn mask_marks(px: &[Px], out: &[usize], p: &Vec13, mask: &mut [bool]) -> bool {
+    let blobs = compact_clusters(px, out, 8.0, 48.0);
+    if blobs.is_empty() {
+        return false;
+    }
+    let rad = (3.0 + 3.0 * p[SG] + p[QQ].max(0.0).sqrt()).ceil() as i64;
+    let marks: std::collections::HashSet<(i64, i64)> = blobs
+        .iter()
+        .flat_map(|&i| {
+            let (x, y) = (px[i].x as i64, px[i].y as i64);
+            (-rad..=rad).flat_map(move |dy| (-rad..=rad).map(move |dx| (x + dx, y + dy)))
+        })
+        .collect();
+    let new: Vec<usize> = (0..px.len())
+        .filter(|&i| !mask[i] && marks.contains(&(px[i].x as i64, px[i].y as i64)))
+        .collect();
+    let masked: f64 = px
+        .iter()
+        .zip(mask.iter())
+        .filter(|(_, &m)| m)
+        .map(|(q, _)| q.n)
+        .chain(new.iter().map(|&i| px[i].n))
+        .sum();
+    if new.is_empty() || masked * 10.0 > px.iter().map(|q| q.n).sum::<f64>() {
+        return false;
+    }
+    for i in new {
+        mask[i] = true;
+    }
+    true
 }
 
 /// The region fitted for the model at `p`: the bands for its blur, far pixels
 /// merged.
-fn fit_region(f: &Frame, det: &Detection, p: &Vec13) -> Vec<Px> {
-    let px = region(f, det, p[SG], p[QQ].max(0.0).sqrt(), [p[4], p[5]], 1);
-    aggregate(f, px, p, det.pattern)
+fn fit_region(f: &Frame, det: &Detection, p: &Vec13, s: &mut Scratch) -> Vec<Px> {
+    let px = region(f, det, p[SG], p[QQ].max(0.0).sqrt(), [p[4], p[5]], 1, s);
+    aggregate(f, px, p, det.pattern, s)
 }
 
 /// Starting parameters from a detection.
@@ -1072,20 +1168,22 @@ pub fn fit(f: &Frame, det: &Detection) -> GenericFit {
     let floor = 1.0 / 12.0;
     let mut noise = ((det.noise_dn * det.noise_dn).max(floor), 0.0);
     let mut evals = 0;
-    let mut scratch = Scratch::default();
+    let mut scratch = Scratch::take();
     // Phase 1: a wide band (blur unknown), an eighth of its pixels, uniform weights.
     {
-        let px = region(f, det, 2.5, 0.0, [p[4], p[5]], 8);
+        let px = region(f, det, 2.5, 0.0, [p[4], p[5]], 8, &mut scratch);
         let mask = vec![false; px.len()];
         let mut prob = Problem::new(det.pattern, &px, &mut scratch);
-        let (e, _, _) = lm(&mut prob, &mut p, &mut noise, None, &mask, 1e-2, 40);
+        let (e, _, n) = lm(&mut prob, &mut p, &mut noise, None, &mask, 1e-2, 40);
+        prob.recycle(n);
         evals += e;
+        scratch.give(px);
     }
     // Phase 2: the band for the blur found, every pixel (far ones merged), weighted
     // by the noise model re-estimated as the fit goes, outliers masked. It starts
     // with a quarter of the entries (to within their own scatter of the optimum),
     // then goes on with all of them, which leaves one or two steps to take.
-    let mut px = fit_region(f, det, &p);
+    let mut px = fit_region(f, det, &p, &mut scratch);
     let mut mask = vec![false; px.len()];
     let refine =
         |s: &mut Scratch, px: &[Px], p: &mut Vec13, noise: &mut (f64, f64), mask: &[bool], tol| {
@@ -1099,66 +1197,53 @@ pub fn fit(f: &Frame, det: &Detection) -> GenericFit {
                 30,
             )
         };
-    if px.len() >= 4 * MIN_QUARTER {
-        let quarter: Vec<Px> = px.iter().step_by(4).copied().collect();
-        let qmask = vec![false; quarter.len()];
-        let (mut qp, mut qnoise) = (p, noise);
-        let (e, c, _) = refine(&mut scratch, &quarter, &mut qp, &mut qnoise, &qmask, 1e-3);
-        evals += e;
-        if c {
-            (p, noise) = (qp, qnoise);
-        }
-    }
-    let (e, mut converged, mut fin) = refine(&mut scratch, &px, &mut p, &mut noise, &mask, 1e-4);
-    evals += e;
-    let outliers_of = |fin: &Normal, mask: &[bool], noise: (f64, f64)| -> Vec<usize> {
-        fin.res
-            .iter()
+    let outliers_of = |res: &[(f64, f64)], mask: &[bool], noise: (f64, f64)| -> Vec<usize> {
+        res.iter()
             .enumerate()
             .filter(|(i, &(r, mu))| !mask[*i] && r * r > 25.0 * (noise.0 + noise.1 * mu.max(0.0)))
             .map(|(i, _)| i)
             .collect()
     };
+    if px.len() >= 4 * MIN_QUARTER {
+        let mut quarter = scratch.region_buf();
+        quarter.extend(px.iter().step_by(4));
+        let qmask = vec![false; quarter.len()];
+        let (mut qp, mut qnoise) = (p, noise);
+        let (e, c, qfin) = refine(&mut scratch, &quarter, &mut qp, &mut qnoise, &qmask, 1e-3);
+        evals += e;
+        if c {
+            (p, noise) = (qp, qnoise);
+        }
+        Problem::new(det.pattern, &quarter, &mut scratch).recycle(qfin);
+        scratch.give(quarter);
+    }
+    let (e, mut converged, mut fin) = refine(&mut scratch, &px, &mut p, &mut noise, &mask, 1e-4);
+    evals += e;
     for _round in 0..2 {
-        let mut blobs = compact_clusters(&px, &outliers_of(&fin, &mask, noise), 8.0, 48.0);
-        if blobs.iter().any(|&i| px[i].n > 1.0) {
+        let out = outliers_of(&fin.res, &mask, noise);
+        if compact_clusters(&px, &out, 8.0, 48.0)
+            .iter()
+            .any(|&i| px[i].n > 1.0)
+        {
             // Marks among the merged pixels: from here on pixel by pixel, so that
             // what is masked is the marks' own area.
-            px = region(f, det, p[SG], p[QQ].max(0.0).sqrt(), [p[4], p[5]], 1);
+            scratch.give(std::mem::take(&mut px));
+            px = region(
+                f,
+                det,
+                p[SG],
+                p[QQ].max(0.0).sqrt(),
+                [p[4], p[5]],
+                1,
+                &mut scratch,
+            );
             mask = vec![false; px.len()];
-            fin = Problem::new(det.pattern, &px, &mut scratch).normal(&p, noise, &mask, true);
+            let n = Problem::new(det.pattern, &px, &mut scratch).normal(&p, noise, &mask, true);
+            Problem::new(det.pattern, &px, &mut scratch).recycle(std::mem::replace(&mut fin, n));
             evals += 1;
-            blobs = compact_clusters(&px, &outliers_of(&fin, &mask, noise), 8.0, 48.0);
         }
-        if blobs.is_empty() {
-            break;
-        }
-        // Mask every pixel within 3 px + 3 blur of a compact cluster's outliers (a
-        // mark, dust, a hot pixel, a second small object); outliers spread along
-        // the edges are the model missing the profile, and masking them would only
-        // make the fit lopsided.
-        let rad = (3.0 + 3.0 * p[SG] + p[QQ].max(0.0).sqrt()).ceil() as i64;
-        let marks: std::collections::HashSet<(i64, i64)> = blobs
-            .iter()
-            .flat_map(|&i| {
-                let (x, y) = (px[i].x as i64, px[i].y as i64);
-                (-rad..=rad).flat_map(move |dy| (-rad..=rad).map(move |dx| (x + dx, y + dy)))
-            })
-            .collect();
-        for (i, q) in px.iter().enumerate() {
-            if marks.contains(&(q.x as i64, q.y as i64)) {
-                mask[i] = true;
-            }
-        }
-        let masked_px: f64 = px
-            .iter()
-            .zip(&mask)
-            .filter(|(_, &m)| m)
-            .map(|(q, _)| q.n)
-            .sum();
-        if masked_px * 10.0 > px.iter().map(|q| q.n).sum::<f64>() {
-            // Not a few marks: unmask and take the fit as it is.
-            mask.iter_mut().for_each(|m| *m = false);
+        let out = outliers_of(&fin.res, &mask, noise);
+        if !mask_marks(&px, &out, &p, &mut mask) {
             break;
         }
         let (e, c, n) = refine(&mut scratch, &px, &mut p, &mut noise, &mask, 1e-4);
@@ -1166,14 +1251,20 @@ pub fn fit(f: &Frame, det: &Detection) -> GenericFit {
         converged = c;
         fin = n;
     }
-    // The bound under the noise model of the final residuals: summed again only
-    // if that differs from the one the last normal equations used.
+    // The bound under the noise model of the final residuals. The last normal
+    // equations were summed under the model of the residuals before them, which
+    // differs from it by about its own scatter (a few percent): the Fisher
+    // information is then rescaled by the ratio of the variances at the mean level
+    // (exact where the noise is read noise alone, and otherwise off by a fraction of
+    // the change across the levels); a larger change is summed again.
     let final_noise = noise_model_refined(&fin.res, &mask, floor);
     let level = px.iter().map(|q| q.v).sum::<f64>() / px.len().max(1) as f64;
     let var = |n: (f64, f64)| n.0 + n.1 * level.max(0.0);
-    if (var(final_noise) / var(noise) - 1.0).abs() > 0.02 {
+    let mut rescale = var(noise) / var(final_noise);
+    if (rescale - 1.0).abs() > 0.1 {
         fin = Problem::new(det.pattern, &px, &mut scratch).normal(&p, final_noise, &mask, true);
         evals += 1;
+        rescale = 1.0;
     }
     noise = final_noise;
     let entries = mask.iter().filter(|&&m| !m).count();
@@ -1198,6 +1289,9 @@ pub fn fit(f: &Frame, det: &Detection) -> GenericFit {
     let mut fisher = fin.a;
     for k in GAIN0..NP {
         fisher[(k, k)] -= prior(k);
+    }
+    fisher *= rescale;
+    for k in GAIN0..NP {
         fisher[(k, k)] += 1e-9 * fisher[(k, k)].abs() + 1e-12;
     }
     let cov = fisher.try_inverse();
@@ -1207,6 +1301,9 @@ pub fn fit(f: &Frame, det: &Detection) -> GenericFit {
     };
     let inflate = chi2_px.max(1.0).sqrt();
     let pattern = det.pattern;
+    Problem::new(pattern, &px, &mut scratch).recycle(fin);
+    scratch.give(px);
+    scratch.put();
     GenericFit {
         pattern,
         x: p[CX],
