@@ -56,7 +56,9 @@ fn every_foreign_frame_is_located_at_the_cramer_rao_bound() {
 fn the_generic_fit_takes_few_passes_on_every_foreign_frame() {
     // Evaluations of the model over its region, a deterministic count: before the
     // fit stopped on the Gauss-Newton step they were 9.4 a frame on average, and a
-    // frame whose last step the sums could not resolve took over twenty.
+    // frame whose last step the sums could not resolve took over twenty; with the
+    // Gauss-Newton step taken unconfirmed only within sqrt(0.1 tol) and 2e-3 of chi2
+    // an entry, 6.9 (6.5 since).
     let dir = foreign_dir();
     let truth = load_truth(&dir).expect("truth.json");
     let mut evals = Vec::new();
@@ -74,7 +76,7 @@ fn the_generic_fit_takes_few_passes_on_every_foreign_frame() {
         evals.push(g.iterations as f64);
     }
     let mean = evals.iter().sum::<f64>() / evals.len() as f64;
-    assert!(mean <= 8.0, "{mean:.2} evaluations a frame");
+    assert!(mean <= 6.7, "{mean:.2} evaluations a frame");
 }
 
 #[test]

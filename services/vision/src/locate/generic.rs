@@ -583,8 +583,12 @@ fn clamp(p: &mut Vec13, pattern: PatternKind) {
     p[QQ] = p[QQ].clamp(0.0, 36.0);
 }
 
-/// The chi2 drop per entry under which a Gauss-Newton step is taken unconfirmed.
-const PREDICTED_DROP: f64 = 2e-3;
+/// The chi2 drop per entry under which a Gauss-Newton step is taken unconfirmed:
+/// the noise model, a mean of squared residuals, then moves by under a percent. (The
+/// step from the quarter's solution to the whole region's promises a drop of
+/// about three times the parameters' number, 20-80 on 20 000 entries: at 2e-3 an
+/// entry half the fits took a pass to confirm it.)
+const PREDICTED_DROP: f64 = 1e-2;
 
 /// Levenberg-Marquardt from `p` until the centre moves less than `tol` px. With
 /// `adapt` (the variance floor) the noise model is re-estimated from the residuals
@@ -634,18 +638,19 @@ fn lm(
         let mut d = chol.solve(&cur.b);
         // The Gauss-Newton step, undamped (damping shortens it most along the
         // correlated directions, blur against pillbox). What is left after a step
-        // of `s` is of order `s^2 / L`, `L` the scale on which the model bends (the
-        // blur, about a pixel; 0.1 px to be safe), so a step under `sqrt(0.1 tol)`
-        // lands within `tol`; and where it would lower chi2 by under
-        // `PREDICTED_DROP` an entry, the residuals (the noise model, the outliers)
-        // are those of the solution. Then it is taken without a pass to confirm it
-        // (which would move the centre by about a micro-pixel).
+        // of `s` is of order `s^2 / L`, `L` the scale on which the model bends
+        // (measured on the foreign frames: a pass to confirm a step of 3e-3 px moved
+        // the centre by about 1e-6 px, so L is some 10 px; 1 px to be safe), so a
+        // step under `sqrt(tol)` lands within `tol`; and where it would lower chi2
+        // by under `PREDICTED_DROP` an entry, the residuals (the noise model, the
+        // outliers) are those of the solution. Then it is taken without a pass to
+        // confirm it.
         let gn = adapt
             .and_then(|_| cur.a.cholesky())
             .map(|c| c.solve(&cur.b))
             .map(|g| (g, g.dot(&cur.b), g[CX].abs().max(g[CY].abs())));
         let close = (PREDICTED_DROP * prob.px.len() as f64).max(1e-2);
-        if let Some((g, _, _)) = gn.filter(|&(_, drop, c)| drop < close && c < (0.1 * tol).sqrt()) {
+        if let Some((g, _, _)) = gn.filter(|&(_, drop, c)| drop < close && c < tol.sqrt()) {
             *p += g;
             clamp(p, prob.pattern);
             return (evals, true, cur);
