@@ -772,6 +772,72 @@ pub struct ProcessEntry {
     /// replace the run's for it alone, e.g. `set.vision = { locator = "fit" }`.
     #[serde(default, skip_serializing_if = "toml::Table::is_empty")]
     pub set: toml::Table,
+    /// The `[[host]]` it runs on, by name; none: the orchestrator's own host.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub host: Option<String>,
+}
+
+/// `[[host]]`: a machine of the run, reached over zenoh by its agent.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct HostEntry {
+    /// Unique name, as a process's `host` names it.
+    pub name: String,
+    /// The zenoh endpoint its agent listens on (e.g. `tcp/0.0.0.0:7447`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub listen: Option<String>,
+    /// The zenoh endpoint its agent is reached at (e.g. `tcp/192.168.1.20:7447`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub connect: Option<String>,
+}
+
+impl HostEntry {
+    /// The host's one endpoint (`listen` or `connect`).
+    pub fn endpoint(&self) -> &str {
+        self.listen
+            .as_deref()
+            .or(self.connect.as_deref())
+            .unwrap_or("")
+    }
+}
+
+/// Most `[[host]]` entries a launch file may have.
+pub const MAX_HOSTS: usize = 8;
+
+/// The zenoh transports an endpoint may name.
+pub const ENDPOINT_PROTOCOLS: [&str; 4] = ["tcp", "udp", "quic", "tls"];
+
+/// Check a zenoh endpoint `proto/address:port`: a known transport, an address
+/// (a name, an IPv4 address or a bracketed IPv6 one) and a port of 1 to 65535.
+pub fn check_endpoint(e: &str) -> Result<(), String> {
+    let Some((proto, rest)) = e.split_once('/') else {
+        return Err("must be PROTOCOL/ADDRESS:PORT, e.g. tcp/192.168.1.20:7447".into());
+    };
+    if !ENDPOINT_PROTOCOLS.contains(&proto) {
+        return Err(format!(
+            "unknown transport {proto:?} (one of {ENDPOINT_PROTOCOLS:?})"
+        ));
+    }
+    let Some((addr, port)) = rest.rsplit_once(':') else {
+        return Err("no port: must be PROTOCOL/ADDRESS:PORT".into());
+    };
+    match port.parse::<u16>() {
+        Ok(p) if p > 0 => {}
+        _ => return Err(format!("port {port:?}: must be 1 to 65535")),
+    }
+    let addr_ok = if let Some(v6) = addr.strip_prefix('[').and_then(|a| a.strip_suffix(']')) {
+        v6.parse::<std::net::Ipv6Addr>().is_ok()
+    } else {
+        !addr.is_empty()
+            && addr.len() <= 253
+            && addr
+                .chars()
+                .all(|c| c.is_ascii_alphanumeric() || c == '.' || c == '-')
+    };
+    if !addr_ok {
+        return Err(format!("address {addr:?}: not a host name or IP address"));
+    }
+    Ok(())
 }
 
 /// Most processes a launch file may start (the clock's acknowledgement service has
@@ -891,6 +957,9 @@ pub struct Launch {
     /// running one of their role (`pixelstage swap ROLE --with NAME`).
     #[serde(default, rename = "standby")]
     pub standby: Vec<ProcessEntry>,
+    /// `[[host]]`: the machines of a run split over hosts (none: one host).
+    #[serde(default, rename = "host", skip_serializing_if = "Vec::is_empty")]
+    pub hosts: Vec<HostEntry>,
 }
 
 /// Checks of one field, with the line it stands on.
@@ -1293,7 +1362,105 @@ impl Launch {
         self.validate_path(&c)?;
         self.validate_motion(&c)?;
         self.validate_stage(&c)?;
-        self.validate_processes(&c)
+        self.validate_processes(&c)?;
+        self.validate_hosts(&c)
+    }
+
+    fn validate_hosts(&self, c: &Checker) -> Result<(), LaunchError> {
+        if self.hosts.len() > MAX_HOSTS {
+            return Err(c.fail_entry(
+                "host",
+                MAX_HOSTS,
+                "",
+                self.hosts.len(),
+                &format!("a launch file has at most {MAX_HOSTS} hosts"),
+            ));
+        }
+        let mut names = std::collections::BTreeSet::new();
+        let mut endpoints = std::collections::BTreeMap::new();
+        for (i, h) in self.hosts.iter().enumerate() {
+            if !valid_name(&h.name) {
+                return Err(c.fail_entry(
+                    "host",
+                    i,
+                    "name",
+                    format!("{:?}", h.name),
+                    "must be 1-32 characters of a-z, 0-9, '-' or '_'",
+                ));
+            }
+            if !names.insert(h.name.as_str()) {
+                return Err(c.fail_entry(
+                    "host",
+                    i,
+                    "name",
+                    format!("{:?}", h.name),
+                    "is used twice",
+                ));
+            }
+            let (key, e) = match (&h.listen, &h.connect) {
+                (Some(e), None) => ("listen", e),
+                (None, Some(e)) => ("connect", e),
+                _ => {
+                    return Err(c.fail_entry(
+                        "host",
+                        i,
+                        "name",
+                        format!("{:?}", h.name),
+                        &format!(
+                            "host {:?}: give exactly one of listen and connect (its agent's zenoh endpoint)",
+                            h.name
+                        ),
+                    ))
+                }
+            };
+            if let Err(m) = check_endpoint(e) {
+                return Err(c.fail_entry(
+                    "host",
+                    i,
+                    key,
+                    format!("{e:?}"),
+                    &format!("host {:?}: {m}", h.name),
+                ));
+            }
+            if let Some(other) = endpoints.insert(e.as_str(), h.name.as_str()) {
+                return Err(c.fail_entry(
+                    "host",
+                    i,
+                    key,
+                    format!("{e:?}"),
+                    &format!("host {:?}: host {other:?} has this endpoint too", h.name),
+                ));
+            }
+        }
+        let entries = self
+            .processes
+            .iter()
+            .enumerate()
+            .map(|(i, p)| ("process", i, p))
+            .chain(
+                self.standby
+                    .iter()
+                    .enumerate()
+                    .map(|(i, p)| ("standby", i, p)),
+            );
+        for (table, i, p) in entries {
+            if let Some(h) = &p.host {
+                if !names.contains(h.as_str()) {
+                    let known: Vec<&str> = names.iter().copied().collect();
+                    return Err(c.fail_entry(
+                        table,
+                        i,
+                        "host",
+                        format!("{h:?}"),
+                        &format!(
+                            "{table} {:?}: no [[host]] of that name (the file has {known:?})",
+                            p.name
+                        ),
+                    ));
+                }
+            }
+        }
+        Ok(())
     }
 
     fn validate_run(&self, c: &Checker) -> Result<(), LaunchError> {
@@ -2023,12 +2190,7 @@ impl Launch {
         }
         let mut seen = std::collections::BTreeSet::new();
         for (table, i, p) in entries() {
-            let ok_name = !p.name.is_empty()
-                && p.name.len() <= 32
-                && p.name
-                    .chars()
-                    .all(|ch| ch.is_ascii_alphanumeric() || ch == '-' || ch == '_');
-            if !ok_name {
+            if !valid_name(&p.name) {
                 return Err(c.fail_entry(
                     table,
                     i,
@@ -2063,6 +2225,15 @@ impl Launch {
         }
         Ok(())
     }
+}
+
+/// A process's or a host's name: 1-32 characters of a-z, 0-9, '-' or '_'.
+fn valid_name(name: &str) -> bool {
+    !name.is_empty()
+        && name.len() <= 32
+        && name
+            .chars()
+            .all(|ch| ch.is_ascii_alphanumeric() || ch == '-' || ch == '_')
 }
 
 /// The text of `path`, read no further than [`MAX_LAUNCH_BYTES`] + 1 bytes (a FIFO or
@@ -2830,6 +3001,92 @@ mod tests {
             e.starts_with("set: display.arm_px = 10000: must be at most 64"),
             "{e}"
         );
+    }
+
+    #[test]
+    fn hosts_and_their_endpoints_are_checked_by_name_and_line() {
+        let split = |hosts: &str, host_of_camera: &str| {
+            let text = Launch::DEFAULT_TEXT.replacen(
+                "name = \"camera\"\nrole = \"camera\"",
+                &format!("name = \"camera\"\nrole = \"camera\"\n{host_of_camera}"),
+                1,
+            );
+            format!("{text}\n{hosts}")
+        };
+        let two = "[[host]]\nname = \"laptop\"\nlisten = \"tcp/0.0.0.0:7447\"\n\n[[host]]\nname = \"vision\"\nconnect = \"tcp/192.168.1.20:7447\"\n";
+        let l = Launch::parse(&split(two, "host = \"vision\""), "f.toml").unwrap();
+        assert_eq!(l.hosts.len(), 2);
+        assert_eq!(l.hosts[1].endpoint(), "tcp/192.168.1.20:7447");
+        assert_eq!(l.processes[2].host.as_deref(), Some("vision"));
+        assert!(l.processes[0].host.is_none(), "the default: the local host");
+        // Each refusal names the file, the line of the field and the value.
+        let cases: [(&str, &str, &str, &str); 6] = [
+            (two, "host = \"crio\"", "host = \"crio\"", "process.host = \"crio\": process \"camera\": no [[host]] of that name (the file has [\"laptop\", \"vision\"])"),
+            (
+                "[[host]]\nname = \"a\"\nlisten = \"tcp/127.0.0.1:7447\"\n\n[[host]]\nname = \"b\"\nlisten = \"tcp/127.0.0.1:7447\"\n",
+                "",
+                "listen = \"tcp/127.0.0.1:7447\"",
+                "host.listen = \"tcp/127.0.0.1:7447\": host \"b\": host \"a\" has this endpoint too",
+            ),
+            (
+                "[[host]]\nname = \"a\"\nlisten = \"tcp/127.0.0.1:70000\"\n",
+                "",
+                "listen = \"tcp/127.0.0.1:70000\"",
+                "port \"70000\": must be 1 to 65535",
+            ),
+            (
+                "[[host]]\nname = \"a\"\nconnect = \"serial/ttyS0\"\n",
+                "",
+                "connect = \"serial/ttyS0\"",
+                "unknown transport \"serial\"",
+            ),
+            (
+                "[[host]]\nname = \"a\"\n",
+                "",
+                "name = \"a\"",
+                "give exactly one of listen and connect",
+            ),
+            (
+                "[[host]]\nname = \"a b\"\nlisten = \"tcp/h:1\"\n",
+                "",
+                "name = \"a b\"",
+                "must be 1-32 characters",
+            ),
+        ];
+        for (hosts, camera, needle, message) in cases {
+            let text = split(hosts, camera);
+            // The last line that reads `needle` (the second host's, where two do).
+            let line = text
+                .lines()
+                .enumerate()
+                .filter(|(_, x)| *x == needle)
+                .last()
+                .unwrap()
+                .0
+                + 1;
+            let e = Launch::parse(&text, "f.toml").unwrap_err().to_string();
+            assert!(e.starts_with(&format!("f.toml:{line}: ")), "{needle}: {e}");
+            assert!(e.contains(message), "{e}");
+        }
+        // Bounded in number.
+        let many: String = (0..9)
+            .map(|i| {
+                format!(
+                    "[[host]]\nname = \"h{i}\"\nlisten = \"tcp/127.0.0.1:{}\"\n",
+                    7000 + i
+                )
+            })
+            .collect();
+        let e = Launch::parse(&split(&many, ""), "f.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("at most 8 hosts"), "{e}");
+        // IPv6 and names are addresses; a bare word is not an endpoint.
+        assert!(check_endpoint("tcp/[::1]:7447").is_ok());
+        assert!(check_endpoint("udp/vision-pc.local:7447").is_ok());
+        assert!(check_endpoint("tcp/[::zz]:7447").is_err());
+        assert!(check_endpoint("vision").is_err());
+        assert!(check_endpoint("tcp/vision").is_err());
     }
 
     #[test]

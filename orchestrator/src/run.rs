@@ -197,6 +197,23 @@ pub(crate) fn run_launch(
 ) -> Result<(Outcome, Vec<record::Row>)> {
     let launch = launch.clone();
     // Validate the whole experiment before anything starts.
+    if let Some(p) = launch
+        .processes
+        .iter()
+        .chain(&launch.standby)
+        .find(|p| p.host.is_some())
+    {
+        let h = p.host.as_deref().unwrap_or_default();
+        let endpoint = launch
+            .hosts
+            .iter()
+            .find(|e| e.name == h)
+            .map_or("", |e| e.endpoint());
+        bail!(
+            "{launch_name}: process {:?} has host = {h:?} ({endpoint}): this build runs every process on the orchestrator's host; processes on other hosts need `pixelstage agent` there, which is not written yet (issue 15)",
+            p.name
+        );
+    }
     let path = pixelstage_supervisor::trajectory(&launch)?;
     pixelstage_supervisor::check_travel(&launch, &path)
         .with_context(|| format!("{launch_name}: [path]"))?;

@@ -346,3 +346,39 @@ fn check_validates_every_deploy_file_and_names_the_place_of_an_error_without_run
     assert!(err.contains("far.nc:2"), "{err}");
     assert!(!dir.join("out").exists() && !dir.join("trace.csv").exists());
 }
+
+#[test]
+fn hosts_are_validated_and_a_process_on_another_host_is_refused_before_anything_starts() {
+    // An unknown host name: the line of the process's `host`.
+    let edit = (
+        "name = \"camera\"\nrole = \"camera\"",
+        "name = \"camera\"\nrole = \"camera\"\nhost = \"vision\"",
+    );
+    let (e, line) = fails_with_edit("hst1", edit, "host = \"vision\"");
+    assert!(
+        e.contains(&format!("bad.toml:{line}: process.host = \"vision\"")),
+        "{e}"
+    );
+    // A known one: refused, naming the process, the host and its endpoint, with no
+    // output folder made.
+    let dir = scratch("hst2");
+    let text = launch_text(&[edit])
+        + "\n[[host]]\nname = \"vision\"\nconnect = \"tcp/192.168.1.20:7447\"\n";
+    let f = write_launch(&dir, "split.toml", &text);
+    let out = dir.join("out");
+    let e = fails(
+        &[
+            "--launch",
+            f.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+        ],
+        &run_id("hst2"),
+    );
+    assert!(
+        e.contains("process \"camera\" has host = \"vision\" (tcp/192.168.1.20:7447)")
+            && e.contains("pixelstage agent"),
+        "{e}"
+    );
+    assert!(!out.exists(), "nothing is written for a refused run");
+}
