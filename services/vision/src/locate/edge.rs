@@ -81,7 +81,9 @@ pub struct EdgeTable {
     key: (f64, f64, f64),
     /// Per node: S and its first three derivatives, dS/dq and its t-derivative.
     nodes: Vec<[f64; 6]>,
-    base: Vec<[f64; 4]>,
+    /// The Gaussian-and-pixel edge on the grid: S and its first three
+    /// derivatives, each its own run.
+    base: [Vec<f64>; 4],
     /// Per interval, the cubic Hermite interpolant of (S, S', S'', dS/dq) in the
     /// fraction `f` of the interval, as powers: `coef[i][p][k]` multiplies `f^p` in
     /// output `k` (the four outputs side by side, one vector operation each).
@@ -112,6 +114,37 @@ fn semicircle_cell(r: f64, a: f64, b: f64) -> (f64, f64) {
         -2.0 / (3.0 * std::f64::consts::PI * r * r) * (r * r - x * x).powf(1.5)
     };
     (cdf(b) - cdf(a), m1(b) - m1(a))
+}
+
+/// Node `i` of the grid `t = (i - n) H` from `upper[m]`, the edge (S and its first
+/// three derivatives) at `t = m H >= 0`: mirrored for `t < 0`.
+#[inline]
+fn mirrored(upper: &[[f64; 4]], n: usize, i: usize) -> [f64; 4] {
+    let e = upper[i.abs_diff(n)];
+    if i >= n {
+        e
+    } else {
+        [1.0 - e[0], e[1], -e[2], e[3]]
+    }
+}
+
+/// `sum a[i] b[i]` over equal lengths, in four lanes of partial sums.
+#[inline]
+fn dot(a: &[f64], b: &[f64]) -> f64 {
+    let mut acc = [0.0f64; 4];
+    let (ca, cb) = (a.chunks_exact(4), b.chunks_exact(4));
+    let tail: f64 = ca
+        .remainder()
+        .iter()
+        .zip(cb.remainder())
+        .map(|(x, y)| x * y)
+        .sum();
+    for (x, y) in ca.zip(cb) {
+        for t in 0..4 {
+            acc[t] += x[t] * y[t];
+        }
+    }
+    (acc[0] + acc[1]) + (acc[2] + acc[3]) + tail
 }
 
 /// Sigmas of the PSF's Gaussian part the table spans beyond the pixel and the
@@ -165,51 +198,79 @@ impl EdgeTable {
     fn fill_nodes(&mut self, sigma: f64, theta: f64, q: f64) {
         let r = q.sqrt();
         self.reach = Self::reach_for(sigma, theta, q);
+        // `reach` is a whole number of nodes: the grid `t = (i - n) H` is symmetric
+        // about the edge, and the PSF and the pixel's footprint are even, so
+        // `S(-t) = 1 - S(t)`, `S'` and `S'''` are even and `S''` odd: the nodes at
+        // `t < 0` are those at `-t` mirrored, and only half are computed.
         let n = (self.reach / H).round() as usize;
         self.nodes.clear();
         if r < SMALL_R {
             // The pillbox by its variance: sigma_e^2 = sigma^2 + q/4, and
             // dS/dq = dS/d(sigma_e^2) / 4 = S'' / 8.
             let se = (sigma * sigma + 0.25 * q).sqrt();
-            let reach = self.reach;
+            let upper: Vec<[f64; 4]> = (0..=n)
+                .map(|m| edge_exact(m as f64 * H, se, theta))
+                .collect();
             self.nodes.extend((0..=2 * n).map(|i| {
-                let e = edge_exact(-reach + i as f64 * H, se, theta);
+                let e = mirrored(&upper, n, i);
                 [e[0], e[1], e[2], e[3], e[2] / 8.0, e[3] / 8.0]
             }));
             return;
         }
         let j = (r / H).ceil() as usize;
-        // The Gaussian-and-pixel edge on the grid, j cells wider on each side.
+        // The Gaussian-and-pixel edge on the grid, j cells wider on each side, by
+        // output (so that each node's sums below are dot products of contiguous
+        // runs, which the compiler vectorises).
         let nb = n + j;
-        let reach_b = nb as f64 * H;
-        self.base.clear();
-        self.base
-            .extend((0..=2 * nb).map(|i| edge_exact(-reach_b + i as f64 * H, sigma, theta)));
-        let cells: Vec<(f64, f64)> = (0..=2 * j)
-            .map(|k| {
-                let c = (k as f64 - j as f64) * H;
-                semicircle_cell(r, c - 0.5 * H, c + 0.5 * H)
+        let upper: Vec<[f64; 4]> = (0..=nb)
+            .map(|m| edge_exact(m as f64 * H, sigma, theta))
+            .collect();
+        for b in &mut self.base {
+            b.clear();
+        }
+        for i in 0..=2 * nb {
+            let e = mirrored(&upper, nb, i);
+            for (b, v) in self.base.iter_mut().zip(e) {
+                b.push(v);
+            }
+        }
+        // The cells' mass and first moment, reversed: the cell at offset
+        // r_k = (k - j) H reads the base at t - r_k, so node i of this table (node
+        // i + j of the base) is the sum over k' = 2j - k of w[k'] base[i + k'].
+        let (mut w0, mut w1) = (Vec::with_capacity(2 * j + 1), Vec::with_capacity(2 * j + 1));
+        for k in (0..=2 * j).rev() {
+            let c = (k as f64 - j as f64) * H;
+            let (m0, m1) = semicircle_cell(r, c - 0.5 * H, c + 0.5 * H);
+            w0.push(m0);
+            w1.push(m1);
+        }
+        let len = 2 * j + 1;
+        // dS/dR = -(1/R) sum m1 S_g'(t - r); dS/dq = dS/dR / (2R).
+        let kq = -1.0 / (2.0 * q);
+        let [b0, b1, b2, b3] = &self.base;
+        // The nodes at t >= 0 (the pillbox is even too), then all of them: dS/dq
+        // is odd like S'', its t-derivative even.
+        let half: Vec<[f64; 6]> = (n..=2 * n)
+            .map(|i| {
+                let run = i..i + len;
+                [
+                    dot(&w0, &b0[run.clone()]),
+                    dot(&w0, &b1[run.clone()]),
+                    dot(&w0, &b2[run.clone()]),
+                    dot(&w0, &b3[run.clone()]),
+                    kq * dot(&w1, &b1[run.clone()]),
+                    kq * dot(&w1, &b2[run]),
+                ]
             })
             .collect();
-        for i in 0..=2 * n {
-            // Node i of this table is node i + j of the base; the cell at offset
-            // r_k = (k - j) H reads the base at t - r_k: index i + 2j - k.
-            let mut acc = [0.0f64; 6];
-            for (k, &(m0, m1)) in cells.iter().enumerate() {
-                let b = &self.base[i + 2 * j - k];
-                acc[0] += m0 * b[0];
-                acc[1] += m0 * b[1];
-                acc[2] += m0 * b[2];
-                acc[3] += m0 * b[3];
-                // dS/dR = -(1/R) sum m1 S_g'(t - r); dS/dq = dS/dR / (2R).
-                acc[4] += m1 * b[1];
-                acc[5] += m1 * b[2];
+        self.nodes.extend((0..=2 * n).map(|i| {
+            let v = half[i.abs_diff(n)];
+            if i >= n {
+                v
+            } else {
+                [1.0 - v[0], v[1], -v[2], v[3], -v[4], v[5]]
             }
-            let k = -1.0 / (2.0 * q);
-            acc[4] *= k;
-            acc[5] *= k;
-            self.nodes.push(acc);
-        }
+        }));
     }
 
     /// The edge at `t` (px along its normal, from the edge).
