@@ -1,10 +1,13 @@
 //! Cost of one 640x480 frame, single thread: rendering (the camera model) and each
-//! locator, full-frame search and tracking. Run: `cargo bench -p pixelstage-vision`.
+//! locator, full-frame search and tracking; and of building the generic fit's edge
+//! table (once per blur the fit tries), against the full-frame search of the same
+//! run. Run: `cargo bench -p pixelstage-vision`.
 
 use std::mem::MaybeUninit;
 use std::time::Instant;
 
 use pixelstage_interfaces::launch::{Launch, PatternKind};
+use pixelstage_vision::locate::edge::EdgeTable;
 use pixelstage_vision::locate::fit::{refine, Model};
 use pixelstage_vision::locate::{ImageView, TargetLocator};
 use pixelstage_vision::render::{Camera, Pose, Renderer};
@@ -21,6 +24,7 @@ fn us(t0: Instant) -> f64 {
 
 fn main() {
     let n = 200;
+    let mut search_us = Vec::new();
     for pattern in [PatternKind::Crosshair, PatternKind::Checker] {
         let mut l = Launch::parse(Launch::DEFAULT_TEXT, "sim.toml").expect("default launch");
         l.display.pattern = pattern;
@@ -79,6 +83,7 @@ fn main() {
             median(t_render),
             median(t_ideal)
         );
+        search_us.push(median(t_full.clone()));
         println!(
             "  paper's method, full-frame search: {:8.1} us",
             median(t_full)
@@ -90,6 +95,25 @@ fn main() {
         println!(
             "  model fit from the tracked result: {:8.1} us",
             median(t_fit)
+        );
+    }
+    // The edge table for blurs the generic fit meets (sigma px, pillbox q px^2).
+    let base = search_us.iter().sum::<f64>() / search_us.len() as f64;
+    println!("edge table of the generic fit, median build (baseline: the full-frame search above, {base:.1} us):");
+    for (sigma, q) in [(0.8, 0.5), (1.5, 0.5), (2.5, 0.0), (1.0, 0.01), (1.0, 2.0)] {
+        let mut tab = EdgeTable::default();
+        let t: Vec<f64> = (0..100)
+            .map(|k| {
+                let t0 = Instant::now();
+                // A new blur each time (an unchanged one is not rebuilt).
+                tab.set(sigma * (1.0 + 1e-9 * k as f64), 0.1, q);
+                us(t0)
+            })
+            .collect();
+        let m = median(t);
+        println!(
+            "  sigma {sigma:.1} px, pillbox q {q:.2} px^2: {m:7.1} us ({:.2}x the search)",
+            m / base
         );
     }
 }
