@@ -22,6 +22,13 @@ fn check(set: &str, s: &Summary, max_ratio: f64) {
         "{set}: RMS / CRLB {:.3}: {s:?}",
         s.ratio
     );
+    // The bound each fit reports, from its own model and noise estimate, against
+    // the true one (1.02-1.07 in the locate bench).
+    assert!(
+        (0.9..=1.12).contains(&s.own_bound_ratio),
+        "{set}: own bound / true {:.3}: {s:?}",
+        s.own_bound_ratio
+    );
 }
 
 #[test]

@@ -186,6 +186,7 @@ impl FieldFrame {
 struct Scratch {
     tab: EdgeTable,
     spare: Vec<Vec<(f64, f64)>>,
+    spare_jac: Vec<Vec<[f32; NP]>>,
     regions: Vec<Vec<Px>>,
     index: Vec<u32>,
 }
@@ -207,6 +208,7 @@ impl Scratch {
     /// Hand this thread's scratch back, without buffers over [`KEEP`].
     fn put(mut self) {
         self.spare.retain(|v| v.capacity() <= KEEP);
+        self.spare_jac.retain(|v| v.capacity() <= KEEP);
         self.regions.retain(|v| v.capacity() <= KEEP);
         if self.index.capacity() > 16 * KEEP {
             self.index = Vec::new();
@@ -241,10 +243,13 @@ impl<'a> Problem<'a> {
         Problem { pattern, px, s }
     }
 
-    /// Keep the residual vector of normal equations no longer needed.
+    /// Keep the residual and Jacobian vectors of normal equations no longer needed.
     fn recycle(&mut self, n: Normal) {
         if self.s.spare.len() < 4 && n.res.capacity() > 0 {
             self.s.spare.push(n.res);
+        }
+        if self.s.spare_jac.len() < 4 && n.jac.capacity() > 0 {
+            self.s.spare_jac.push(n.jac);
         }
     }
 }
@@ -257,6 +262,10 @@ struct Normal {
     /// Per entry (when asked for): the residual scaled to one pixel's variance
     /// (`(v - mu) sqrt(n)`, DN) and the model value.
     res: Vec<(f64, f64)>,
+    /// Per entry (with `res`): the model's Jacobian, single precision (what
+    /// `J^T W J` is summed from), so that the information under another noise model
+    /// is summed without evaluating the model again ([`fisher_under`]).
+    jac: Vec<[f32; NP]>,
 }
 
 /// Entries whose Jacobians are gathered before their products are summed.
@@ -344,16 +353,22 @@ impl Problem<'_> {
             false => Vec::new(),
         };
         res.clear();
+        let mut jac = match want_res {
+            true => self.s.spare_jac.pop().unwrap_or_default(),
+            false => Vec::new(),
+        };
+        jac.clear();
         if want_res {
             // At least one, so that an empty region's residuals are asked for too.
             res.reserve(self.px.len().max(1));
+            jac.reserve(self.px.len().max(1));
         }
         #[cfg(target_arch = "x86_64")]
         if has_avx2_fma() {
             // SAFETY: the CPU has AVX2 and FMA.
-            return unsafe { self.normal_avx2(p, noise, mask, res) };
+            return unsafe { self.normal_avx2(p, noise, mask, res, jac) };
         }
-        self.normal_body(p, noise, mask, res)
+        self.normal_body(p, noise, mask, res, jac)
     }
 
     /// [`Self::normal_body`] compiled for AVX2 and FMA.
@@ -368,12 +383,14 @@ impl Problem<'_> {
         noise: (f64, f64),
         mask: &[bool],
         res: Vec<(f64, f64)>,
+        jac: Vec<[f32; NP]>,
     ) -> Normal {
-        self.normal_body(p, noise, mask, res)
+        self.normal_body(p, noise, mask, res, jac)
     }
 
     /// [`Self::normal`] with the edge table set; the residuals pushed to `res`
-    /// where it has room reserved (asked for), else none.
+    /// and the Jacobians to `jac` where `res` has room reserved (asked for), else
+    /// none.
     #[inline(always)]
     fn normal_body(
         &self,
@@ -381,6 +398,7 @@ impl Problem<'_> {
         noise: (f64, f64),
         mask: &[bool],
         mut res: Vec<(f64, f64)>,
+        mut jac: Vec<[f32; NP]>,
     ) -> Normal {
         let want_res = res.capacity() > 0;
         // J^T W J in single precision over blocks of entries (the Jacobians gathered
@@ -398,8 +416,10 @@ impl Problem<'_> {
         for (i, q) in self.px.iter().enumerate() {
             let mu = self.model(p, sc, q, &mut j);
             let r = q.v - mu;
+            let jf: [f32; NP] = std::array::from_fn(|k| j[k] as f32);
             if want_res {
                 res.push((r * q.n.sqrt(), mu));
+                jac.push(jf);
             }
             if mask[i] {
                 continue;
@@ -408,7 +428,7 @@ impl Problem<'_> {
             chi2 += w * r * r;
             for k in 0..NP {
                 bv[k] += w * j[k] * r;
-                jt[k][nb] = j[k] as f32;
+                jt[k][nb] = jf[k];
             }
             wt[nb] = w as f32;
             nb += 1;
@@ -436,8 +456,39 @@ impl Problem<'_> {
             b,
             chi2,
             res,
+            jac,
         }
     }
+}
+
+/// The Fisher information of the unmasked entries of `px` under noise model
+/// `noise`, from the model values and Jacobians kept in `n` (no prior); None when
+/// `n` kept none.
+fn fisher_under(px: &[Px], n: &Normal, mask: &[bool], noise: (f64, f64)) -> Option<Mat> {
+    if n.jac.len() != px.len() || n.res.len() != px.len() {
+        return None;
+    }
+    let avx = has_avx2_fma();
+    let mut a = [[0.0f64; NP]; NP];
+    let mut jt = [[0.0f32; BLOCK]; NP];
+    let mut wt = [0.0f32; BLOCK];
+    let mut nb = 0;
+    for (((q, &(_, mu)), jf), &m) in px.iter().zip(&n.res).zip(&n.jac).zip(mask) {
+        if m {
+            continue;
+        }
+        wt[nb] = (q.n / (noise.0 + noise.1 * mu.max(0.0))) as f32;
+        for k in 0..NP {
+            jt[k][nb] = jf[k];
+        }
+        nb += 1;
+        if nb == BLOCK {
+            gram(&jt, &mut wt, nb, &mut a, avx);
+            nb = 0;
+        }
+    }
+    gram(&jt, &mut wt, nb, &mut a, avx);
+    Some(Mat::from_fn(|k, l| a[k.min(l)][k.max(l)]))
 }
 
 /// Weighted squared residual of `res` (as [`Normal::res`]) under `noise`, masked
@@ -1256,20 +1307,16 @@ pub fn fit(f: &Frame, det: &Detection) -> GenericFit {
         converged = c;
         fin = n;
     }
-    // The bound under the noise model of the final residuals. The last normal
+    // The bound under the noise model of the final residuals: the last normal
     // equations were summed under the model of the residuals before them, which
-    // differs from it by about its own scatter (a few percent): the Fisher
-    // information is then rescaled by the ratio of the variances at the mean level
-    // (exact where the noise is read noise alone, and otherwise off by a fraction of
-    // the change across the levels); a larger change is summed again.
+    // differs from it by about its own scatter (or more, where a pass stopped on its
+    // first Gauss-Newton step); the information is summed again from the model's
+    // values and Jacobians kept with them.
     let final_noise = noise_model_refined(&fin.res, &mask, floor);
-    let level = px.iter().map(|q| q.v).sum::<f64>() / px.len().max(1) as f64;
-    let var = |n: (f64, f64)| n.0 + n.1 * level.max(0.0);
-    let mut rescale = var(noise) / var(final_noise);
-    if (rescale - 1.0).abs() > 0.1 {
+    let kept = fisher_under(&px, &fin, &mask, final_noise);
+    if kept.is_none() {
         fin = Problem::new(det.pattern, &px, &mut scratch).normal(&p, final_noise, &mask, true);
         evals += 1;
-        rescale = 1.0;
     }
     noise = final_noise;
     let entries = mask.iter().filter(|&&m| !m).count();
@@ -1290,12 +1337,14 @@ pub fn fit(f: &Frame, det: &Detection) -> GenericFit {
         .sum::<f64>()
         / entries.max(1) as f64)
         .sqrt();
-    // The prior is not information from the frame: take it out of the bound.
-    let mut fisher = fin.a;
-    for k in GAIN0..NP {
-        fisher[(k, k)] -= prior(k);
-    }
-    fisher *= rescale;
+    // The prior is not information from the frame: the bound is the frame's alone.
+    let mut fisher = kept.unwrap_or_else(|| {
+        let mut a = fin.a;
+        for k in GAIN0..NP {
+            a[(k, k)] -= prior(k);
+        }
+        a
+    });
     for k in GAIN0..NP {
         fisher[(k, k)] += 1e-9 * fisher[(k, k)].abs() + 1e-12;
     }
