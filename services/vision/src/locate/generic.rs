@@ -223,6 +223,16 @@ impl Scratch {
         v
     }
 
+    /// Keep the residual and Jacobian vectors of normal equations no longer needed.
+    fn recycle(&mut self, n: Normal) {
+        if self.spare.len() < 4 && n.res.capacity() > 0 {
+            self.spare.push(n.res);
+        }
+        if self.spare_jac.len() < 4 && n.jac.capacity() > 0 {
+            self.spare_jac.push(n.jac);
+        }
+    }
+
     /// Keep a region's buffer for the next one.
     fn give(&mut self, v: Vec<Px>) {
         if self.regions.len() < 4 {
@@ -245,12 +255,7 @@ impl<'a> Problem<'a> {
 
     /// Keep the residual and Jacobian vectors of normal equations no longer needed.
     fn recycle(&mut self, n: Normal) {
-        if self.s.spare.len() < 4 && n.res.capacity() > 0 {
-            self.s.spare.push(n.res);
-        }
-        if self.s.spare_jac.len() < 4 && n.jac.capacity() > 0 {
-            self.s.spare_jac.push(n.jac);
-        }
+        self.s.recycle(n);
     }
 }
 
@@ -1270,7 +1275,7 @@ pub fn fit(f: &Frame, det: &Detection) -> GenericFit {
         if c {
             (p, noise) = (qp, qnoise);
         }
-        Problem::new(det.pattern, &quarter, &mut scratch).recycle(qfin);
+        scratch.recycle(qfin);
         scratch.give(quarter);
     }
     let (e, mut converged, mut fin) = refine(&mut scratch, &px, &mut p, &mut noise, &mask, 1e-4);
@@ -1295,7 +1300,7 @@ pub fn fit(f: &Frame, det: &Detection) -> GenericFit {
             );
             mask = vec![false; px.len()];
             let n = Problem::new(det.pattern, &px, &mut scratch).normal(&p, noise, &mask, true);
-            Problem::new(det.pattern, &px, &mut scratch).recycle(std::mem::replace(&mut fin, n));
+            scratch.recycle(std::mem::replace(&mut fin, n));
             evals += 1;
         }
         let out = outliers_of(&fin.res, &mask, noise);
@@ -1355,7 +1360,7 @@ pub fn fit(f: &Frame, det: &Detection) -> GenericFit {
     };
     let inflate = chi2_px.max(1.0).sqrt();
     let pattern = det.pattern;
-    Problem::new(pattern, &px, &mut scratch).recycle(fin);
+    scratch.recycle(fin);
     scratch.give(px);
     scratch.put();
     GenericFit {
