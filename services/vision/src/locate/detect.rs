@@ -79,22 +79,77 @@ pub struct Detection {
 /// Pixel noise from the differences of horizontal neighbours (a robust 1.4826 MAD,
 /// over at most about 16 000 pairs), DN.
 pub fn noise_dn(f: &Frame) -> f64 {
-    let step = ((f.width * f.height) / 16_384).max(1);
-    let mut d: Vec<f32> = Vec::with_capacity(17_000);
-    let mut i = 0;
-    while i < f.width * f.height {
-        let (x, y) = (i % f.width, i / f.width);
-        if x + 1 < f.width {
-            d.push((f.at(x + 1, y) - f.at(x, y)).abs() as f32);
+    let mut pairs = NoisePairs::new(f);
+    for y in 0..f.height {
+        pairs.row(y, f.row(y));
+    }
+    pairs.noise()
+}
+
+/// The neighbour differences [`noise_dn`] takes, gathered row by row: those at every
+/// `step`-th pixel in row-major order.
+struct NoisePairs {
+    width: usize,
+    step: usize,
+    d: Vec<u16>,
+}
+
+impl NoisePairs {
+    fn new(f: &Frame) -> Self {
+        Self {
+            width: f.width,
+            step: ((f.width * f.height) / 16_384).max(1),
+            d: Vec::with_capacity(17_000),
         }
-        i += step;
     }
-    if d.is_empty() {
-        return 0.0;
+
+    /// Row `y`'s differences.
+    fn row(&mut self, y: usize, row: &[u16]) {
+        let first = (self.step - (y * self.width) % self.step) % self.step;
+        let mut x = first;
+        while x + 1 < self.width {
+            self.d.push(row[x + 1].abs_diff(row[x]));
+            x += self.step;
+        }
     }
-    let mid = d.len() / 2;
-    let (_, m, _) = d.select_nth_unstable_by(mid, f32::total_cmp);
-    1.4826 * *m as f64 / std::f64::consts::SQRT_2
+
+    fn noise(&self) -> f64 {
+        if self.d.is_empty() {
+            return 0.0;
+        }
+        let m = nth_u16(&self.d, self.d.len() / 2);
+        1.4826 * m as f64 / std::f64::consts::SQRT_2
+    }
+}
+
+/// The `k`-th smallest of `v` (`k < v.len()`): counted by high byte, then by low
+/// byte within the high byte that holds it (two passes, no sorting).
+fn nth_u16(v: &[u16], k: usize) -> u16 {
+    let mut hi = [0usize; 256];
+    for &x in v {
+        hi[(x >> 8) as usize] += 1;
+    }
+    let (h, below) = bucket_of(&hi, k);
+    let mut lo = [0usize; 256];
+    for &x in v {
+        if (x >> 8) as usize == h {
+            lo[(x & 0xff) as usize] += 1;
+        }
+    }
+    let (l, _) = bucket_of(&lo, k - below);
+    ((h << 8) | l) as u16
+}
+
+/// The bin of `counts` that holds rank `k`, and how many lie in the bins before it.
+fn bucket_of(counts: &[usize], k: usize) -> (usize, usize) {
+    let mut below = 0;
+    for (i, &c) in counts.iter().enumerate() {
+        if k < below + c {
+            return (i, below);
+        }
+        below += c;
+    }
+    (counts.len() - 1, below)
 }
 
 fn median(v: &mut [f64]) -> f64 {
@@ -118,32 +173,45 @@ struct Binned {
 }
 
 impl Binned {
-    fn new(f: &Frame) -> Self {
+    /// The binned frame, and the pixel noise ([`noise_dn`]) from the same pass.
+    fn new(f: &Frame) -> (Self, f64) {
         let k = (f.width.max(f.height) / 160).max(1);
-        let (v, w, h) = f.binned(k);
+        let mut pairs = NoisePairs::new(f);
+        let (v, w, h) = f.binned_visiting(k, |y, row| pairs.row(y, row));
         let (mut gx, mut gy, mut mag) = (vec![0f32; w * h], vec![0f32; w * h], vec![0f32; w * h]);
-        for y in 1..h.saturating_sub(1) {
-            for x in 1..w - 1 {
-                let p = |dx: isize, dy: isize| {
-                    v[(y as isize + dy) as usize * w + (x as isize + dx) as usize]
-                };
-                let sx = p(1, -1) + 2.0 * p(1, 0) + p(1, 1) - p(-1, -1) - 2.0 * p(-1, 0) - p(-1, 1);
-                let sy = p(-1, 1) + 2.0 * p(0, 1) + p(1, 1) - p(-1, -1) - 2.0 * p(0, -1) - p(1, -1);
-                let i = y * w + x;
-                gx[i] = sx;
-                gy[i] = sy;
-                mag[i] = sx.hypot(sy);
+        if w >= 3 {
+            for y in 1..h.saturating_sub(1) {
+                // Rows above, at and below, and the outputs, as slices of one length
+                // (so the loop has no bounds checks and vectorises).
+                let (r0, r1, r2) = (
+                    &v[(y - 1) * w..y * w],
+                    &v[y * w..(y + 1) * w],
+                    &v[(y + 1) * w..(y + 2) * w],
+                );
+                let row = y * w + 1..(y + 1) * w - 1;
+                let (ox, oy, om) = (&mut gx[row.clone()], &mut gy[row.clone()], &mut mag[row]);
+                for i in 0..w - 2 {
+                    let sx = r0[i + 2] + 2.0 * r1[i + 2] + r2[i + 2] - r0[i] - 2.0 * r1[i] - r2[i];
+                    let sy =
+                        r2[i] + 2.0 * r2[i + 1] + r2[i + 2] - r0[i] - 2.0 * r0[i + 1] - r0[i + 2];
+                    ox[i] = sx;
+                    oy[i] = sy;
+                    om[i] = (sx * sx + sy * sy).sqrt();
+                }
             }
         }
-        Self {
-            k,
-            w,
-            h,
-            v,
-            gx,
-            gy,
-            mag,
-        }
+        (
+            Self {
+                k,
+                w,
+                h,
+                v,
+                gx,
+                gy,
+                mag,
+            },
+            pairs.noise(),
+        )
     }
 
     /// Full-resolution coordinate of binned coordinate `b`.
@@ -154,14 +222,19 @@ impl Binned {
     /// Gradients above the noise: max(4 x median, 3 % of the 99.9th percentile), the
     /// median over every pixel (on a noise-free frame, 0).
     fn threshold(&self) -> f32 {
-        let mut m: Vec<f32> = self.mag.clone();
-        if m.iter().all(|&v| v == 0.0) {
+        // The magnitudes are >= 0: their bits order as they do.
+        let mut m: Vec<u32> = self.mag.iter().map(|v| v.to_bits()).collect();
+        if m.iter().all(|&v| v == 0) {
             return f32::INFINITY;
         }
         let mid = m.len() / 2;
-        let med = *m.select_nth_unstable_by(mid, f32::total_cmp).1;
+        let med = f32::from_bits(*m.select_nth_unstable(mid).1);
         let hi_i = ((m.len() as f64 * 0.999) as usize).min(m.len() - 1);
-        let hi = *m.select_nth_unstable_by(hi_i, f32::total_cmp).1;
+        // The upper part of the first selection holds every value above the median.
+        let hi = match hi_i > mid {
+            true => f32::from_bits(*m[mid + 1..].select_nth_unstable(hi_i - mid - 1).1),
+            false => med,
+        };
         (4.0 * med).max(0.03 * hi).max(1e-6)
     }
 }
@@ -313,39 +386,64 @@ fn chess(b: &Binned) -> Option<((usize, usize), f64, f64)> {
         return None;
     }
     let mut resp = vec![f64::MIN; b.w * b.h];
+    // Row by row, each ring point (and the centre cross) a slice of the row it lies
+    // on, all of one length: a loop without bounds checks, vectorised.
+    let n = b.w - 2 * ri;
+    let at = |y: usize, dx: isize, dy: isize| {
+        let start = ((y as isize + dy) * b.w as isize + ri as isize + dx) as usize;
+        &b.v[start..start + n]
+    };
     for y in ri..b.h - ri {
-        for x in ri..b.w - ri {
-            let p = |dx: isize, dy: isize| {
-                b.v[(y as isize + dy) as usize * b.w + (x as isize + dx) as usize] as f64
-            };
-            let mut s = [0.0; 16];
-            for (k, &(dx, dy)) in ring.iter().enumerate() {
-                s[k] = p(dx, dy);
+        let sl: [&[f32]; 16] = std::array::from_fn(|k| at(y, ring[k].0, ring[k].1));
+        let cross = [
+            at(y, 0, 0),
+            at(y, 1, 0),
+            at(y, -1, 0),
+            at(y, 0, 1),
+            at(y, 0, -1),
+        ];
+        let out = &mut resp[y * b.w + ri..y * b.w + ri + n];
+        for (i, o) in out.iter_mut().enumerate() {
+            let s: [f64; 16] = std::array::from_fn(|k| sl[k][i] as f64);
+            let mut sr = 0.0;
+            for m in 0..4 {
+                sr += (s[m] + s[m + 8] - s[m + 4] - s[m + 12]).abs();
             }
-            let sr: f64 = (0..4)
-                .map(|n| (s[n] + s[n + 8] - s[n + 4] - s[n + 12]).abs())
-                .sum();
-            let dr: f64 = (0..8).map(|n| (s[n] - s[n + 8]).abs()).sum();
-            let ring_mean = s.iter().sum::<f64>() / 16.0;
-            let local = (p(0, 0) + p(1, 0) + p(-1, 0) + p(0, 1) + p(0, -1)) / 5.0;
-            resp[y * b.w + x] = sr - dr - 16.0 * (ring_mean - local).abs();
+            let mut dr = 0.0;
+            for m in 0..8 {
+                dr += (s[m] - s[m + 8]).abs();
+            }
+            let mut ring_sum = 0.0;
+            for v in s {
+                ring_sum += v;
+            }
+            let ring_mean = ring_sum / 16.0;
+            let local = (cross[0][i] as f64
+                + cross[1][i] as f64
+                + cross[2][i] as f64
+                + cross[3][i] as f64
+                + cross[4][i] as f64)
+                / 5.0;
+            *o = sr - dr - 16.0 * (ring_mean - local).abs();
         }
     }
     let best = (0..resp.len()).max_by(|&a, &c| resp[a].total_cmp(&resp[c]))?;
     let (bx, by) = (best % b.w, best / b.w);
     let mut second = 0.0f64;
-    for (i, &v) in resp.iter().enumerate() {
-        let (x, y) = (i % b.w, i / b.w);
-        if x.abs_diff(bx).max(y.abs_diff(by)) >= 8 {
-            second = second.max(v);
+    for (y, row) in resp.chunks_exact(b.w).enumerate() {
+        for (x, &v) in row.iter().enumerate() {
+            if x.abs_diff(bx).max(y.abs_diff(by)) >= 8 {
+                second = second.max(v);
+            }
         }
     }
     Some(((bx, by), resp[best], second))
 }
 
 /// Points along a line (or edge) at full resolution: the line of unit direction `d`
-/// through `c`, looked for within `reach` px across it at stations every `step` px,
-/// skipping `|tau| < skip`. Returns the refined line.
+/// through `c`, looked for within `reach` px across it at `per_diag` stations
+/// along the frame's diagonal (at least 2 px apart), skipping `|tau| < skip`.
+/// Returns the refined line.
 #[allow(clippy::too_many_arguments)]
 fn trace(
     f: &Frame,
@@ -356,40 +454,64 @@ fn trace(
     skip: f64,
     noise: f64,
     polarity: f64,
+    per_diag: f64,
 ) -> Option<(LineEst, f64, f64)> {
     let n = (-d.1, d.0);
     let diag = ((f.width * f.width + f.height * f.height) as f64).sqrt();
-    let step = (diag / 100.0).max(2.0);
+    let step = (diag / per_diag).max(2.0);
     let ns = (diag / step) as isize + 1;
     let m = (2.0 * reach) as usize + 1;
-    let mut prof = vec![0.0; m];
-    // (tau, offset across, width, amplitude, level beside)
-    let mut pts: Vec<(f64, f64, f64, f64, f64)> = Vec::new();
-    let mut inside_taus: Vec<f64> = Vec::new();
-    for si in -ns..=ns {
-        let tau = si as f64 * step;
-        if tau.abs() < skip {
-            continue;
-        }
-        let q = (c.0 + tau * d.0, c.1 + tau * d.1);
-        let mut ok = true;
-        for (j, v) in prof.iter_mut().enumerate() {
-            let r = j as f64 - reach;
-            match f.bilinear(q.0 + r * n.0, q.1 + r * n.1) {
-                Some(p) => *v = p,
-                None => {
-                    ok = false;
-                    break;
+    // The stations and their profiles, sampled in the order the frame is stored:
+    // across a line that runs along the rows, one offset of every station at a
+    // time (the samples of one pass lie along a row), else station by station.
+    let stations: Vec<(f64, (f64, f64))> = (-ns..=ns)
+        .map(|si| si as f64 * step)
+        .filter(|tau| tau.abs() >= skip)
+        .map(|tau| (tau, (c.0 + tau * d.0, c.1 + tau * d.1)))
+        .collect();
+    let mut grid = vec![0.0; stations.len() * m];
+    let mut inside = vec![true; stations.len()];
+    let at = |q: (f64, f64), j: usize| {
+        let r = j as f64 - reach;
+        f.bilinear(q.0 + r * n.0, q.1 + r * n.1)
+    };
+    if n.1.abs() > n.0.abs() {
+        for j in 0..m {
+            for (s, &(_, q)) in stations.iter().enumerate() {
+                if inside[s] {
+                    match at(q, j) {
+                        Some(p) => grid[s * m + j] = p,
+                        None => inside[s] = false,
+                    }
                 }
             }
         }
-        if !ok {
+    } else {
+        for (s, &(_, q)) in stations.iter().enumerate() {
+            for j in 0..m {
+                match at(q, j) {
+                    Some(p) => grid[s * m + j] = p,
+                    None => {
+                        inside[s] = false;
+                        break;
+                    }
+                }
+            }
+        }
+    }
+    let mut buf = Vec::with_capacity(m);
+    // (tau, offset across, width, amplitude, level beside)
+    let mut pts: Vec<(f64, f64, f64, f64, f64)> = Vec::new();
+    let mut inside_taus: Vec<f64> = Vec::new();
+    for (s, &(tau, _)) in stations.iter().enumerate() {
+        if !inside[s] {
             continue;
         }
+        let prof = &grid[s * m..(s + 1) * m];
         inside_taus.push(tau);
         let found = match pattern {
-            PatternKind::Crosshair => line_across(&prof, polarity),
-            PatternKind::Checker => edge_across(&prof, reach),
+            PatternKind::Crosshair => line_across(prof, polarity, &mut buf),
+            PatternKind::Checker => edge_across(prof, reach, &mut buf),
         };
         if let Some((off, width, amp, level)) = found {
             if amp.abs() > 4.0 * noise {
@@ -512,10 +634,14 @@ fn trace(
 
 /// A line across a profile: (centre, FWHM, amplitude signed by `polarity`, level
 /// beside), the centre from the half-maximum crossings around the extreme.
-fn line_across(prof: &[f64], polarity: f64) -> Option<(f64, f64, f64, f64)> {
-    let mut sorted = prof.to_vec();
-    let bg = median(&mut sorted);
-    let g: Vec<f64> = prof.iter().map(|v| polarity * (v - bg)).collect();
+/// `buf` is scratch space.
+fn line_across(prof: &[f64], polarity: f64, buf: &mut Vec<f64>) -> Option<(f64, f64, f64, f64)> {
+    buf.clear();
+    buf.extend_from_slice(prof);
+    let bg = median(buf);
+    buf.clear();
+    buf.extend(prof.iter().map(|v| polarity * (v - bg)));
+    let g = &buf[..];
     let (i, &top) = g.iter().enumerate().max_by(|a, b| a.1.total_cmp(b.1))?;
     if top <= 0.0 {
         return None;
@@ -539,12 +665,16 @@ fn line_across(prof: &[f64], polarity: f64) -> Option<(f64, f64, f64, f64)> {
 
 /// An edge across a profile: (position, 0, step right minus left, mean level), the
 /// mid-level crossing nearest the middle.
-fn edge_across(prof: &[f64], reach: f64) -> Option<(f64, f64, f64, f64)> {
+/// `buf` is scratch space.
+fn edge_across(prof: &[f64], reach: f64, buf: &mut Vec<f64>) -> Option<(f64, f64, f64, f64)> {
     let m = prof.len();
     let q = m / 4;
-    let mut left = prof[..q].to_vec();
-    let mut right = prof[m - q..].to_vec();
-    let (l, r) = (median(&mut left), median(&mut right));
+    buf.clear();
+    buf.extend_from_slice(&prof[..q]);
+    let l = median(buf);
+    buf.clear();
+    buf.extend_from_slice(&prof[m - q..]);
+    let r = median(buf);
     let mid = 0.5 * (l + r);
     let sgn = (r - l).signum();
     let mut best: Option<f64> = None;
@@ -592,8 +722,8 @@ pub fn detect(f: &Frame, pattern: PatternKind) -> Result<Detection, Miss> {
             f.width, f.height
         )));
     }
-    let noise = noise_dn(f).max(0.3);
-    let b = Binned::new(f);
+    let (b, noise) = Binned::new(f);
+    let noise = noise.max(0.3);
     let thr = b.threshold();
     let Some((angle, share, second, count)) = dominant_orientation(&b, thr) else {
         return Err(Miss::NotFound(
@@ -714,8 +844,14 @@ pub fn detect(f: &Frame, pattern: PatternKind) -> Result<Detection, Miss> {
                 PatternKind::Crosshair => 0.5 * other_w + 8.0 + kf,
                 PatternKind::Checker => 6.0 + kf,
             };
-            let r = if round == 0 { reach } else { 22.0 };
-            match trace(f, pattern, c, d, r, skip, noise, polarity) {
+            // The first round finds the line, at half the stations; the second
+            // measures it (and how far it runs) at every station.
+            let (r, per_diag) = if round == 0 {
+                (reach, 50.0)
+            } else {
+                (22.0, 100.0)
+            };
+            match trace(f, pattern, c, d, r, skip, noise, polarity, per_diag) {
                 Some((l, amp, level)) => {
                     lines[j] = Some(l);
                     stats[j] = (amp, level);
@@ -790,4 +926,56 @@ pub fn detect(f: &Frame, pattern: PatternKind) -> Result<Detection, Miss> {
         contrast_dn: contrast,
         background_dn: background,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A pseudo-random sequence (a 64-bit LCG's high bits).
+    fn lcg(seed: u64, n: usize, modulus: u64) -> Vec<u64> {
+        let mut x = seed;
+        (0..n)
+            .map(|_| {
+                x = x
+                    .wrapping_mul(6_364_136_223_846_793_005)
+                    .wrapping_add(1_442_695_040_888_963_407);
+                (x >> 33) % modulus
+            })
+            .collect()
+    }
+
+    #[test]
+    fn the_counted_selection_is_the_sorted_value() {
+        for (seed, n, modulus) in [(1, 1, 10), (2, 17, 3), (3, 1000, 65536), (4, 4097, 300)] {
+            let v: Vec<u16> = lcg(seed, n, modulus).iter().map(|&x| x as u16).collect();
+            let mut sorted = v.clone();
+            sorted.sort();
+            for k in [0, n / 3, n / 2, n - 1] {
+                assert_eq!(nth_u16(&v, k), sorted[k], "seed {seed} k {k}");
+            }
+        }
+    }
+
+    #[test]
+    fn the_noise_from_the_binning_pass_is_the_noise_of_the_frame() {
+        for (w, h) in [(640, 480), (37, 29), (24, 5000)] {
+            let px: Vec<u16> = lcg(w as u64, w * h, 4096)
+                .iter()
+                .map(|&x| 1000 + x as u16)
+                .collect();
+            let f = Frame::from_u16(px, w, h).unwrap();
+            // The reference: every step-th pixel in row-major order, sorted.
+            let step = ((w * h) / 16_384).max(1);
+            let mut d: Vec<f64> = (0..w * h)
+                .step_by(step)
+                .filter(|i| i % w + 1 < w)
+                .map(|i| (f.at(i % w + 1, i / w) - f.at(i % w, i / w)).abs())
+                .collect();
+            d.sort_by(f64::total_cmp);
+            let reference = 1.4826 * d[d.len() / 2] / std::f64::consts::SQRT_2;
+            assert_eq!(noise_dn(&f), reference, "{w} x {h}");
+            assert_eq!(Binned::new(&f).1, reference, "{w} x {h}");
+        }
+    }
 }

@@ -61,6 +61,12 @@ impl Frame {
         self.px[y * self.width + x] as f64
     }
 
+    /// Row `y`'s pixels, DN, as stored.
+    #[inline]
+    pub fn row(&self, y: usize) -> &[u16] {
+        &self.px[y * self.width..(y + 1) * self.width]
+    }
+
     /// Largest value a pixel can take, DN.
     pub fn full_scale(&self) -> f64 {
         if self.bits == 8 {
@@ -76,7 +82,8 @@ impl Frame {
         if !(x >= 0.0 && y >= 0.0) {
             return None;
         }
-        let (x0, y0) = (x.floor() as usize, y.floor() as usize);
+        // x, y >= 0: truncation is the floor (and no libm call).
+        let (x0, y0) = (x as usize, y as usize);
         if x0 + 1 >= self.width || y0 + 1 >= self.height {
             return None;
         }
@@ -91,23 +98,56 @@ impl Frame {
     /// The frame binned by `k` x `k` (means, partial bins at the right and bottom
     /// dropped): (values, width, height).
     pub fn binned(&self, k: usize) -> (Vec<f32>, usize, usize) {
+        self.binned_visiting(k, |_, _| {})
+    }
+
+    /// [`Self::binned`], handing every row `(y, pixels)` to `visit` in order as it
+    /// is read (so that other statistics of the frame cost no second pass over it).
+    pub fn binned_visiting(
+        &self,
+        k: usize,
+        mut visit: impl FnMut(usize, &[u16]),
+    ) -> (Vec<f32>, usize, usize) {
         let k = k.max(1);
         let (bw, bh) = ((self.width / k).max(1), (self.height / k).max(1));
         let (kx, ky) = (k.min(self.width), k.min(self.height));
         let mut out = vec![0f32; bw * bh];
-        let mut acc = vec![0u64; bw];
+        // Column sums over a bin's rows first (u32: ky <= MAX_PIXELS / MIN_SIDE /
+        // 160 rows of 16 bits cannot overflow), one vectorised add per row; then
+        // the kx columns of each bin.
+        let mut col = vec![0u32; bw * kx];
+        // A product, not a division, per bin (exact when kx ky is a power of two).
+        let inv = 1.0 / (kx * ky) as f32;
+        // Whether a bin's sum fits an i32 (bins up to 181 x 181 px).
+        let small = (kx * ky) as u64 * u16::MAX as u64 <= i32::MAX as u64;
+        let mut sums = vec![0i32; if small { bw } else { 0 }];
         for by in 0..bh {
-            acc.iter_mut().for_each(|a| *a = 0);
+            col.iter_mut().for_each(|a| *a = 0);
             for y in by * ky..(by + 1) * ky {
-                let row = &self.px[y * self.width..y * self.width + bw * kx];
-                for (bx, chunk) in row.chunks_exact(kx).enumerate() {
-                    acc[bx] += chunk.iter().map(|&v| v as u64).sum::<u64>();
+                let row = &self.px[y * self.width..(y + 1) * self.width];
+                for (a, &v) in col.iter_mut().zip(row) {
+                    *a += v as u32;
+                }
+                visit(y, row);
+            }
+            let out = &mut out[by * bw..(by + 1) * bw];
+            if small {
+                // Bin sums in i32, then converted eight at a time.
+                for (t, chunk) in sums.iter_mut().zip(col.chunks_exact(kx)) {
+                    *t = chunk.iter().sum::<u32>() as i32;
+                }
+                for (o, &t) in out.iter_mut().zip(&sums) {
+                    *o = t as f32 * inv;
+                }
+            } else {
+                for (o, chunk) in out.iter_mut().zip(col.chunks_exact(kx)) {
+                    // Below 2^63: through i64, the same value as from u64.
+                    *o = chunk.iter().map(|&v| v as u64).sum::<u64>() as i64 as f32 * inv;
                 }
             }
-            let n = (kx * ky) as f32;
-            for bx in 0..bw {
-                out[by * bw + bx] = acc[bx] as f32 / n;
-            }
+        }
+        for y in bh * ky..self.height {
+            visit(y, &self.px[y * self.width..(y + 1) * self.width]);
         }
         (out, bw, bh)
     }
@@ -129,5 +169,35 @@ mod tests {
         assert_eq!(f.bilinear(7.5, 0.0), None);
         assert!(Frame::from_u8(&data, 9, 8, 9).is_none());
         assert!(Frame::from_u16(vec![0; 3], 2, 2).is_none());
+    }
+
+    #[test]
+    fn bins_of_any_size_are_means_and_every_row_is_visited_once_in_order() {
+        let (w, h) = (29, 23);
+        let data: Vec<u16> = (0..w * h).map(|i| (i * 7919 % 65536) as u16).collect();
+        let f = Frame::from_u16(data, w, h).unwrap();
+        let mut rows = Vec::new();
+        let (b, bw, bh) = f.binned_visiting(3, |y, row| {
+            assert_eq!(row, f.row(y));
+            rows.push(y);
+        });
+        assert_eq!(rows, (0..h).collect::<Vec<_>>());
+        assert_eq!((bw, bh), (9, 7));
+        for by in 0..bh {
+            for bx in 0..bw {
+                let mut sum = 0.0;
+                for y in 3 * by..3 * by + 3 {
+                    for x in 3 * bx..3 * bx + 3 {
+                        sum += f.at(x, y);
+                    }
+                }
+                let mean = sum / 9.0;
+                let got = b[by * bw + bx] as f64;
+                assert!((got - mean).abs() <= 1e-6 * mean.max(1.0), "{got} {mean}");
+            }
+        }
+        // A bin whose sum overflows an i32 (200 x 200 px at full scale).
+        let f = Frame::from_u16(vec![u16::MAX; 400 * 200], 400, 200).unwrap();
+        assert_eq!(f.binned(200), (vec![65535.0; 2], 2, 1));
     }
 }
