@@ -2228,7 +2228,8 @@ impl Launch {
 }
 
 /// A process's or a host's name: 1-32 characters of a-z, 0-9, '-' or '_'.
-fn valid_name(name: &str) -> bool {
+/// A process, host or channel name: 1-32 letters, digits, '-' or '_'.
+pub fn valid_name(name: &str) -> bool {
     !name.is_empty()
         && name.len() <= 32
         && name

@@ -9,7 +9,7 @@ use anyhow::{bail, Context};
 use clap::{Parser, Subcommand};
 use pixelstage_interfaces::launch::Role;
 
-use crate::{bench_latency, control_cli, fuzz, replay, run, status, vision_cli};
+use crate::{agent, bench_latency, control_cli, fuzz, replay, run, status, vision_cli};
 
 /// Vision-feedback positioning of a two-axis stage.
 #[derive(Debug, Parser)]
@@ -150,6 +150,21 @@ enum Command {
     /// of the others (lockstep) and check they publish the same, bit for bit: prints
     /// each channel and the first difference, exits 1 when the replay diverged.
     Replay(replay::ReplayArgs),
+    /// Serve a host of a multi-host launch file: answer the orchestrator over zenoh
+    /// until Ctrl-C or SIGTERM (today: reachability; starting the host's processes
+    /// and bridging its channels are the next steps of issue 15).
+    Agent {
+        /// The host's name, as the launch file's [[host]] table names it.
+        #[arg(long)]
+        host: String,
+        /// zenoh endpoint to listen on (default tcp/0.0.0.0:7447 when --connect is
+        /// not given either).
+        #[arg(long)]
+        listen: Option<String>,
+        /// zenoh endpoint to connect to (the orchestrator's or another agent's).
+        #[arg(long)]
+        connect: Option<String>,
+    },
     /// Run one service in this process (used by `run` for builtin processes).
     #[command(hide = true)]
     Service {
@@ -426,6 +441,21 @@ pub fn main_entry() -> ExitCode {
                 Err(e) => {
                     eprintln!("error: {e:#}");
                     ExitCode::from(2)
+                }
+            }
+        }
+        Command::Agent {
+            host,
+            listen,
+            connect,
+        } => {
+            pixelstage_node::init_logging();
+            pixelstage_node::install_termination_handler();
+            match agent::serve(&host, listen, connect) {
+                Ok(()) => ExitCode::SUCCESS,
+                Err(e) => {
+                    eprintln!("error: {e:#}");
+                    ExitCode::FAILURE
                 }
             }
         }

@@ -9,6 +9,7 @@
 //! launch file, start the processes, drive the clock through [`clock`], record
 //! through [`record`]); [`summary`] the report a run leaves.
 
+pub mod agent;
 pub mod bench_latency;
 pub mod cli;
 pub mod clock;

@@ -197,21 +197,25 @@ pub(crate) fn run_launch(
 ) -> Result<(Outcome, Vec<record::Row>)> {
     let launch = launch.clone();
     // Validate the whole experiment before anything starts.
-    if let Some(p) = launch
-        .processes
-        .iter()
-        .chain(&launch.standby)
-        .find(|p| p.host.is_some())
-    {
-        let h = p.host.as_deref().unwrap_or_default();
-        let endpoint = launch
-            .hosts
+    let remote = remote_hosts(&launch);
+    if !remote.is_empty() {
+        // Every agent must answer before anything starts anywhere.
+        let hello = crate::agent::reach(&remote).with_context(|| launch_name.clone())?;
+        let names: Vec<String> = launch
+            .processes
             .iter()
-            .find(|e| e.name == h)
-            .map_or("", |e| e.endpoint());
+            .chain(&launch.standby)
+            .filter(|p| p.host.is_some())
+            .map(|p| format!("{} on {}", p.name, p.host.as_deref().unwrap_or_default()))
+            .collect();
         bail!(
-            "{launch_name}: process {:?} has host = {h:?} ({endpoint}): this build runs every process on the orchestrator's host; processes on other hosts need `pixelstage agent` there, which is not written yet (issue 15)",
-            p.name
+            "{launch_name}: the agents of {} answered, but this build cannot yet start processes on them: {} need the agents to start them and a bridge for the channels that cross hosts (issue 15); nothing was started",
+            hello
+                .iter()
+                .map(|h| format!("{} (pid {})", h.host, h.pid))
+                .collect::<Vec<_>>()
+                .join(", "),
+            names.join(", ")
         );
     }
     let path = pixelstage_supervisor::trajectory(&launch)?;
@@ -266,6 +270,24 @@ pub(crate) fn run_launch(
         eprintln!("warning: iceoryx2 domain of run {run_id} is not empty after the run");
     }
     r
+}
+
+/// The hosts other than the orchestrator's that a launch file puts a process on,
+/// each once with the endpoint to reach its agent at (`connect`, else `listen`), in
+/// the order of the [[host]] table.
+fn remote_hosts(launch: &Launch) -> Vec<(String, String)> {
+    launch
+        .hosts
+        .iter()
+        .filter(|h| {
+            launch
+                .processes
+                .iter()
+                .chain(&launch.standby)
+                .any(|p| p.host.as_deref() == Some(h.name.as_str()))
+        })
+        .map(|h| (h.name.clone(), h.endpoint().to_string()))
+        .collect()
 }
 
 /// Progress of a run on stderr: a bar on a terminal, a line every 25 % otherwise,

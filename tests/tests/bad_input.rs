@@ -359,8 +359,8 @@ fn hosts_are_validated_and_a_process_on_another_host_is_refused_before_anything_
         e.contains(&format!("bad.toml:{line}: process.host = \"vision\"")),
         "{e}"
     );
-    // A known one: refused, naming the process, the host and its endpoint, with no
-    // output folder made.
+    // A known one with no agent at its endpoint (no network here): the host and the
+    // endpoint named, nothing started, no output folder made.
     let dir = scratch("hst2");
     let text = launch_text(&[edit])
         + "\n[[host]]\nname = \"vision\"\nconnect = \"tcp/192.168.1.20:7447\"\n";
@@ -376,8 +376,8 @@ fn hosts_are_validated_and_a_process_on_another_host_is_refused_before_anything_
         &run_id("hst2"),
     );
     assert!(
-        e.contains("process \"camera\" has host = \"vision\" (tcp/192.168.1.20:7447)")
-            && e.contains("pixelstage agent"),
+        e.contains("no pixelstage agent answered within 3 s: host vision at tcp/192.168.1.20:7447")
+            && e.contains("nothing was started"),
         "{e}"
     );
     assert!(!out.exists(), "nothing is written for a refused run");

@@ -72,8 +72,8 @@ pub fn init_logging() {
 
 /// The log filter when `RUST_LOG` is not set: this project's events from info up
 /// (a few lines per process: attach, first tick, restarts, watchdog, stop), other
-/// crates' warnings.
-pub const DEFAULT_LOG: &str = "warn,pixelstage=info,pixelstage_node=info,pixelstage_motion=info,pixelstage_vision=info,pixelstage_supervisor=info";
+/// crates' warnings (zenoh's errors only: the agent and `run` name what went wrong).
+pub const DEFAULT_LOG: &str = "warn,pixelstage=info,pixelstage_node=info,pixelstage_motion=info,pixelstage_vision=info,pixelstage_supervisor=info,zenoh=error,zenoh_transport=error,zenoh_link_tcp=error,zenoh_config=error";
 
 /// Everything a service process learns from the orchestrator at start.
 pub struct Ctx {
