@@ -36,7 +36,9 @@ pub struct Stamp {
 }
 
 /// Clock master -> worker: handle tick `tick` (lockstep mode only).
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[derive(
+    Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable,
+)]
 #[type_name("pixelstage::Tick")]
 #[repr(C)]
 pub struct Tick {
@@ -52,7 +54,9 @@ pub struct Tick {
 
 /// Worker -> clock master: the tick is handled (or, with `tick == READY`, the worker
 /// has created all its ports and is ready for tick 0).
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[derive(
+    Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable,
+)]
 #[type_name("pixelstage::Ack")]
 #[repr(C)]
 pub struct Ack {
@@ -80,7 +84,9 @@ impl Ack {
 }
 
 /// Orchestrator -> all (realtime mode): start at `epoch_ns` on CLOCK_MONOTONIC, or stop.
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[derive(
+    Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable,
+)]
 #[type_name("pixelstage::Control")]
 #[repr(C)]
 pub struct Control {
@@ -493,7 +499,9 @@ pub mod series {
 }
 
 /// One latency series over a heartbeat interval, ns.
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[derive(
+    Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable,
+)]
 #[repr(C)]
 pub struct SeriesLatency {
     /// Samples in the interval (0: nothing received).
@@ -509,7 +517,9 @@ pub struct SeriesLatency {
 /// Every process -> orchestrator, status tools: I am alive, and this is how I run.
 /// Sent every `run.heartbeat_ms` of wall-clock time from the process's main loop, so
 /// a process that hangs stops sending it.
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[derive(
+    Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable,
+)]
 #[type_name("pixelstage::Heartbeat")]
 #[repr(C)]
 pub struct Heartbeat {

@@ -11,6 +11,7 @@
 
 pub mod agent;
 pub mod bench_latency;
+pub mod bridge;
 pub mod cli;
 pub mod clock;
 pub mod control_cli;

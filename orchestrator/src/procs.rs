@@ -15,8 +15,8 @@ use anyhow::{bail, Context, Result};
 use pixelstage_interfaces::launch::{find_line, Launch, ProcessEntry, Role, BUILTIN};
 use pixelstage_interfaces::names;
 
-/// How to start one process.
-#[derive(Debug, Clone)]
+/// How to start one process (sent as JSON to the agent of its host).
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub struct Plan {
     /// Its launch entry.
     pub entry: ProcessEntry,
@@ -229,12 +229,57 @@ fn resolve_binary(b: &str) -> Option<PathBuf> {
         .find(|p| is_executable(p))
 }
 
+/// A process: a child of this one, or one an agent started on its host.
+pub enum Proc {
+    /// Started here.
+    Local(Child),
+    /// Started by the agent of its host.
+    Remote(crate::agent::RemoteProc),
+}
+
+impl Proc {
+    /// Its pid (on its host).
+    pub fn id(&self) -> u32 {
+        match self {
+            Proc::Local(c) => c.id(),
+            Proc::Remote(r) => r.pid,
+        }
+    }
+
+    /// Its exit status, if it has exited.
+    pub fn try_wait(&mut self) -> std::io::Result<Option<std::process::ExitStatus>> {
+        match self {
+            Proc::Local(c) => c.try_wait(),
+            Proc::Remote(r) => Ok(r.try_wait()),
+        }
+    }
+
+    /// SIGKILL it.
+    pub fn kill(&mut self) -> std::io::Result<()> {
+        match self {
+            Proc::Local(c) => c.kill(),
+            Proc::Remote(r) => {
+                r.signal(libc::SIGKILL);
+                Ok(())
+            }
+        }
+    }
+
+    /// Wait for its exit (a remote one: at most 5 s).
+    pub fn wait(&mut self) -> std::io::Result<std::process::ExitStatus> {
+        match self {
+            Proc::Local(c) => c.wait(),
+            Proc::Remote(r) => r.wait(Duration::from_secs(5)),
+        }
+    }
+}
+
 /// A running child.
 pub struct Running {
     /// What it is.
     pub plan: Plan,
     /// The process.
-    pub child: Child,
+    pub child: Proc,
     /// Where its stdout and stderr go.
     pub log: PathBuf,
     /// Its exit status once it exited.
@@ -261,6 +306,11 @@ pub fn spawn_one(
     spec_json: &str,
     log_dir: &Path,
 ) -> Result<Running> {
+    if plan.entry.host.is_some() {
+        return crate::agent::spawn_remote(
+            plan, index, generation, restarts, run_id, spec_json, log_dir,
+        );
+    }
     // SAFETY: getpid has no preconditions.
     let parent = unsafe { libc::getpid() };
     let name = if generation == 0 {
@@ -312,7 +362,7 @@ pub fn spawn_one(
     }
     Ok(Running {
         plan: plan.clone(),
-        child,
+        child: Proc::Local(child),
         log,
         exited: None,
         generation,
@@ -445,6 +495,10 @@ pub fn exit_text(p: &Running) -> String {
 /// gets it too. After the child was reaped its group may still hold such
 /// grandchildren; the group id is not reused while it does.
 pub fn signal_group(p: &Running, sig: libc::c_int) {
+    if let Proc::Remote(r) = &p.child {
+        r.signal(sig);
+        return;
+    }
     let pgid = p.child.id() as libc::pid_t;
     if pgid > 1 {
         // SAFETY: kill has no memory preconditions; the group is one we created.

@@ -12,7 +12,7 @@ use pixelstage_interfaces::{ipc, names};
 use crate::clock::{Master, Stop};
 use crate::record::{self, Recorder};
 use crate::summary::{self, RecordInfo};
-use crate::{procs, report, secure, tap};
+use crate::{bridge, procs, report, secure, tap};
 
 /// Arguments of `pixelstage run`.
 #[derive(Debug, Default, clap::Args)]
@@ -47,6 +47,10 @@ pub struct RunArgs {
     /// Record the frames too (about 15 MB per simulated second of the default run).
     #[arg(long)]
     pub record_frames: bool,
+    /// Start an agent for every [[host]] here (each in its own iceoryx2 domain,
+    /// joined only by zenoh): for launch files whose hosts all have local endpoints.
+    #[arg(long)]
+    pub spawn_agents: bool,
 }
 
 /// `run --clock`.
@@ -198,26 +202,28 @@ pub(crate) fn run_launch(
     let launch = launch.clone();
     // Validate the whole experiment before anything starts.
     let remote = remote_hosts(&launch);
-    if !remote.is_empty() {
-        // Every agent must answer before anything starts anywhere.
-        let hello = crate::agent::reach(&remote).with_context(|| launch_name.clone())?;
-        let names: Vec<String> = launch
-            .processes
-            .iter()
-            .chain(&launch.standby)
-            .filter(|p| p.host.is_some())
-            .map(|p| format!("{} on {}", p.name, p.host.as_deref().unwrap_or_default()))
-            .collect();
-        bail!(
-            "{launch_name}: the agents of {} answered, but this build cannot yet start processes on them: {} need the agents to start them and a bridge for the channels that cross hosts (issue 15); nothing was started",
-            hello
-                .iter()
-                .map(|h| format!("{} (pid {})", h.host, h.pid))
-                .collect::<Vec<_>>()
-                .join(", "),
-            names.join(", ")
-        );
-    }
+    let record = (args.record || args.record_frames).then_some(args.record_frames);
+    let routes = if remote.is_empty() {
+        if args.spawn_agents {
+            bail!("{launch_name}: --spawn-agents: the launch file puts no process on a [[host]]");
+        }
+        None
+    } else {
+        if let Some(p) = launch.standby.iter().find(|p| p.host.is_some()) {
+            bail!(
+                "{launch_name}: [[standby]] {:?}: a standby on another host cannot be swapped in yet (issue 15); put it on the orchestrator's host",
+                p.name
+            );
+        }
+        if args.spawn_agents {
+            for (h, e) in &remote {
+                if !local_endpoint(e) {
+                    bail!("{launch_name}: --spawn-agents: host {h}'s endpoint {e} is not on this machine (use 127.0.0.1, localhost or [::1])");
+                }
+            }
+        }
+        Some(bridge::Routes::of(&launch, record).with_context(|| launch_name.clone())?)
+    };
     let path = pixelstage_supervisor::trajectory(&launch)?;
     pixelstage_supervisor::check_travel(&launch, &path)
         .with_context(|| format!("{launch_name}: [path]"))?;
@@ -236,6 +242,17 @@ pub(crate) fn run_launch(
     // One run per id at a time: a second would share the first's iceoryx2 domain.
     let _lock = secure::RunLock::acquire(&run_id)?;
     secure::check_domain_before(&names::domain_prefix(&run_id))?;
+    // Agents started elsewhere are reached before anything is written.
+    let (routes, pending) = match routes {
+        Some(r) if !args.spawn_agents => (
+            None,
+            Some(
+                connect(&run_id, &remote, crate::agent::REACH_TIMEOUT, r)
+                    .with_context(|| launch_name.clone())?,
+            ),
+        ),
+        r => (r, None),
+    };
     let out = match &args.out {
         Some(o) => o.clone(),
         None => PathBuf::from("out").join(format!("{}-{run_id}", stamp_now())),
@@ -254,6 +271,15 @@ pub(crate) fn run_launch(
     std::fs::write(out.join("launch.toml"), saved)?;
 
     ipc::quiet_logs();
+    // --spawn-agents: the agents start here (their logs in the run's folder).
+    let mut agents = Agents(Vec::new());
+    let hosts = match (routes, pending) {
+        (Some(routes), None) => {
+            agents = spawn_agents(&remote, &out.join("logs"))?;
+            Some(connect(&run_id, &remote, SPAWNED_REACH_TIMEOUT, routes)?)
+        }
+        (_, hosts) => hosts,
+    };
     let r = Prepared {
         launch: &launch,
         plans,
@@ -262,9 +288,11 @@ pub(crate) fn run_launch(
         out,
         launch_name,
         quiet: args.quiet,
-        record: (args.record || args.record_frames).then_some(args.record_frames),
+        record,
+        hosts,
     }
     .start();
+    drop(agents);
     // Whatever happened, the run's iceoryx2 domain goes with it.
     if !matches!(ipc::remove_domain_if_empty(&run_id), Ok(true)) {
         eprintln!("warning: iceoryx2 domain of run {run_id} is not empty after the run");
@@ -351,6 +379,147 @@ struct Prepared<'a> {
     quiet: bool,
     /// `--record` (Some), with the frames (Some(true)).
     record: Option<bool>,
+    /// A run over hosts: their agents and the channels' routes.
+    hosts: Option<Hosts>,
+}
+
+/// The hosts of a run split over hosts.
+struct Hosts {
+    client: std::sync::Arc<crate::agent::Client>,
+    routes: bridge::Routes,
+}
+
+impl Hosts {
+    /// The hub's bridge, then each host's (before any process starts, so that every
+    /// channel has its subscribers).
+    fn open(&self, launch: &Launch, run_id: &str) -> Result<bridge::Bridge> {
+        let paths = |v: Vec<names::Channel>| v.into_iter().map(|c| c.path().to_string()).collect();
+        let lockstep = launch.run.clock == ClockMode::Lockstep;
+        let slots_of = |h: Option<&str>| -> Vec<(String, usize)> {
+            launch
+                .processes
+                .iter()
+                .enumerate()
+                .filter(|(_, p)| match h {
+                    Some(h) => p.host.as_deref() == Some(h),
+                    None => p.host.is_some(),
+                })
+                .map(|(i, p)| (p.host.clone().unwrap_or_default(), i))
+                .collect()
+        };
+        let hub = bridge::Side {
+            run_id: run_id.to_string(),
+            domain: run_id.to_string(),
+            host: bridge::HUB.to_string(),
+            lockstep,
+            outs: paths(self.routes.outs(bridge::HUB)),
+            ins: paths(self.routes.ins(bridge::HUB)),
+            slots: slots_of(None),
+            offset_ns: 0,
+            offsets: self.client.offsets.clone(),
+        };
+        let b = bridge::Bridge::start(self.client.session(), hub)?;
+        for (h, off) in &self.client.offsets {
+            let side = bridge::Side {
+                run_id: run_id.to_string(),
+                domain: format!("{run_id}-{h}"),
+                host: h.clone(),
+                lockstep,
+                outs: paths(self.routes.outs(h)),
+                ins: paths(self.routes.ins(h)),
+                slots: slots_of(Some(h)),
+                offset_ns: *off,
+                offsets: Vec::new(),
+            };
+            self.client
+                .request(h, "open", serde_json::to_vec(&side)?)
+                .with_context(|| format!("host {h}: cannot open the run's bridge"))?;
+        }
+        Ok(b)
+    }
+}
+
+/// Reach the agents of `remote` for run `run_id`.
+fn connect(
+    run_id: &str,
+    remote: &[(String, String)],
+    within: Duration,
+    routes: bridge::Routes,
+) -> Result<Hosts> {
+    Ok(Hosts {
+        client: std::sync::Arc::new(crate::agent::Client::connect(run_id, remote, within)?),
+        routes,
+    })
+}
+
+/// How long `--spawn-agents` waits for the agents it started to answer.
+const SPAWNED_REACH_TIMEOUT: Duration = Duration::from_secs(15);
+
+/// An endpoint on this machine.
+fn local_endpoint(e: &str) -> bool {
+    let addr = e
+        .split_once('/')
+        .map(|(_, a)| a)
+        .and_then(|a| a.rsplit_once(':'))
+        .map(|(a, _)| a)
+        .unwrap_or("");
+    addr == "localhost"
+        || addr == "[::1]"
+        || addr
+            .parse::<std::net::Ipv4Addr>()
+            .is_ok_and(|a| a.is_loopback())
+}
+
+/// The agents `--spawn-agents` started: stopped (SIGTERM, then SIGKILL) when dropped.
+struct Agents(Vec<std::process::Child>);
+
+impl Drop for Agents {
+    fn drop(&mut self) {
+        for c in &self.0 {
+            // SAFETY: kill has no memory preconditions; the pid is our child's.
+            unsafe { libc::kill(c.id() as libc::pid_t, libc::SIGTERM) };
+        }
+        let t0 = Instant::now();
+        for c in &mut self.0 {
+            while matches!(c.try_wait(), Ok(None)) && t0.elapsed() < Duration::from_secs(5) {
+                std::thread::sleep(Duration::from_millis(10));
+            }
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+}
+
+/// `--spawn-agents`: one agent per host, each listening on its endpoint, its log in
+/// `logs`.
+fn spawn_agents(hosts: &[(String, String)], logs: &Path) -> Result<Agents> {
+    use std::os::unix::process::CommandExt;
+    std::fs::create_dir_all(logs).with_context(|| format!("cannot create {}", logs.display()))?;
+    let me = std::env::current_exe().context("cannot find the pixelstage executable")?;
+    let mut agents = Agents(Vec::new());
+    for (h, e) in hosts {
+        let log = logs.join(format!("agent-{h}.log"));
+        let f = std::fs::File::create(&log)
+            .with_context(|| format!("cannot create {}", log.display()))?;
+        let mut cmd = std::process::Command::new(&me);
+        cmd.args(["agent", "--host", h, "--listen", e])
+            .stdin(std::process::Stdio::null())
+            .stdout(f.try_clone()?)
+            .stderr(f);
+        // SAFETY: the closure only makes async-signal-safe system calls.
+        unsafe {
+            cmd.pre_exec(|| {
+                libc::setpgid(0, 0);
+                libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM);
+                Ok(())
+            });
+        }
+        agents.0.push(
+            cmd.spawn()
+                .with_context(|| format!("cannot start the agent of host {h}"))?,
+        );
+    }
+    Ok(agents)
 }
 
 impl Prepared<'_> {
@@ -366,6 +535,7 @@ impl Prepared<'_> {
             launch_name,
             quiet,
             record,
+            hosts,
         } = self;
         let (run_id, out) = (run_id.as_str(), out.as_path());
         let (plans, standby) = (plans.as_slice(), standby.as_slice());
@@ -388,7 +558,36 @@ impl Prepared<'_> {
         }
         // The node management segment iceoryx2 made is everyone's; make it ours alone.
         secure::restrict_domain_files(&names::domain_prefix(run_id))?;
-        let mut procs = procs::spawn_all(plans, run_id, &spec_json, &out.join("logs"))?;
+        // Over hosts: the bridges first, then the processes (some through agents).
+        let hub_bridge = match &hosts {
+            Some(h) => {
+                let b = h.open(launch, run_id);
+                if b.is_err() {
+                    h.client.close_all();
+                }
+                crate::agent::install(Some(h.client.clone()));
+                Some(b?)
+            }
+            None => None,
+        };
+        let close_hosts = |hub_bridge: Option<bridge::Bridge>| {
+            if let Some(h) = &hosts {
+                h.client.close_all();
+            }
+            if let Some(b) = hub_bridge {
+                if let Err(e) = b.stop() {
+                    eprintln!("warning: the orchestrator's bridge: {e:#}");
+                }
+            }
+            crate::agent::install(None);
+        };
+        let mut procs = match procs::spawn_all(plans, run_id, &spec_json, &out.join("logs")) {
+            Ok(p) => p,
+            Err(e) => {
+                close_hosts(hub_bridge);
+                return Err(e);
+            }
+        };
         let mut rec = match Recorder::create(out, launch.total_ticks(), launch.run.duration_s)
             .and_then(|mut r| {
                 r.run_label = (run_id.to_string(), launch_name.clone());
@@ -398,6 +597,7 @@ impl Prepared<'_> {
             Ok(r) => r,
             Err(e) => {
                 procs::stop_all(&mut procs, Duration::from_secs(2));
+                close_hosts(hub_bridge);
                 return Err(e);
             }
         };
@@ -424,6 +624,15 @@ impl Prepared<'_> {
         progress.finish();
         master.stop_workers(&mut procs);
         procs::stop_all(&mut procs, Duration::from_secs(5));
+        let lost = hosts.as_ref().map(|h| h.client.lost()).unwrap_or_default();
+        close_hosts(hub_bridge);
+        // A link that went is the cause, whatever the clock saw of it.
+        let result = match result {
+            Err(e) if !lost.is_empty() => {
+                Err(e.context(format!("the link to host(s) {} was lost", lost.join(", "))))
+            }
+            r => r,
+        };
         rec.finish()?;
         let recorded = match master.tap.as_mut() {
             Some(t) => {

@@ -362,7 +362,11 @@ fn hosts_are_validated_and_a_process_on_another_host_is_refused_before_anything_
     // A known one with no agent at its endpoint (no network here): the host and the
     // endpoint named, nothing started, no output folder made.
     let dir = scratch("hst2");
-    let text = launch_text(&[edit])
+    let locator = (
+        "name = \"locator\"\nrole = \"locator\"",
+        "name = \"locator\"\nrole = \"locator\"\nhost = \"vision\"",
+    );
+    let text = launch_text(&[edit, locator])
         + "\n[[host]]\nname = \"vision\"\nconnect = \"tcp/192.168.1.20:7447\"\n";
     let f = write_launch(&dir, "split.toml", &text);
     let out = dir.join("out");

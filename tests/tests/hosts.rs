@@ -6,6 +6,7 @@ mod common;
 use common::*;
 use std::io::{BufRead, BufReader};
 use std::process::{Child, Stdio};
+use std::time::Duration;
 
 /// A TCP port free on the loopback interface a moment ago.
 fn free_port() -> u16 {
@@ -126,28 +127,282 @@ fn an_agent_that_does_not_answer_is_named_with_its_endpoint_and_nothing_starts()
     assert!(err.contains("host vision: stopped"), "{err}");
 }
 
+/// The default launch file split over three hosts as the paper split it (laptop:
+/// supervisor; vision: camera and locator; crio: motion), each host's agent
+/// listening on a free loopback port, run for `duration` s; and the same launch on
+/// one host.
+fn three_hosts(duration: &str) -> (String, String) {
+    let edits = [
+        ("duration_s = 10.0", duration),
+        (
+            "name = \"supervisor\"\nrole = \"supervisor\"",
+            "name = \"supervisor\"\nrole = \"supervisor\"\nhost = \"laptop\"",
+        ),
+        (
+            "name = \"camera\"\nrole = \"camera\"",
+            "name = \"camera\"\nrole = \"camera\"\nhost = \"vision\"",
+        ),
+        (
+            "name = \"locator\"\nrole = \"locator\"",
+            "name = \"locator\"\nrole = \"locator\"\nhost = \"vision\"",
+        ),
+        (
+            "name = \"motion\"\nrole = \"motion\"",
+            "name = \"motion\"\nrole = \"motion\"\nhost = \"crio\"",
+        ),
+    ];
+    let mut split = launch_text(&edits);
+    for h in ["laptop", "vision", "crio"] {
+        split += &format!(
+            "\n[[host]]\nname = \"{h}\"\nlisten = \"tcp/127.0.0.1:{}\"\n",
+            free_port()
+        );
+    }
+    (split, launch_text(&edits[..1]))
+}
+
+/// Nothing of run `id` is left: no process in any of its domains, no file.
+fn nothing_left_of(id: &str) {
+    for d in [
+        id.to_string(),
+        format!("{id}-laptop"),
+        format!("{id}-vision"),
+        format!("{id}-crio"),
+    ] {
+        assert!(
+            wait_until(Duration::from_secs(5), || processes_of_run(&d).is_empty()),
+            "processes of domain {d} left: {:?}",
+            processes_of_run(&d)
+        );
+        assert!(
+            wait_until(Duration::from_secs(5), || shm_files_of_run(&d).is_empty()),
+            "files of domain {d} left: {:?}",
+            shm_files_of_run(&d)
+        );
+    }
+}
+
+/// `pixelstage run --spawn-agents` of `text` in `dir` (run id `id`): its output.
+fn spawned(dir: &std::path::Path, id: &str, text: &str, extra: &[&str]) -> std::process::Output {
+    let f = write_launch(dir, &format!("{id}.toml"), text);
+    let out = dir.join(id);
+    let mut args = vec![
+        "--run-id",
+        id,
+        "--launch",
+        f.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--spawn-agents",
+    ];
+    args.extend_from_slice(extra);
+    run(&args)
+}
+
 #[test]
-fn agents_that_answer_are_reached_by_name_before_anything_starts() {
-    let dir = scratch("agent2");
+fn three_hosts_in_lockstep_give_byte_for_byte_the_trace_of_one_host() {
+    let _s = serial();
+    let dir = scratch("three-lockstep");
+    let (split, one) = three_hosts("duration_s = 2.0");
+    let id = run_id("hostsls");
+    let o = spawned(&dir, &id, &split, &[]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{err}");
+    let local = dir.join("one");
+    let f = write_launch(&dir, "one.toml", &one);
+    let o1 = run(&[
+        "--launch",
+        f.to_str().unwrap(),
+        "--out",
+        local.to_str().unwrap(),
+    ]);
+    assert!(
+        o1.status.success(),
+        "{}",
+        String::from_utf8_lossy(&o1.stderr)
+    );
+    let a = std::fs::read(dir.join(&id).join("trace.csv")).unwrap();
+    let b = std::fs::read(local.join("trace.csv")).unwrap();
+    assert!(a.len() > 100_000, "a trace of {} bytes", a.len());
+    assert!(
+        a == b,
+        "the trace over three hosts differs from the one on one host"
+    );
+    // Each host's processes ran under its own agent, in its own iceoryx2 domain.
+    let logs = dir.join(&id).join("logs");
+    for h in ["laptop", "vision", "crio"] {
+        let log = std::fs::read_to_string(logs.join(format!("agent-{h}.log"))).unwrap();
+        assert!(log.contains(&format!("host {h}, listening on")), "{log}");
+        assert!(log.contains(&format!("host {h}: stopped")), "{log}");
+    }
+    let s = summary(&dir.join(&id));
+    assert_eq!(s["status"], "completed", "{s}");
+    nothing_left_of(&id);
+}
+
+#[test]
+fn three_hosts_in_realtime_track_the_square_on_their_own_clocks() {
+    let _s = serial();
+    let dir = scratch("three-realtime");
+    let (split, _) = three_hosts("duration_s = 3.0");
+    let id = run_id("hostsrt");
+    let o = spawned(&dir, &id, &split, &["--clock", "realtime"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let s = summary(&dir.join(&id));
+    assert_eq!(s["status"], "completed", "{s}");
+    // Frames every 20 ms, measured on vision, reach motion on crio over zenoh.
+    let received = s["measurements_received"].as_u64().unwrap_or(0);
+    assert!(
+        received >= 100,
+        "{received} measurements reached motion: {s}"
+    );
+    let rms = s["tracking_error_um"]["radial"]["rms_um"].as_f64().unwrap();
+    assert!(rms.is_finite() && rms < 10.0, "tracking RMS {rms} um: {s}");
+    nothing_left_of(&id);
+}
+
+/// Two agents (vision, cRIO) started here, and a 60 s run of the split launch file
+/// through them under run id `tag`: the agents, the run id, its output folder and
+/// the running orchestrator.
+fn split_run(tag: &str) -> (Agent, Agent, String, std::path::PathBuf, Child) {
+    let dir = scratch(tag);
     let vision = format!("tcp/127.0.0.1:{}", free_port());
     let crio = format!("tcp/127.0.0.1:{}", free_port());
     let a = agent("vision", &vision);
     let b = agent("cRIO", &crio);
-    let e = refused(&dir, "agent2", &split(&vision, &crio));
-    // Both answered, by the names and pids of the agents started here; the run is
-    // refused until the agents can start processes and bridge channels.
+    let f = write_launch(&dir, "split.toml", &split(&vision, &crio));
+    let id = run_id(tag);
+    let out = dir.join("out");
+    let c = pixelstage()
+        .args(["run", "--quiet", "--run-id", &id, "--duration", "60"])
+        .args(["--launch", f.to_str().unwrap()])
+        .args(["--out", out.to_str().unwrap()])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    // Running: camera and locator under vision's agent, in vision's domain.
     assert!(
-        e.contains(&format!(
-            "the agents of vision (pid {}), cRIO (pid {}) answered",
-            a.id(),
-            b.id()
-        )) && e.contains("motion on cRIO, camera on vision, locator on vision")
-            && e.contains("nothing was started"),
-        "{e}"
+        wait_until(Duration::from_secs(20), || {
+            processes_of_run(&format!("{id}-vision")).len() == 2
+        }),
+        "the run did not start"
     );
+    (a, b, id, out, c)
+}
+
+#[test]
+fn agents_started_elsewhere_run_their_processes_and_stop_them_on_ctrl_c() {
+    let _s = serial();
+    let (a, b, id, out, c) = split_run("agent2");
+    std::thread::sleep(Duration::from_secs(2));
+    assert_eq!(
+        processes_of_run(&format!("{id}-cRIO")).len(),
+        1,
+        "motion on cRIO"
+    );
+    // SAFETY: a plain kill(2) of our own child.
+    unsafe { libc::kill(c.id() as i32, libc::SIGINT) };
+    let (o, text) = finish(c);
+    assert_eq!(o.status.code(), Some(130), "{text}");
+    let s = summary(&out);
+    assert_eq!(s["status"], "interrupted", "{s}");
+    // Motion's telemetry, from cRIO, reached the trace at the hub.
+    let rows = std::fs::read_to_string(out.join("trace.csv"))
+        .unwrap()
+        .lines()
+        .count();
+    assert!(rows > 500, "{rows} rows in the trace");
+    for d in [id.clone(), format!("{id}-vision"), format!("{id}-cRIO")] {
+        assert!(
+            wait_until(Duration::from_secs(5), || processes_of_run(&d).is_empty()),
+            "processes of {d} left"
+        );
+        assert!(shm_files_of_run(&d).is_empty(), "files of {d} left");
+    }
+    // The agents serve on, and stop on SIGTERM.
     for c in [a, b] {
         let (o, err) = c.stop(libc::SIGTERM);
         assert!(o.status.success(), "{err}");
         assert!(err.contains(": stopped"), "{err}");
     }
+}
+
+#[test]
+fn an_orchestrator_killed_outright_leaves_nothing_running_at_the_agents() {
+    let _s = serial();
+    let (a, b, id, _, mut c) = split_run("agent3");
+    c.kill().unwrap();
+    c.wait().unwrap();
+    // Its liveliness token went with its session: each agent stops the run.
+    for d in [format!("{id}-vision"), format!("{id}-cRIO")] {
+        assert!(
+            wait_until(Duration::from_secs(15), || processes_of_run(&d).is_empty()),
+            "processes of {d} left after the orchestrator was killed"
+        );
+        assert!(
+            wait_until(Duration::from_secs(5), || shm_files_of_run(&d).is_empty()),
+            "files of {d} left"
+        );
+    }
+    for c in [a, b] {
+        let (o, err) = c.stop(libc::SIGTERM);
+        assert!(o.status.success(), "{err}");
+        assert!(err.contains("is gone; stopped its"), "{err}");
+    }
+    // The orchestrator's own domain held only its nodes, now dead: they clean up.
+    assert!(pixelstage_interfaces::ipc::remove_domain_if_empty(&id).unwrap());
+    assert!(
+        shm_files_of_run(&id).is_empty(),
+        "{:?}",
+        shm_files_of_run(&id)
+    );
+}
+
+#[test]
+fn an_agent_of_another_version_and_routes_that_cannot_be_are_refused_before_anything_starts() {
+    let dir = scratch("agent4");
+    let vision = format!("tcp/127.0.0.1:{}", free_port());
+    let crio = format!("tcp/127.0.0.1:{}", free_port());
+    let mut old = pixelstage()
+        .args(["agent", "--host", "vision", "--listen", &vision])
+        .env("PIXELSTAGE_AGENT_VERSION", "0.0.1")
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut line = String::new();
+    BufReader::new(old.stderr.as_mut().unwrap())
+        .read_line(&mut line)
+        .unwrap();
+    let old = Agent(Some(old));
+    let b = agent("cRIO", &crio);
+    let e = refused(&dir, "agent4", &split(&vision, &crio));
+    assert!(
+        e.contains(&format!(
+            "host vision: its agent (pid {}) runs pixelstage 0.0.1",
+            old.id()
+        )) && e.contains("nothing was started"),
+        "{e}"
+    );
+    drop(old);
+    drop(b);
+    // Frames that would cross hosts: the locator away from the camera.
+    let text = split(&vision, &crio).replacen(
+        "name = \"locator\"\nrole = \"locator\"\nhost = \"vision\"",
+        "name = \"locator\"\nrole = \"locator\"\nhost = \"cRIO\"",
+        1,
+    );
+    let e = refused(&dir, "agent5", &text);
+    assert!(
+        e.contains("the frames are made on host vision but would be read on [\"cRIO\"]: frames do not cross hosts"),
+        "{e}"
+    );
+    // A standby on another host.
+    let text = split(&vision, &crio)
+        + "\n[[standby]]\nname = \"locator2\"\nrole = \"locator\"\nhost = \"vision\"\n";
+    let e = refused(&dir, "agent6", &text);
+    assert!(
+        e.contains("[[standby]] \"locator2\": a standby on another host cannot be swapped in yet"),
+        "{e}"
+    );
 }
