@@ -43,6 +43,9 @@ pub const REACH_TIMEOUT: Duration = Duration::from_secs(3);
 /// How long one request to an agent may take.
 const REQUEST_TIMEOUT: Duration = Duration::from_secs(10);
 
+/// How long a zenoh link may stay silent before it is lost, ms.
+pub const LEASE_MS: u64 = 2000;
+
 /// The endpoint an agent listens on when given none.
 pub const DEFAULT_LISTEN: &str = "tcp/0.0.0.0:7447";
 
@@ -128,6 +131,37 @@ pub fn session(listen: &[String], connect: &[String]) -> Result<zenoh::Session> 
     set(&mut c, "scouting/multicast/enabled", "false".into())?;
     set(&mut c, "listen/endpoints", serde_json::to_string(listen)?)?;
     set(&mut c, "connect/endpoints", serde_json::to_string(connect)?)?;
+    // A link that stops answering is declared lost after LEASE_MS (zenoh's default
+    // is 10 s): the orchestrator names it, and the agents stop the run's processes.
+    set(&mut c, "transport/link/tx/lease", LEASE_MS.to_string())?;
+    // Realtime messages a congested link cannot take are dropped at once (not after
+    // 1 ms each, which stalls the messages to every other host behind them); a
+    // lockstep message that cannot be sent within the lease closes the link.
+    // Opening a link to a host that does not answer gives up within the lease (zenoh's
+    // default, 10 s, held the messages to the other hosts up behind it).
+    set(
+        &mut c,
+        "transport/unicast/open_timeout",
+        LEASE_MS.to_string(),
+    )?;
+    set(
+        &mut c,
+        "transport/unicast/accept_timeout",
+        LEASE_MS.to_string(),
+    )?;
+    // The deepest transmission queue zenoh allows (16 batches), so that a healthy
+    // link under a burst drops nothing.
+    set(&mut c, "transport/link/tx/queue/size/data", "16".into())?;
+    set(
+        &mut c,
+        "transport/link/tx/queue/congestion_control/drop/wait_before_drop",
+        "10".into(),
+    )?;
+    set(
+        &mut c,
+        "transport/link/tx/queue/congestion_control/block/wait_before_close",
+        (LEASE_MS * 1000).to_string(),
+    )?;
     zenoh::open(c).wait().map_err(|e| {
         anyhow::anyhow!("cannot open a zenoh session (listen {listen:?}, connect {connect:?}): {e}")
     })
@@ -260,7 +294,16 @@ pub fn serve(host: &str, listen: Option<String>, connect: Option<String>) -> Res
             .payload()
             .map(|p| p.to_bytes().into_owned())
             .unwrap_or_default();
+        let t0 = Instant::now();
         let reply = answer(&s, host, &verb, &body, &mut runs);
+        if verb != "ping" && verb != "clock" {
+            tracing::info!(
+                verb,
+                ok = reply.is_ok(),
+                ms = t0.elapsed().as_millis() as u64,
+                "request"
+            );
+        }
         let sent = match reply {
             Ok(text) => query.reply(query.key_expr().clone(), text).wait(),
             Err(e) => query.reply_err(format!("host {host}: {e:#}")).wait(),
@@ -635,9 +678,11 @@ impl Client {
         self.lost.lock().map(|l| l.clone()).unwrap_or_default()
     }
 
-    /// Close the run at every host: the processes left are stopped, the bridges too.
+    /// Close the run at every host still reached: the processes left are stopped,
+    /// the bridges too (a host whose link went has closed it itself).
     pub fn close_all(&self) {
-        for (h, _) in &self.offsets {
+        let lost = self.lost();
+        for (h, _) in self.offsets.iter().filter(|(h, _)| !lost.contains(h)) {
             let body = serde_json::to_vec(&self.run_id).unwrap_or_default();
             if let Err(e) = self.request(h, "close", body) {
                 eprintln!("warning: host {h}: cannot close run {}: {e:#}", self.run_id);
@@ -662,6 +707,12 @@ fn client() -> Result<Arc<Client>> {
         .ok()
         .and_then(|g| g.clone())
         .ok_or_else(|| anyhow!("no agents are connected for this run"))
+}
+
+/// The first host whose link went during the run in progress, if any.
+pub fn lost_link() -> Option<String> {
+    let c = CLIENT.lock().ok()?.clone()?;
+    c.lost().into_iter().next()
 }
 
 /// A process an agent started.
@@ -706,8 +757,12 @@ impl RemoteProc {
         }
     }
 
-    /// Send `sig` to it (its process group) through its agent.
+    /// Send `sig` to it (its process group) through its agent; nothing once its
+    /// exit was reported (the agent cleans its group up) or its host's link went.
     pub fn signal(&self, sig: i32) {
+        if self.try_wait().is_some() {
+            return;
+        }
         let r = ProcRef {
             run_id: self.client.run_id.clone(),
             index: self.index,
@@ -715,8 +770,23 @@ impl RemoteProc {
             value: sig,
         };
         let body = serde_json::to_vec(&r).unwrap_or_default();
-        if let Err(e) = self.client.request(&self.host, "signal", body) {
-            tracing::warn!("host {}: cannot signal pid {}: {e:#}", self.host, self.pid);
+        // Not waited for: a link that hangs must not hold the orchestrator up.
+        let (host, pid) = (self.host.clone(), self.pid);
+        let sent = self
+            .client
+            .z
+            .get(key(&self.host, "signal"))
+            .payload(body)
+            .timeout(REQUEST_TIMEOUT)
+            .callback(move |reply| {
+                if let Err(e) = reply.result() {
+                    let why = String::from_utf8_lossy(&e.payload().to_bytes()).into_owned();
+                    tracing::warn!("host {host}: cannot signal pid {pid}: {why}");
+                }
+            })
+            .wait();
+        if let Err(e) = sent {
+            tracing::warn!("host {}: cannot signal pid {}: {e}", self.host, self.pid);
         }
     }
 }

@@ -343,9 +343,18 @@ fn channel_notifier(node: &Node<Svc>, run: &str, c: Channel) -> Result<Notifier<
 
 type ZPub = zenoh::pubsub::Publisher<'static>;
 
-fn zpub(s: &zenoh::Session, k: String) -> Result<ZPub> {
+/// A zenoh publisher on `k`. Lockstep: blocking when a link is congested (nothing
+/// may be lost, or the counts would never be met). Realtime: dropping (each
+/// message is the newest of its kind, and a link that went must not stall the
+/// messages to the other hosts).
+fn zpub(s: &zenoh::Session, k: String, lockstep: bool) -> Result<ZPub> {
+    let cc = if lockstep {
+        CongestionControl::Block
+    } else {
+        CongestionControl::Drop
+    };
     s.declare_publisher(k.clone())
-        .congestion_control(CongestionControl::Block)
+        .congestion_control(cc)
         .express(true)
         .wait()
         .map_err(|e| anyhow!("bridge: zenoh publisher {k}: {e}"))
@@ -380,6 +389,9 @@ fn waitset() -> Result<WaitSet<Svc>> {
         .create::<Svc>()
         .map_err(|e| anyhow!("bridge: waitset: {e:?}"))
 }
+
+/// How long stopping a bridge waits for its threads.
+const STOP_WAIT: Duration = Duration::from_secs(1);
 
 /// How long a thread waits for anything before it looks at its stop flag.
 const IDLE: Duration = Duration::from_millis(5);
@@ -505,7 +517,17 @@ impl Bridge {
     fn halt(&mut self) -> Result<()> {
         self.stop.store(true, Ordering::Relaxed);
         let mut first = Ok(());
+        // A thread blocked on a link that went is left to end when zenoh closes that
+        // link; it holds nothing but its own ports.
+        let t0 = std::time::Instant::now();
         for t in self.threads.drain(..) {
+            while !t.is_finished() && t0.elapsed() < STOP_WAIT {
+                std::thread::sleep(Duration::from_millis(2));
+            }
+            if !t.is_finished() {
+                tracing::warn!("a bridge thread is blocked on a link; left to end with it");
+                continue;
+            }
             let r = t
                 .join()
                 .unwrap_or_else(|_| Err(anyhow!("a bridge thread panicked")));
@@ -556,7 +578,7 @@ fn up(
             data.push((
                 c,
                 sub_of(&node, &side.domain, c)?,
-                zpub(z, data_key(run, c))?,
+                zpub(z, data_key(run, c), side.lockstep)?,
             ));
             if !side.lockstep {
                 listeners.push(channel_listener(&node, &side.domain, c)?);
@@ -598,7 +620,11 @@ fn up(
                 .buffer_size(<Tick as Message>::QOS.buffer)
                 .create()
                 .map_err(|e| anyhow!("bridge: tick subscriber of slot {slot}: {e:?}"))?;
-            ticks.push((*slot, t, zpub(z, key(run, &format!("tick/{h}")))?));
+            ticks.push((
+                *slot,
+                t,
+                zpub(z, key(run, &format!("tick/{h}")), side.lockstep)?,
+            ));
             ports
                 .listeners
                 .push(listener(node, &names::wake_event(dom, &slot.to_string()))?);
@@ -606,7 +632,10 @@ fn up(
         let control: Sub<Control> = ipc::subscriber(node, dom)?;
         let mut controls = Vec::new();
         for (h, off) in &side.offsets {
-            controls.push((*off, zpub(z, key(run, &format!("control/{h}")))?));
+            controls.push((
+                *off,
+                zpub(z, key(run, &format!("control/{h}")), side.lockstep)?,
+            ));
         }
         let _ = ready.send(Ok(()));
         while !stop.load(Ordering::Relaxed) {
@@ -617,6 +646,7 @@ fn up(
                 .map_err(|e| anyhow!("bridge: control: {e:?}"))?
             {
                 for (off, zp) in &controls {
+                    tracing::debug!(key = %zp.key_expr(), stop = c.stop, "control out");
                     let mut m = *c;
                     if m.epoch_ns != 0 {
                         m.epoch_ns = m.epoch_ns.saturating_add_signed(*off);
@@ -647,8 +677,12 @@ fn up(
             .listeners
             .push(listener(node, &names::ack_event(dom))?);
         let beats: Sub<Heartbeat> = ipc::subscriber(node, dom)?;
-        let zack = zpub(z, key(run, &format!("ack/{}", side.host)))?;
-        let zbeat = zpub(z, key(run, &format!("heartbeat/{}", side.host)))?;
+        let zack = zpub(z, key(run, &format!("ack/{}", side.host)), side.lockstep)?;
+        let zbeat = zpub(
+            z,
+            key(run, &format!("heartbeat/{}", side.host)),
+            side.lockstep,
+        )?;
         let _ = ready.send(Ok(()));
         while !stop.load(Ordering::Relaxed) {
             wait_any(&ws, &ports.listeners, IDLE)?;
@@ -801,6 +835,7 @@ fn down(
             }
             Incoming::Control(b) => {
                 let c: Control = pod(&b, "a control message")?;
+                tracing::debug!(stop = c.stop, "control in");
                 if let Some(p) = &ports.control {
                     ipc::send(p, c)?;
                 }

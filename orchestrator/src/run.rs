@@ -622,10 +622,13 @@ impl Prepared<'_> {
             });
         let wall_s = wall0.elapsed().as_secs_f64();
         progress.finish();
+        tracing::debug!("stopping the processes");
         master.stop_workers(&mut procs);
         procs::stop_all(&mut procs, Duration::from_secs(5));
+        tracing::debug!("processes stopped");
         let lost = hosts.as_ref().map(|h| h.client.lost()).unwrap_or_default();
         close_hosts(hub_bridge);
+        tracing::debug!("hosts closed");
         // A link that went is the cause, whatever the clock saw of it.
         let result = match result {
             Err(e) if !lost.is_empty() => {

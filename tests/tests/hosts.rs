@@ -261,33 +261,45 @@ fn three_hosts_in_realtime_track_the_square_on_their_own_clocks() {
     nothing_left_of(&id);
 }
 
-/// Two agents (vision, cRIO) started here, and a 60 s run of the split launch file
-/// through them under run id `tag`: the agents, the run id, its output folder and
-/// the running orchestrator.
-fn split_run(tag: &str) -> (Agent, Agent, String, std::path::PathBuf, Child) {
-    let dir = scratch(tag);
-    let vision = format!("tcp/127.0.0.1:{}", free_port());
-    let crio = format!("tcp/127.0.0.1:{}", free_port());
-    let a = agent("vision", &vision);
-    let b = agent("cRIO", &crio);
-    let f = write_launch(&dir, "split.toml", &split(&vision, &crio));
+/// A 60 s run of the split launch file (agents at `vision` and `crio`) under run id
+/// `tag` with `extra` arguments, once camera and locator run under vision's agent
+/// in vision's domain: the run id, its output folder and the orchestrator.
+fn start_split(
+    dir: &std::path::Path,
+    tag: &str,
+    vision: &str,
+    crio: &str,
+    extra: &[&str],
+) -> (String, std::path::PathBuf, Child) {
+    let f = write_launch(dir, "split.toml", &split(vision, crio));
     let id = run_id(tag);
     let out = dir.join("out");
     let c = pixelstage()
         .args(["run", "--quiet", "--run-id", &id, "--duration", "60"])
+        .args(extra)
         .args(["--launch", f.to_str().unwrap()])
         .args(["--out", out.to_str().unwrap()])
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()
         .unwrap();
-    // Running: camera and locator under vision's agent, in vision's domain.
     assert!(
         wait_until(Duration::from_secs(20), || {
             processes_of_run(&format!("{id}-vision")).len() == 2
         }),
         "the run did not start"
     );
+    (id, out, c)
+}
+
+/// Two agents (vision, cRIO) started here, and [`start_split`] through them.
+fn split_run(tag: &str) -> (Agent, Agent, String, std::path::PathBuf, Child) {
+    let dir = scratch(tag);
+    let vision = format!("tcp/127.0.0.1:{}", free_port());
+    let crio = format!("tcp/127.0.0.1:{}", free_port());
+    let a = agent("vision", &vision);
+    let b = agent("cRIO", &crio);
+    let (id, out, c) = start_split(&dir, tag, &vision, &crio, &[]);
     (a, b, id, out, c)
 }
 
@@ -405,4 +417,162 @@ fn an_agent_of_another_version_and_routes_that_cannot_be_are_refused_before_anyt
         e.contains("[[standby]] \"locator2\": a standby on another host cannot be swapped in yet"),
         "{e}"
     );
+}
+
+/// A network namespace joined to this one by a veth pair: a second "machine" with
+/// a link that can be cut.
+struct Netns {
+    name: String,
+    veth: String,
+    /// Our address on the pair, and the namespace's.
+    here: String,
+    there: String,
+}
+
+fn ip(args: &[&str]) -> bool {
+    std::process::Command::new("ip")
+        .args(args)
+        .stderr(Stdio::null())
+        .status()
+        .is_ok_and(|s| s.success())
+}
+
+impl Netns {
+    /// The namespace, or None where this test may not create one (not root, no
+    /// `ip`).
+    fn create(tag: &str) -> Option<Netns> {
+        let n = std::process::id() % 250 + 1;
+        let name = format!("pxs{tag}{n}");
+        let veth = format!("pxv{tag}{n}");
+        let peer = format!("pxp{tag}{n}");
+        let (here, there) = (format!("10.231.{n}.1"), format!("10.231.{n}.2"));
+        if !ip(&["netns", "add", &name]) {
+            return None;
+        }
+        let ns = Netns {
+            name,
+            veth,
+            here,
+            there,
+        };
+        let ok = ip(&[
+            "link", "add", &ns.veth, "type", "veth", "peer", "name", &peer,
+        ]) && ip(&["link", "set", &peer, "netns", &ns.name])
+            && ip(&["addr", "add", &format!("{}/30", ns.here), "dev", &ns.veth])
+            && ip(&["link", "set", &ns.veth, "up"])
+            && ip(&[
+                "netns",
+                "exec",
+                &ns.name,
+                "ip",
+                "addr",
+                "add",
+                &format!("{}/30", ns.there),
+                "dev",
+                &peer,
+            ])
+            && ip(&["netns", "exec", &ns.name, "ip", "link", "set", &peer, "up"])
+            && ip(&["netns", "exec", &ns.name, "ip", "link", "set", "lo", "up"]);
+        ok.then_some(ns)
+    }
+
+    /// Cut the link.
+    fn cut(&self) {
+        assert!(
+            ip(&["link", "set", &self.veth, "down"]),
+            "cannot cut the link"
+        );
+    }
+}
+
+impl Drop for Netns {
+    fn drop(&mut self) {
+        ip(&["link", "del", &self.veth]);
+        ip(&["netns", "del", &self.name]);
+    }
+}
+
+#[test]
+fn a_link_cut_mid_run_is_named_the_stage_holds_and_the_record_is_kept() {
+    let _s = serial();
+    let Some(ns) = Netns::create("cut") else {
+        eprintln!("skipped: cannot create a network namespace here (needs root and `ip`)");
+        return;
+    };
+    let dir = scratch("linkcut");
+    let vision = format!("tcp/{}:{}", ns.there, free_port());
+    // cRIO's agent here on every interface: the orchestrator reaches it on the
+    // loopback, vision's agent over the pair.
+    let port = free_port();
+    let crio = format!("tcp/127.0.0.1:{port}");
+    // vision's agent in the namespace: only the veth pair reaches it.
+    let mut c = std::process::Command::new("ip")
+        .args([
+            "netns",
+            "exec",
+            &ns.name,
+            env!("CARGO_BIN_EXE_pixelstage-under-test"),
+        ])
+        .args(["agent", "--host", "vision", "--listen", &vision])
+        .env_remove("RUST_LOG")
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut line = String::new();
+    BufReader::new(c.stderr.as_mut().unwrap())
+        .read_line(&mut line)
+        .unwrap();
+    assert!(line.contains("host vision, listening on"), "{line}");
+    let a = Agent(Some(c));
+    let b = agent("cRIO", &format!("tcp/0.0.0.0:{port}"));
+    let (id, out, run) = start_split(&dir, "linkcut", &vision, &crio, &["--clock", "realtime"]);
+    std::thread::sleep(Duration::from_secs(4));
+    ns.cut();
+    let cut = std::time::Instant::now();
+    let (o, text) = finish(run);
+    let took = cut.elapsed();
+    assert_eq!(o.status.code(), Some(1), "{text}");
+    assert!(text.contains("the link to host vision was lost"), "{text}");
+    // Named within the lease (2 s); stopped within 20 s: zenoh's TCP links close
+    // with a 10 s SO_LINGER, which can hold the messages to the other hosts (the
+    // stop) up behind the dead one (docs/deploy.md).
+    assert!(took < Duration::from_secs(20), "it took {took:?} to stop");
+    // The summary names the cause; what was recorded is there.
+    let s = summary(&out);
+    assert_eq!(s["status"], "failed", "{s}");
+    assert!(
+        s["cause"]
+            .as_str()
+            .unwrap_or("")
+            .contains("the link to host vision was lost"),
+        "{s}"
+    );
+    assert_eq!(s["telemetry_dropped"], 0, "{s}");
+    let rows = std::fs::read_to_string(out.join("trace.csv"))
+        .unwrap()
+        .lines()
+        .count();
+    assert!(rows > 3000, "{rows} rows in the trace");
+    // Motion, on cRIO, lost its measurements with the link and held the stage.
+    let motion = std::fs::read_to_string(out.join("logs").join("motion.log")).unwrap();
+    assert!(
+        motion.contains("holding position on the encoders"),
+        "{motion}"
+    );
+    // Nothing runs on either host; vision's agent stopped its processes itself.
+    for d in [id.clone(), format!("{id}-vision"), format!("{id}-cRIO")] {
+        assert!(
+            wait_until(Duration::from_secs(10), || processes_of_run(&d).is_empty()),
+            "processes of {d} left"
+        );
+    }
+    let (_, err) = a.stop(libc::SIGTERM);
+    assert!(
+        err.contains(&format!(
+            "the orchestrator of run {id} is gone; stopped its 2"
+        )),
+        "{err}"
+    );
+    let (o, err) = b.stop(libc::SIGTERM);
+    assert!(o.status.success(), "{err}");
 }

@@ -179,6 +179,7 @@ impl BarrierPorts for Live<'_> {
     }
 
     fn check(&mut self) -> Result<u64, RunError> {
+        link_check()?;
         if let Some(i) = procs::check_exited(self.procs) {
             return Err(RunError::Exited(i));
         }
@@ -510,6 +511,7 @@ impl Master {
             }
             self.drain_telemetry(rec, None, 0)?;
             self.watch_heartbeats(launch, procs)?;
+            link_check()?;
             if let Some(i) = procs::check_exited(procs) {
                 match swapping.take_if(|sw| sw.i == i) {
                     // The process being replaced died: its replacement takes over.
@@ -541,6 +543,18 @@ impl Master {
         self.drain_telemetry(rec, None, 0)?;
         progress(launch.total_ticks());
         Ok(Stop::Done)
+    }
+}
+
+/// A run over hosts whose link to a host went stops: the agent there has stopped
+/// (or is stopping) that host's processes, which no restart policy can bring back.
+fn link_check() -> Result<(), RunError> {
+    match crate::agent::lost_link() {
+        Some(h) => Err(RunError::Failed(anyhow!(
+            "the link to host {h} was lost (its agent did not answer over zenoh for {} ms); the run stops",
+            crate::agent::LEASE_MS
+        ))),
+        None => Ok(()),
     }
 }
 

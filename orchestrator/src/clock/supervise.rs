@@ -133,6 +133,13 @@ impl Master {
             .iter_mut()
             .filter(|p| p.exited.is_none() && p.hung.is_none())
         {
+            // A remote process's heartbeats cross a link: it is judged only after the
+            // link's lease, so that a link that went is named as such.
+            let timeout = if p.plan.entry.host.is_some() && timeout > 0 {
+                timeout.max((crate::agent::LEASE_MS + 1000) * 1_000_000)
+            } else {
+                timeout
+            };
             let Some(silent) = self
                 .beats
                 .silent(p.index as u32, p.generation as u32, now, timeout)
