@@ -346,7 +346,11 @@ fn answer(
                 .filter(|p| p.exited.is_none())
                 .count(),
         })?,
-        "clock" => pixelstage_interfaces::time::monotonic_ns().to_string(),
+        "clock" => format!(
+            "{} {}",
+            pixelstage_interfaces::time::monotonic_ns(),
+            boot_id()
+        ),
         "open" => {
             let side: Side = serde_json::from_slice(body).context("open: not a bridge side")?;
             if side.host != host {
@@ -631,18 +635,21 @@ impl Client {
         &self.z
     }
 
-    /// Host `h`'s CLOCK_MONOTONIC minus ours: of five round trips, the one of the
-    /// shortest.
+    /// Host `h`'s CLOCK_MONOTONIC minus ours: 0 on this machine (the same boot),
+    /// else the midpoint estimate of the shortest of five round trips.
     fn offset(&self, h: &str) -> Result<i64> {
         let now = pixelstage_interfaces::time::monotonic_ns;
         let mut best = (u64::MAX, 0i64);
         for _ in 0..5 {
             let t0 = now();
-            let theirs: u64 = self
-                .request(h, "clock", Vec::new())?
-                .trim()
+            let answer = self.request(h, "clock", Vec::new())?;
+            let (mono, boot) = answer.trim().split_once(' ').unwrap_or((answer.trim(), ""));
+            if !boot.is_empty() && boot == boot_id() {
+                return Ok(0);
+            }
+            let theirs: u64 = mono
                 .parse()
-                .with_context(|| format!("host {h}: its clock reading is not a number"))?;
+                .with_context(|| format!("host {h}: its clock reading {mono:?} is not a number"))?;
             let t1 = now();
             let mid = (t0 / 2 + t1 / 2) as i64;
             if t1 - t0 < best.0 {
@@ -689,6 +696,13 @@ impl Client {
             }
         }
     }
+}
+
+/// This machine's boot id (one CLOCK_MONOTONIC per boot); empty if unknown.
+fn boot_id() -> String {
+    std::fs::read_to_string("/proc/sys/kernel/random/boot_id")
+        .map(|s| s.trim().to_string())
+        .unwrap_or_default()
 }
 
 /// The client of the run in progress (remote processes are started through it).
