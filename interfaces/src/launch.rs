@@ -149,6 +149,10 @@ pub struct RunSection {
     /// `binary` or `pixelstage swap --binary` may start: paths of programs, or of
     /// folders (ending in `/`) whose programs may all run. Anything else is refused.
     pub allow_programs: Vec<String>,
+    /// A run over hosts: the frames may cross hosts (one zenoh message per frame,
+    /// width x height bytes for 8-bit frames); otherwise a launch file that would send them
+    /// across is refused.
+    pub frames_cross_hosts: bool,
 }
 
 /// Most entries of `[run] allow_programs`.
@@ -181,6 +185,7 @@ impl Default for RunSection {
             heartbeat_ms: 100,
             heartbeat_timeout_ms: 1000,
             allow_programs: Vec::new(),
+            frames_cross_hosts: false,
         }
     }
 }

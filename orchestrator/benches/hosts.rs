@@ -15,13 +15,18 @@
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-fn run(dir: &Path, name: &str, three: bool, args: &[&str]) -> (serde_json::Value, Vec<u8>) {
+/// One run of `launch` (none: the default, on one host; else with its agents).
+fn run(
+    dir: &Path,
+    name: &str,
+    launch: Option<&Path>,
+    args: &[&str],
+) -> (serde_json::Value, Vec<u8>) {
     let out = dir.join(name);
     let _ = std::fs::remove_dir_all(&out);
     let mut c = Command::new(env!("CARGO_BIN_EXE_pixelstage"));
     c.args(["run", "--quiet", "--out"]).arg(&out).args(args);
-    if three {
-        let l = Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/three-hosts.toml");
+    if let Some(l) = launch {
         c.arg("--launch").arg(l).arg("--spawn-agents");
     }
     let o = c.output().expect("start pixelstage");
@@ -61,33 +66,62 @@ fn main() {
     let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../target/bench-hosts");
     std::fs::create_dir_all(&dir).expect("bench folder");
     let reps = 3;
+    let deploy = Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy");
+    let three_hosts = deploy.join("three-hosts.toml");
+    // The same split with the locator on crio: the frames cross from vision.
+    let frames_cross = dir.join("frames-cross.toml");
+    let text = std::fs::read_to_string(&three_hosts).expect("deploy/three-hosts.toml");
+    let text =
+        text.replace(
+            "extends = \"sim.toml\"",
+            &format!(
+                "extends = {:?}",
+                deploy.join("sim.toml").display().to_string()
+            ),
+        )
+        .replace(
+            "name = \"locator\"\nrole = \"locator\"\nhost = \"vision\"",
+            "name = \"locator\"\nrole = \"locator\"\nhost = \"crio\"",
+        ) + "\n[run]\nframes_cross_hosts = true\n";
+    std::fs::write(&frames_cross, text).expect("write launch");
     // Lockstep speed.
-    let (mut one, mut three) = (Vec::new(), Vec::new());
+    let (mut one, mut three, mut framed) = (Vec::new(), Vec::new(), Vec::new());
     let mut identical = true;
     for i in 0..reps {
-        let (s1, t1) = run(&dir, &format!("ls-one-{i}"), false, &[]);
-        let (s3, t3) = run(&dir, &format!("ls-three-{i}"), true, &[]);
+        let (s1, t1) = run(&dir, &format!("ls-one-{i}"), None, &[]);
+        let (s3, t3) = run(&dir, &format!("ls-three-{i}"), Some(&three_hosts), &[]);
+        let (sf, tf) = run(&dir, &format!("ls-frames-{i}"), Some(&frames_cross), &[]);
         one.push(s1["sim_s_per_wall_s"].as_f64().unwrap());
         three.push(s3["sim_s_per_wall_s"].as_f64().unwrap());
-        identical &= t1 == t3;
+        framed.push(sf["sim_s_per_wall_s"].as_f64().unwrap());
+        identical &= t1 == t3 && t1 == tf;
     }
-    let (o, t) = (median(one.clone()), median(three.clone()));
+    let (o, t, f) = (
+        median(one.clone()),
+        median(three.clone()),
+        median(framed.clone()),
+    );
     println!("lockstep, default run (10 s simulated), {reps} runs each, interleaved:");
-    println!("  one host:     {o:5.2} simulated s per wall s ({one:.2?})");
-    println!("  three hosts:  {t:5.2} simulated s per wall s ({three:.2?})");
-    println!("  three / one:  {:.2}", t / o);
-    println!("  traces identical byte for byte: {identical}");
+    println!("  one host:                 {o:5.2} simulated s per wall s ({one:.2?})");
+    println!("  three hosts:              {t:5.2} simulated s per wall s ({three:.2?})");
+    println!("  three hosts, frames cross: {f:5.2} simulated s per wall s ({framed:.2?})");
+    println!(
+        "  three / one: {:.2}; frames crossing / three: {:.2}",
+        t / o,
+        f / t
+    );
+    println!("  traces identical byte for byte (all three): {identical}");
     // Realtime: tracking and latency.
-    let mut rt: [Vec<serde_json::Value>; 2] = [Vec::new(), Vec::new()];
+    let mut rt: [Vec<serde_json::Value>; 3] = [Vec::new(), Vec::new(), Vec::new()];
+    let launches = [
+        None,
+        Some(three_hosts.as_path()),
+        Some(frames_cross.as_path()),
+    ];
     for i in 0..reps {
-        for (k, three) in [false, true].into_iter().enumerate() {
-            let name = format!("rt-{}-{i}", if three { "three" } else { "one" });
-            let (s, _) = run(
-                &dir,
-                &name,
-                three,
-                &["--clock", "realtime", "--duration", "6"],
-            );
+        for (k, l) in launches.iter().enumerate() {
+            let name = format!("rt-{k}-{i}");
+            let (s, _) = run(&dir, &name, *l, &["--clock", "realtime", "--duration", "6"]);
             rt[k].push(s);
         }
     }
@@ -160,7 +194,22 @@ fn main() {
             "added_p50_us": b50 - a50, "added_p99_us": b99 - a99,
         }));
     }
+    let fr = |k: usize, q: &str| pick(&rt[k], "frames@locator", q).unwrap_or(f64::NAN);
+    println!(
+        "  frames (640 x 480, 8 bit) crossing vision -> crio, frames@locator p50 / p99: {:.1} / {:.1} us (within vision: {:.1} / {:.1} us); tracking RMS {:.3?} um",
+        fr(2, "p50_us"),
+        fr(2, "p99_us"),
+        fr(1, "p50_us"),
+        fr(1, "p99_us"),
+        rms(&rt[2])
+    );
     let results = serde_json::json!({
+        "lockstep_frames_cross_sim_s_per_wall_s": framed,
+        "realtime_frames_cross": {
+            "frames_at_locator_p50_us": fr(2, "p50_us"), "frames_at_locator_p99_us": fr(2, "p99_us"),
+            "within_vision_p50_us": fr(1, "p50_us"), "within_vision_p99_us": fr(1, "p99_us"),
+            "tracking_rms_um": rms(&rt[2]),
+        },
         "lockstep_one_host_sim_s_per_wall_s": one,
         "lockstep_three_hosts_sim_s_per_wall_s": three,
         "lockstep_three_over_one": t / o,

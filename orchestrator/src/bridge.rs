@@ -43,8 +43,8 @@ use pixelstage_interfaces::contract::Message;
 use pixelstage_interfaces::ipc::{self, Pub, Sub, Svc};
 use pixelstage_interfaces::launch::{Launch, Role};
 use pixelstage_interfaces::msg::{
-    Ack, Control, Display, Heartbeat, Measurement, PlantModel, Setpoint, StageTruth, Telemetry,
-    Tick,
+    Ack, Control, Display, FrameHeader, Heartbeat, Measurement, PlantModel, Setpoint, StageTruth,
+    Telemetry, Tick,
 };
 use pixelstage_interfaces::names::{self, Channel};
 use serde::{Deserialize, Serialize};
@@ -121,14 +121,17 @@ impl Routes {
                 }
             }
         }
-        if let Some(p) = &r.producer[index(Channel::Frames)] {
+        if let Some(p) = r.producer[index(Channel::Frames)]
+            .as_ref()
+            .filter(|_| !launch.run.frames_cross_hosts)
+        {
             let away: Vec<&String> = r.consumers[index(Channel::Frames)]
                 .iter()
                 .filter(|h| *h != p)
                 .collect();
             if !away.is_empty() {
                 bail!(
-                    "the frames are made on host {p} but would be read on {away:?}: frames do not cross hosts (put the camera with its locator and sinks, and record frames only where they are made)"
+                    "the frames are made on host {p} but would be read on {away:?}: frames do not cross hosts unless [run] frames_cross_hosts = true (or put the camera with its locator and sinks, and record frames only where they are made)"
                 );
             }
         }
@@ -191,6 +194,9 @@ pub struct Side {
     pub offset_ns: i64,
     /// At the hub: every remote host and its offset.
     pub offsets: Vec<(String, i64)>,
+    /// The largest frame that may cross, bytes (the frame publisher's slice).
+    #[serde(default)]
+    pub frame_bytes: usize,
 }
 
 fn channel_of(path: &str) -> Result<Channel> {
@@ -297,11 +303,75 @@ fn sub_of(node: &Node<Svc>, run: &str, c: Channel) -> Result<Box<dyn Drain>> {
         Channel::Telemetry => Box::new(ipc::subscriber::<Telemetry>(node, run)?),
         Channel::StageTruth => Box::new(ipc::subscriber::<StageTruth>(node, run)?),
         Channel::PlantModel => Box::new(ipc::subscriber::<PlantModel>(node, run)?),
-        Channel::Frames => bail!("frames do not cross hosts"),
+        Channel::Frames => Box::new(FrameSub(
+            ipc::frames(node, run)?
+                .subscriber_builder()
+                .create()
+                .map_err(|e| anyhow!("bridge: frame subscriber: {e:?}"))?,
+        )),
     })
 }
 
-fn pub_of(node: &Node<Svc>, run: &str, c: Channel) -> Result<Box<dyn Publish>> {
+/// The frames' subscriber: a frame leaves as its header's bytes, then its pixels.
+struct FrameSub(iceoryx2::port::subscriber::Subscriber<Svc, [u8], FrameHeader>);
+
+impl Drain for FrameSub {
+    fn drain(&self, f: &mut dyn FnMut(&[u8]) -> Result<()>) -> Result<()> {
+        let mut buf = Vec::new();
+        while let Some(s) = self
+            .0
+            .receive()
+            .map_err(|e| anyhow!("bridge: receive a frame: {e:?}"))?
+        {
+            buf.clear();
+            buf.extend_from_slice(bytemuck::bytes_of(s.user_header()));
+            buf.extend_from_slice(s.payload());
+            f(&buf)?;
+        }
+        Ok(())
+    }
+}
+
+/// The frames' publisher, for frames of at most `max` bytes.
+struct FramePub {
+    port: iceoryx2::port::publisher::Publisher<Svc, [u8], FrameHeader>,
+    max: usize,
+}
+
+impl Publish for FramePub {
+    fn publish(&self, b: &[u8]) -> Result<()> {
+        let hs = std::mem::size_of::<FrameHeader>();
+        if b.len() < hs {
+            bail!(
+                "a bridged frame of {} bytes (its header alone has {hs})",
+                b.len()
+            );
+        }
+        let h: FrameHeader = pod(&b[..hs], "a frame header")?;
+        let px = &b[hs..];
+        if px.len() > self.max || px.len() != h.stride as usize * h.height as usize {
+            bail!(
+                "a bridged frame of {} pixel bytes ({} x {} rows of {}; at most {})",
+                px.len(),
+                h.width,
+                h.height,
+                h.stride,
+                self.max
+            );
+        }
+        let mut s = self
+            .port
+            .loan_slice_uninit(px.len())
+            .map_err(|e| anyhow!("bridge: loan a frame: {e:?}"))?;
+        *s.user_header_mut() = h;
+        let s = s.write_from_slice(px);
+        s.send()
+            .map_err(|e| anyhow!("bridge: send a frame: {e:?}"))?;
+        Ok(())
+    }
+}
+
+fn pub_of(node: &Node<Svc>, run: &str, c: Channel, frame_bytes: usize) -> Result<Box<dyn Publish>> {
     Ok(match c {
         Channel::Display => Box::new(ipc::publisher::<Display>(node, run)?),
         Channel::Measurement => Box::new(ipc::publisher::<Measurement>(node, run)?),
@@ -309,7 +379,14 @@ fn pub_of(node: &Node<Svc>, run: &str, c: Channel) -> Result<Box<dyn Publish>> {
         Channel::Telemetry => Box::new(ipc::publisher::<Telemetry>(node, run)?),
         Channel::StageTruth => Box::new(ipc::publisher::<StageTruth>(node, run)?),
         Channel::PlantModel => Box::new(ipc::publisher::<PlantModel>(node, run)?),
-        Channel::Frames => bail!("frames do not cross hosts"),
+        Channel::Frames => Box::new(FramePub {
+            port: ipc::frames(node, run)?
+                .publisher_builder()
+                .initial_max_slice_len(frame_bytes.max(1))
+                .create()
+                .map_err(|e| anyhow!("bridge: frame publisher: {e:?}"))?,
+            max: frame_bytes,
+        }),
     })
 }
 
@@ -738,7 +815,7 @@ fn down(
             } else {
                 Some(channel_notifier(&node, dom, c)?)
             };
-            data[index(c)] = Some((pub_of(&node, dom, c)?, n));
+            data[index(c)] = Some((pub_of(&node, dom, c, side.frame_bytes)?, n));
         }
         let mut ticks = Vec::new();
         let (mut control, mut ack, mut beat) = (None, None, None);

@@ -395,6 +395,8 @@ impl Hosts {
     fn open(&self, launch: &Launch, run_id: &str) -> Result<bridge::Bridge> {
         let paths = |v: Vec<names::Channel>| v.into_iter().map(|c| c.path().to_string()).collect();
         let lockstep = launch.run.clock == ClockMode::Lockstep;
+        // 16-bit frames at most.
+        let frame_bytes = launch.camera.width as usize * launch.camera.height as usize * 2;
         let slots_of = |h: Option<&str>| -> Vec<(String, usize)> {
             launch
                 .processes
@@ -417,6 +419,7 @@ impl Hosts {
             slots: slots_of(None),
             offset_ns: 0,
             offsets: self.client.offsets.clone(),
+            frame_bytes,
         };
         let b = bridge::Bridge::start(self.client.session(), hub)?;
         for (h, off) in &self.client.offsets {
@@ -430,6 +433,7 @@ impl Hosts {
                 slots: slots_of(Some(h)),
                 offset_ns: *off,
                 offsets: Vec::new(),
+                frame_bytes,
             };
             self.client
                 .request(h, "open", serde_json::to_vec(&side)?)

@@ -241,6 +241,46 @@ fn three_hosts_in_lockstep_give_byte_for_byte_the_trace_of_one_host() {
 }
 
 #[test]
+fn frames_asked_to_cross_hosts_do_and_the_trace_stays_the_one_of_one_host() {
+    let _s = serial();
+    let dir = scratch("three-frames");
+    let (split, one) = three_hosts("duration_s = 1.0");
+    let split = split
+        .replacen(
+            "name = \"locator\"\nrole = \"locator\"\nhost = \"vision\"",
+            "name = \"locator\"\nrole = \"locator\"\nhost = \"crio\"",
+            1,
+        )
+        .replacen("[run]\n", "[run]\nframes_cross_hosts = true\n", 1);
+    let id = run_id("hostsfr");
+    let o = spawned(&dir, &id, &split, &[]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let f = write_launch(&dir, "one.toml", &one);
+    let local = dir.join("one");
+    let o1 = run(&[
+        "--launch",
+        f.to_str().unwrap(),
+        "--out",
+        local.to_str().unwrap(),
+    ]);
+    assert!(
+        o1.status.success(),
+        "{}",
+        String::from_utf8_lossy(&o1.stderr)
+    );
+    let a = std::fs::read(dir.join(&id).join("trace.csv")).unwrap();
+    let b = std::fs::read(local.join("trace.csv")).unwrap();
+    assert!(
+        a == b,
+        "the trace with frames crossing hosts differs from one host's"
+    );
+    // The locator on crio located the frames made on vision.
+    let s = summary(&dir.join(&id));
+    assert!(s["measurements_received"].as_u64().unwrap() >= 40, "{s}");
+    nothing_left_of(&id);
+}
+
+#[test]
 fn three_hosts_in_realtime_track_the_square_on_their_own_clocks() {
     let _s = serial();
     let dir = scratch("three-realtime");
@@ -406,7 +446,7 @@ fn an_agent_of_another_version_and_routes_that_cannot_be_are_refused_before_anyt
     );
     let e = refused(&dir, "agent5", &text);
     assert!(
-        e.contains("the frames are made on host vision but would be read on [\"cRIO\"]: frames do not cross hosts"),
+        e.contains("the frames are made on host vision but would be read on [\"cRIO\"]: frames do not cross hosts unless [run] frames_cross_hosts = true"),
         "{e}"
     );
     // A standby on another host.
