@@ -150,9 +150,9 @@ enum Command {
     /// of the others (lockstep) and check they publish the same, bit for bit: prints
     /// each channel and the first difference, exits 1 when the replay diverged.
     Replay(replay::ReplayArgs),
-    /// Serve a host of a multi-host launch file: answer the orchestrator over zenoh
-    /// until Ctrl-C or SIGTERM (today: reachability; starting the host's processes
-    /// and bridging its channels are the next steps of issue 15).
+    /// Serve a host of a multi-host launch file until Ctrl-C or SIGTERM: start and
+    /// stop the host's processes for the orchestrator, in the host's own iceoryx2
+    /// domain, and bridge the channels that cross hosts over zenoh.
     Agent {
         /// The host's name, as the launch file's [[host]] table names it.
         #[arg(long)]

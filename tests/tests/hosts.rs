@@ -616,3 +616,73 @@ fn a_link_cut_mid_run_is_named_the_stage_holds_and_the_record_is_kept() {
     let (o, err) = b.stop(libc::SIGTERM);
     assert!(o.status.success(), "{err}");
 }
+
+/// The `ExecStart` of a systemd unit in deploy/systemd, with `%i` as `instance` and
+/// each `${VAR}` as its `Environment=` default: the arguments after the program.
+fn exec_start(unit: &str, instance: &str) -> Vec<String> {
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../deploy/systemd")
+        .join(unit);
+    let text = std::fs::read_to_string(&path).unwrap();
+    let mut env = std::collections::HashMap::new();
+    for l in text.lines() {
+        if let Some((k, v)) = l
+            .strip_prefix("Environment=")
+            .and_then(|e| e.split_once('='))
+        {
+            env.insert(format!("${{{k}}}"), v.to_string());
+        }
+    }
+    let line = text
+        .lines()
+        .find_map(|l| l.strip_prefix("ExecStart="))
+        .unwrap();
+    let mut args: Vec<String> = line
+        .split_whitespace()
+        .map(|a| {
+            env.get(a)
+                .cloned()
+                .unwrap_or_else(|| a.replace("%i", instance))
+        })
+        .collect();
+    assert_eq!(args.remove(0), "/usr/local/bin/pixelstage", "{unit}");
+    args
+}
+
+#[test]
+fn the_systemd_units_start_what_they_name() {
+    // The agent's unit, as systemd would run it (on a free port instead of 7447),
+    // stopped by its KillSignal.
+    let mut args = exec_start("pixelstage-agent@.service", "vision");
+    assert_eq!(args[..3], ["agent", "--host", "vision"]);
+    let port = format!("tcp/127.0.0.1:{}", free_port());
+    *args.last_mut().unwrap() = port.clone();
+    let mut c = pixelstage()
+        .args(&args)
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut line = String::new();
+    BufReader::new(c.stderr.as_mut().unwrap())
+        .read_line(&mut line)
+        .unwrap();
+    assert!(
+        line.contains(&format!("host vision, listening on [\"{port}\"]")),
+        "{line}"
+    );
+    let (o, err) = Agent(Some(c)).stop(libc::SIGTERM);
+    assert!(o.status.success(), "{err}");
+    // The orchestrator's: `run` with the flags it gives, on a launch file that
+    // `check` accepts.
+    let args = exec_start("pixelstage-orchestrator.service", "");
+    assert_eq!(args[0], "run");
+    let help = pixelstage().args(["run", "--help"]).output().unwrap();
+    let help = String::from_utf8_lossy(&help.stdout);
+    for flag in args.iter().filter(|a| a.starts_with("--")) {
+        assert!(help.contains(flag.as_str()), "run has no {flag}");
+    }
+    let deploy =
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/three-hosts.toml");
+    let o = pixelstage().arg("check").arg(&deploy).output().unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+}
