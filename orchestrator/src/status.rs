@@ -88,7 +88,7 @@ fn domains() -> Vec<String> {
 pub struct ProcessStatus {
     /// Its node name (the launch file's process name, or "orchestrator").
     pub name: String,
-    /// alive | dead | inaccessible
+    /// alive | dead | inaccessible | remote (on another host: seen by its heartbeats)
     pub state: &'static str,
     /// Its pid.
     pub pid: i64,
@@ -189,33 +189,44 @@ pub fn read(run_id: &str, watch: Duration) -> Result<RunStatus> {
         std::thread::sleep(Duration::from_millis(5));
     }
     let mono = pixelstage_interfaces::time::monotonic_ns();
+    let beat = |h: &Heartbeat| BeatStatus {
+        generation: h.stamp.generation,
+        restarts: h.restarts,
+        rate_hz: h.rate_hz,
+        ticks: h.ticks,
+        age_ms: mono.saturating_sub(h.stamp.pub_ns) as f64 * 1e-6,
+        latency: h
+            .latency
+            .iter()
+            .enumerate()
+            .filter(|(_, l)| l.count > 0)
+            .map(|(i, l)| {
+                (
+                    series::NAMES[i].to_string(),
+                    [
+                        l.count as f64,
+                        l.p50_ns as f64 * 1e-3,
+                        l.p99_ns as f64 * 1e-3,
+                        l.max_ns as f64 * 1e-3,
+                    ],
+                )
+            })
+            .collect(),
+    };
     for p in processes.iter_mut() {
-        if let Some(h) = newest.get(&p.name) {
-            p.heartbeat = Some(BeatStatus {
-                generation: h.stamp.generation,
-                restarts: h.restarts,
-                rate_hz: h.rate_hz,
-                ticks: h.ticks,
-                age_ms: mono.saturating_sub(h.stamp.pub_ns) as f64 * 1e-6,
-                latency: h
-                    .latency
-                    .iter()
-                    .enumerate()
-                    .filter(|(_, l)| l.count > 0)
-                    .map(|(i, l)| {
-                        (
-                            series::NAMES[i].to_string(),
-                            [
-                                l.count as f64,
-                                l.p50_ns as f64 * 1e-3,
-                                l.p99_ns as f64 * 1e-3,
-                                l.max_ns as f64 * 1e-3,
-                            ],
-                        )
-                    })
-                    .collect(),
-            });
+        if let Some(h) = newest.remove(&p.name) {
+            p.heartbeat = Some(beat(&h));
         }
+    }
+    // A run over hosts: the other hosts' processes are known here by the heartbeats
+    // their bridges forward.
+    for (name, h) in &newest {
+        processes.push(ProcessStatus {
+            name: name.clone(),
+            state: "remote",
+            pid: h.pid as i64,
+            heartbeat: Some(beat(h)),
+        });
     }
     let latest = last.map(|t: Telemetry| {
         serde_json::json!({

@@ -348,11 +348,21 @@ fn agents_started_elsewhere_run_their_processes_and_stop_them_on_ctrl_c() {
     let _s = serial();
     let (a, b, id, out, c) = split_run("agent2");
     std::thread::sleep(Duration::from_secs(2));
-    assert_eq!(
-        processes_of_run(&format!("{id}-cRIO")).len(),
-        1,
-        "motion on cRIO"
+    let motion = processes_of_run(&format!("{id}-cRIO"));
+    assert_eq!(motion.len(), 1, "motion on cRIO");
+    // `status` at the orchestrator lists the other hosts' processes by the
+    // heartbeats their bridges forward.
+    let st = pixelstage()
+        .args(["status", "--run-id", &id, "--json"])
+        .output()
+        .unwrap();
+    let st: serde_json::Value = serde_json::from_slice(&st.stdout).unwrap();
+    let procs = st.to_string();
+    assert!(
+        procs.contains("\"motion-0\"") && procs.contains(&format!("\"pid\":{}", motion[0])),
+        "{procs}"
     );
+    assert!(procs.contains("\"remote\""), "{procs}");
     // SAFETY: a plain kill(2) of our own child.
     unsafe { libc::kill(c.id() as i32, libc::SIGINT) };
     let (o, text) = finish(c);
