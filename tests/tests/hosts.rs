@@ -245,13 +245,14 @@ fn frames_asked_to_cross_hosts_do_and_the_trace_stays_the_one_of_one_host() {
     let _s = serial();
     let dir = scratch("three-frames");
     let (split, one) = three_hosts("duration_s = 1.0");
+    assert!(split.contains("frames_cross_hosts = false"));
     let split = split
         .replacen(
             "name = \"locator\"\nrole = \"locator\"\nhost = \"vision\"",
             "name = \"locator\"\nrole = \"locator\"\nhost = \"crio\"",
             1,
         )
-        .replacen("[run]\n", "[run]\nframes_cross_hosts = true\n", 1);
+        .replacen("frames_cross_hosts = false", "frames_cross_hosts = true", 1);
     let id = run_id("hostsfr");
     let o = spawned(&dir, &id, &split, &[]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
