@@ -563,6 +563,8 @@ pub struct Client {
     pub hello: Vec<Hello>,
     /// Per host: its CLOCK_MONOTONIC minus ours, ns.
     pub offsets: Vec<(String, i64)>,
+    /// Per host: the round trip its offset was estimated from, ns (0: same boot).
+    pub round_trips: Vec<(String, u64)>,
 }
 
 impl Client {
@@ -622,11 +624,16 @@ impl Client {
             _token: token,
             hello,
             offsets: Vec::new(),
+            round_trips: Vec::new(),
         };
+        let mut trips = Vec::new();
         for (h, _) in hosts {
-            offsets.push((h.clone(), c.offset(h)?));
+            let (off, rtt) = c.offset(h)?;
+            offsets.push((h.clone(), off));
+            trips.push((h.clone(), rtt));
         }
         c.offsets = offsets;
+        c.round_trips = trips;
         Ok(c)
     }
 
@@ -637,7 +644,7 @@ impl Client {
 
     /// Host `h`'s CLOCK_MONOTONIC minus ours: 0 on this machine (the same boot),
     /// else the midpoint estimate of the shortest of five round trips.
-    fn offset(&self, h: &str) -> Result<i64> {
+    fn offset(&self, h: &str) -> Result<(i64, u64)> {
         let now = pixelstage_interfaces::time::monotonic_ns;
         let mut best = (u64::MAX, 0i64);
         for _ in 0..5 {
@@ -645,7 +652,7 @@ impl Client {
             let answer = self.request(h, "clock", Vec::new())?;
             let (mono, boot) = answer.trim().split_once(' ').unwrap_or((answer.trim(), ""));
             if !boot.is_empty() && boot == boot_id() {
-                return Ok(0);
+                return Ok((0, 0));
             }
             let theirs: u64 = mono
                 .parse()
@@ -656,7 +663,7 @@ impl Client {
                 best = (t1 - t0, theirs as i64 - mid);
             }
         }
-        Ok(best.1)
+        Ok((best.1, best.0))
     }
 
     /// Ask host `h` `verb` with `body`: its answer, or its error.
@@ -680,6 +687,26 @@ impl Client {
         }
     }
 
+    /// Each host as the summary reports it.
+    pub fn host_info(&self) -> Vec<crate::summary::HostInfo> {
+        let lost = self.lost();
+        self.offsets
+            .iter()
+            .zip(&self.round_trips)
+            .map(|((h, off), (_, rtt))| crate::summary::HostInfo {
+                name: h.clone(),
+                agent_pid: self
+                    .hello
+                    .iter()
+                    .find(|x| x.host == *h)
+                    .map_or(0, |x| x.pid),
+                clock_offset_ns: *off,
+                clock_round_trip_ns: *rtt,
+                link_lost: lost.contains(h),
+            })
+            .collect()
+    }
+
     /// Hosts whose link (agent) went during the run.
     pub fn lost(&self) -> Vec<String> {
         self.lost.lock().map(|l| l.clone()).unwrap_or_default()
@@ -699,7 +726,11 @@ impl Client {
 }
 
 /// This machine's boot id (one CLOCK_MONOTONIC per boot); empty if unknown.
+/// PIXELSTAGE_AGENT_BOOT_ID pretends another (for tests: another machine's clock).
 fn boot_id() -> String {
+    if let Ok(b) = std::env::var("PIXELSTAGE_AGENT_BOOT_ID") {
+        return b;
+    }
     std::fs::read_to_string("/proc/sys/kernel/random/boot_id")
         .map(|s| s.trim().to_string())
         .unwrap_or_default()

@@ -631,6 +631,10 @@ impl Prepared<'_> {
         procs::stop_all(&mut procs, Duration::from_secs(5));
         tracing::debug!("processes stopped");
         let lost = hosts.as_ref().map(|h| h.client.lost()).unwrap_or_default();
+        let host_info = hosts
+            .as_ref()
+            .map(|h| h.client.host_info())
+            .unwrap_or_default();
         close_hosts(hub_bridge);
         tracing::debug!("hosts closed");
         // A link that went is the cause, whatever the clock saw of it.
@@ -673,6 +677,7 @@ impl Prepared<'_> {
             status,
             cause,
             record: recorded,
+            hosts: host_info,
         })?;
         if let Some(e) = failure {
             return Err(e);

@@ -24,6 +24,23 @@ pub(crate) struct RunEnd<'a> {
     /// Why a failed run stopped.
     pub(crate) cause: Option<String>,
     pub(crate) record: Option<RecordInfo>,
+    /// A run over hosts: each host's agent and clock.
+    pub(crate) hosts: Vec<HostInfo>,
+}
+
+/// One host of a run over hosts, as the summary reports it.
+#[derive(Debug, Clone, Serialize)]
+pub struct HostInfo {
+    /// Its name.
+    pub name: String,
+    /// Its agent's pid there.
+    pub agent_pid: u32,
+    /// Its CLOCK_MONOTONIC minus the orchestrator's, ns (0: the same boot).
+    pub clock_offset_ns: i64,
+    /// The round trip the offset was estimated from, ns (0: the same boot, exact).
+    pub clock_round_trip_ns: u64,
+    /// Its link went during the run.
+    pub link_lost: bool,
 }
 
 /// The report of a run that ended: path.png, error.png and latency.png when there
@@ -107,6 +124,7 @@ pub(crate) fn report(e: &RunEnd) -> Result<Summary> {
             .map(|(k, h)| (k.clone(), latency::Quantiles::of(h)))
             .collect(),
         record: e.record.clone(),
+        hosts: e.hosts.clone(),
         outputs,
     };
     record::write_atomic(
@@ -179,6 +197,9 @@ pub(crate) struct Summary {
     /// `--record`: what the record holds.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub(crate) record: Option<RecordInfo>,
+    /// A run over hosts: its hosts, their clocks and links.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub(crate) hosts: Vec<HostInfo>,
     pub(crate) outputs: Vec<String>,
 }
 
@@ -256,6 +277,26 @@ pub(crate) fn print_summary(s: &Summary, out: &Path) {
             .collect::<Vec<_>>()
             .join(", ")
     );
+    if !s.hosts.is_empty() {
+        let hosts: Vec<String> = s
+            .hosts
+            .iter()
+            .map(|h| {
+                let clock = if h.clock_round_trip_ns == 0 {
+                    "same clock".to_string()
+                } else {
+                    format!(
+                        "clock {:+.1} us +- {:.1} us",
+                        h.clock_offset_ns as f64 * 1e-3,
+                        h.clock_round_trip_ns as f64 * 0.5e-3
+                    )
+                };
+                let lost = if h.link_lost { ", link lost" } else { "" };
+                format!("{} (agent pid {}, {clock}{lost})", h.name, h.agent_pid)
+            })
+            .collect();
+        println!("  hosts: {}", hosts.join(", "));
+    }
     println!(
         "  measurements: {} received, {} rejected; servo ticks missed: {}; telemetry rows lost: {}",
         s.measurements_received, s.measurements_rejected, s.missed_ticks, s.telemetry_dropped

@@ -697,3 +697,59 @@ fn the_systemd_units_start_what_they_name() {
     let o = pixelstage().arg("check").arg(&deploy).output().unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
 }
+
+#[test]
+fn a_host_on_another_clock_gets_its_offset_estimated_within_half_the_round_trip() {
+    let _s = serial();
+    let dir = scratch("clock");
+    let vision = format!("tcp/127.0.0.1:{}", free_port());
+    let crio = format!("tcp/127.0.0.1:{}", free_port());
+    // vision's agent pretends another boot: its CLOCK_MONOTONIC is then estimated
+    // from round trips, not taken as ours. The true offset here is 0.
+    let mut c = pixelstage()
+        .args(["agent", "--host", "vision", "--listen", &vision])
+        .env("PIXELSTAGE_AGENT_BOOT_ID", "another-machine")
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut line = String::new();
+    BufReader::new(c.stderr.as_mut().unwrap())
+        .read_line(&mut line)
+        .unwrap();
+    let a = Agent(Some(c));
+    let b = agent("cRIO", &crio);
+    let f = write_launch(&dir, "split.toml", &split(&vision, &crio));
+    let out = dir.join("out");
+    let o = run(&[
+        "--run-id",
+        &run_id("clock"),
+        "--launch",
+        f.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--clock",
+        "realtime",
+        "--duration",
+        "3",
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let s = summary(&out);
+    let hosts = s["hosts"].as_array().unwrap();
+    let of = |name: &str| hosts.iter().find(|h| h["name"] == name).unwrap().clone();
+    let (v, c) = (of("vision"), of("cRIO"));
+    let rtt = v["clock_round_trip_ns"].as_i64().unwrap();
+    let off = v["clock_offset_ns"].as_i64().unwrap();
+    assert!(rtt > 0, "{v}");
+    assert!(
+        off.abs() <= rtt / 2 + 1,
+        "offset {off} ns from a {rtt} ns round trip: {v}"
+    );
+    assert_eq!(c["clock_round_trip_ns"], 0, "cRIO shares our boot: {c}");
+    assert_eq!(c["clock_offset_ns"], 0, "{c}");
+    // With the epoch moved by the estimate, the loop ran: measurements from vision
+    // reached motion on cRIO in time.
+    assert!(s["measurements_received"].as_u64().unwrap() >= 100, "{s}");
+    let text = String::from_utf8_lossy(&o.stdout);
+    assert!(text.contains("hosts: vision (agent pid"), "{text}");
+    drop((a, b));
+}
