@@ -43,8 +43,14 @@ impl Drop for Agent {
 
 /// Start an agent for `host` listening on `endpoint`; returns once it says it is up.
 fn agent(host: &str, endpoint: &str) -> Agent {
+    agent_with(host, endpoint, &[])
+}
+
+/// [`agent`] with environment variables `env`.
+fn agent_with(host: &str, endpoint: &str, env: &[(&str, &str)]) -> Agent {
     let mut c = pixelstage()
         .args(["agent", "--host", host, "--listen", endpoint])
+        .envs(env.iter().copied())
         .stderr(Stdio::piped())
         .spawn()
         .expect("start pixelstage agent");
@@ -427,17 +433,7 @@ fn an_agent_of_another_version_and_routes_that_cannot_be_are_refused_before_anyt
     let dir = scratch("agent4");
     let vision = format!("tcp/127.0.0.1:{}", free_port());
     let crio = format!("tcp/127.0.0.1:{}", free_port());
-    let mut old = pixelstage()
-        .args(["agent", "--host", "vision", "--listen", &vision])
-        .env("PIXELSTAGE_AGENT_VERSION", "0.0.1")
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let mut line = String::new();
-    BufReader::new(old.stderr.as_mut().unwrap())
-        .read_line(&mut line)
-        .unwrap();
-    let old = Agent(Some(old));
+    let old = agent_with("vision", &vision, &[("PIXELSTAGE_AGENT_VERSION", "0.0.1")]);
     let b = agent("cRIO", &crio);
     let e = refused(&dir, "agent4", &split(&vision, &crio));
     assert!(
@@ -706,17 +702,11 @@ fn a_host_on_another_clock_gets_its_offset_estimated_within_half_the_round_trip(
     let crio = format!("tcp/127.0.0.1:{}", free_port());
     // vision's agent pretends another boot: its CLOCK_MONOTONIC is then estimated
     // from round trips, not taken as ours. The true offset here is 0.
-    let mut c = pixelstage()
-        .args(["agent", "--host", "vision", "--listen", &vision])
-        .env("PIXELSTAGE_AGENT_BOOT_ID", "another-machine")
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let mut line = String::new();
-    BufReader::new(c.stderr.as_mut().unwrap())
-        .read_line(&mut line)
-        .unwrap();
-    let a = Agent(Some(c));
+    let a = agent_with(
+        "vision",
+        &vision,
+        &[("PIXELSTAGE_AGENT_BOOT_ID", "another-machine")],
+    );
     let b = agent("cRIO", &crio);
     let f = write_launch(&dir, "split.toml", &split(&vision, &crio));
     let out = dir.join("out");
