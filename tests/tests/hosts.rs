@@ -205,17 +205,18 @@ fn spawned(dir: &std::path::Path, id: &str, text: &str, extra: &[&str]) -> std::
     run(&args)
 }
 
-#[test]
-fn three_hosts_in_lockstep_give_byte_for_byte_the_trace_of_one_host() {
-    let _s = serial();
-    let dir = scratch("three-lockstep");
-    let (split, one) = three_hosts("duration_s = 2.0");
-    let id = run_id("hostsls");
-    let o = spawned(&dir, &id, &split, &[]);
-    let err = String::from_utf8_lossy(&o.stderr);
-    assert!(o.status.success(), "{err}");
+/// `split` over its hosts (`--spawn-agents`, run id `id`) and `one` on one host, in
+/// `dir`: their traces (over hosts, on one host).
+fn traces_over_hosts_and_on_one(
+    dir: &std::path::Path,
+    id: &str,
+    split: &str,
+    one: &str,
+) -> (Vec<u8>, Vec<u8>) {
+    let o = spawned(dir, id, split, &[]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let local = dir.join("one");
-    let f = write_launch(&dir, "one.toml", &one);
+    let f = write_launch(dir, "one.toml", one);
     let o1 = run(&[
         "--launch",
         f.to_str().unwrap(),
@@ -227,8 +228,19 @@ fn three_hosts_in_lockstep_give_byte_for_byte_the_trace_of_one_host() {
         "{}",
         String::from_utf8_lossy(&o1.stderr)
     );
-    let a = std::fs::read(dir.join(&id).join("trace.csv")).unwrap();
-    let b = std::fs::read(local.join("trace.csv")).unwrap();
+    (
+        std::fs::read(dir.join(id).join("trace.csv")).unwrap(),
+        std::fs::read(local.join("trace.csv")).unwrap(),
+    )
+}
+
+#[test]
+fn three_hosts_in_lockstep_give_byte_for_byte_the_trace_of_one_host() {
+    let _s = serial();
+    let dir = scratch("three-lockstep");
+    let (split, one) = three_hosts("duration_s = 2.0");
+    let id = run_id("hostsls");
+    let (a, b) = traces_over_hosts_and_on_one(&dir, &id, &split, &one);
     assert!(a.len() > 100_000, "a trace of {} bytes", a.len());
     assert!(
         a == b,
@@ -260,23 +272,7 @@ fn frames_asked_to_cross_hosts_do_and_the_trace_stays_the_one_of_one_host() {
         )
         .replacen("frames_cross_hosts = false", "frames_cross_hosts = true", 1);
     let id = run_id("hostsfr");
-    let o = spawned(&dir, &id, &split, &[]);
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let f = write_launch(&dir, "one.toml", &one);
-    let local = dir.join("one");
-    let o1 = run(&[
-        "--launch",
-        f.to_str().unwrap(),
-        "--out",
-        local.to_str().unwrap(),
-    ]);
-    assert!(
-        o1.status.success(),
-        "{}",
-        String::from_utf8_lossy(&o1.stderr)
-    );
-    let a = std::fs::read(dir.join(&id).join("trace.csv")).unwrap();
-    let b = std::fs::read(local.join("trace.csv")).unwrap();
+    let (a, b) = traces_over_hosts_and_on_one(&dir, &id, &split, &one);
     assert!(
         a == b,
         "the trace with frames crossing hosts differs from one host's"
