@@ -394,6 +394,12 @@ pub struct CameraSection {
     /// the launch file's folder).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub replay: Option<PathBuf>,
+    /// Take the frames from a Video4Linux2 camera instead of rendering them: its
+    /// device file (`/dev/video0`). It must deliver `width` x `height` in a raw
+    /// format; realtime runs only; needs a pixelstage built with `--features v4l2`
+    /// (docs/deploy.md).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub device: Option<PathBuf>,
 }
 
 impl Default for CameraSection {
@@ -416,6 +422,7 @@ impl Default for CameraSection {
             fixed_pattern_seed: 1,
             flat_field_frames: 0,
             replay: None,
+            device: None,
         }
     }
 }
@@ -687,6 +694,9 @@ pub enum Role {
     /// An extra subscriber of the frame channel that only records its latency (any
     /// number; for measuring the channel under more subscribers).
     Sink,
+    /// The real LCD: a full-screen window showing each display state (a pixelstage
+    /// built with `--features window`; docs/deploy.md). Optional.
+    Lcd,
 }
 
 impl Role {
@@ -701,16 +711,18 @@ impl Role {
             Role::Locator => "locator",
             Role::Supervisor => "supervisor",
             Role::Sink => "sink",
+            Role::Lcd => "lcd",
         }
     }
 
     /// Every role there is.
-    pub const EVERY: [Role; 5] = [
+    pub const EVERY: [Role; 6] = [
         Role::Motion,
         Role::Camera,
         Role::Locator,
         Role::Supervisor,
         Role::Sink,
+        Role::Lcd,
     ];
 
     /// The role named `s` as written in launch files.
@@ -728,7 +740,7 @@ impl Role {
             Role::Supervisor => {
                 Channel::Display.bit() | Channel::Setpoint.bit() | Channel::PlantModel.bit()
             }
-            Role::Sink => 0,
+            Role::Sink | Role::Lcd => 0,
         }
     }
 }
@@ -1728,6 +1740,25 @@ impl Launch {
                     "flat_field_frames x width x height = {exposed}: at most {MAX_FLAT_FIELD_PIXELS} (2^32; the camera exposes that many pixels twice before the run)"
                 ),
             ));
+        }
+        if let Some(dev) = &cam.device {
+            let v = dev.display();
+            if cam.replay.is_some() {
+                return Err(c.fail(
+                    "camera",
+                    "device",
+                    v,
+                    "camera.device and camera.replay are both set: a camera takes its frames from one source",
+                ));
+            }
+            if self.run.clock != ClockMode::Realtime {
+                return Err(c.fail(
+                    "camera",
+                    "device",
+                    v,
+                    "a real camera runs on the wall clock: set run.clock = \"realtime\"",
+                ));
+            }
         }
         Ok(())
     }
@@ -2960,6 +2991,35 @@ mod tests {
             1,
         );
         assert!(Launch::parse(&text, "f.toml").is_ok());
+    }
+
+    #[test]
+    fn a_real_camera_needs_the_realtime_clock_and_no_replay_beside_it() {
+        let with = |extra: &str, clock: &str| {
+            Launch::DEFAULT_TEXT
+                .replacen("[camera]\n", &format!("[camera]\n{extra}\n"), 1)
+                .replacen("clock = \"lockstep\"", &format!("clock = \"{clock}\""), 1)
+        };
+        let text = with("device = \"/dev/video0\"", "lockstep");
+        let line = text
+            .lines()
+            .position(|l| l.starts_with("device ="))
+            .unwrap()
+            + 1;
+        let e = Launch::parse(&text, "f.toml").unwrap_err().to_string();
+        assert!(
+            e.starts_with(&format!("f.toml:{line}: camera.device = /dev/video0")),
+            "{e}"
+        );
+        assert!(e.contains("set run.clock = \"realtime\""), "{e}");
+        let text = with("device = \"/dev/video0\"\nreplay = \"rec\"", "realtime");
+        let e = Launch::parse(&text, "f.toml").unwrap_err().to_string();
+        assert!(
+            e.contains("camera.device and camera.replay are both set"),
+            "{e}"
+        );
+        let l = Launch::parse(&with("device = \"/dev/video0\"", "realtime"), "f.toml").unwrap();
+        assert_eq!(l.camera.device.as_deref(), Some(Path::new("/dev/video0")));
     }
 
     #[test]

@@ -58,7 +58,7 @@ pub fn publishes(role: Role) -> &'static [Channel] {
         Role::Camera => &[Channel::Frames],
         Role::Locator => &[Channel::Measurement],
         Role::Supervisor => &[Channel::Display, Channel::Setpoint, Channel::PlantModel],
-        Role::Sink => &[],
+        Role::Sink | Role::Lcd => &[],
     }
 }
 
@@ -69,6 +69,7 @@ pub fn subscribes(role: Role) -> &'static [Channel] {
         Role::Camera => &[Channel::Display, Channel::StageTruth],
         Role::Locator | Role::Sink => &[Channel::Frames],
         Role::Supervisor => &[Channel::Measurement, Channel::Telemetry],
+        Role::Lcd => &[Channel::Display],
     }
 }
 

@@ -66,6 +66,23 @@ enum Command {
         #[arg(long)]
         out: PathBuf,
     },
+    /// Show the launch file's target at one position on the real LCD: a full-screen
+    /// window at the screen's native resolution (for setting up a bench; a
+    /// pixelstage built with `--features window`). Esc or closing it ends it.
+    Lcd {
+        /// Target position on the LCD, um (LCD pixel (0, 0) is the screen's centre).
+        #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
+        x_um: f64,
+        /// Target position on the LCD, um (y up).
+        #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
+        y_um: f64,
+        /// How long to show it, s (0.01 to 1e6); default: until it is closed.
+        #[arg(long)]
+        seconds: Option<f64>,
+        /// Launch file for [display]; default: the built-in one.
+        #[arg(long)]
+        launch: Option<PathBuf>,
+    },
     /// Locate the target in PNG frames; one JSON object per line per file.
     Locate {
         /// Target pattern.
@@ -168,7 +185,7 @@ enum Command {
     /// Run one service in this process (used by `run` for builtin processes).
     #[command(hide = true)]
     Service {
-        /// motion | camera | locator | supervisor | sink | replay-feeder
+        /// motion | camera | locator | supervisor | sink | lcd | replay-feeder
         #[arg(value_parser = parse_service)]
         role: Service,
     },
@@ -252,6 +269,7 @@ pub fn main_entry() -> ExitCode {
                 Service::Role(Role::Locator) => pixelstage_vision::locator::run,
                 Service::Role(Role::Supervisor) => pixelstage_supervisor::service::run,
                 Service::Role(Role::Sink) => pixelstage_vision::sink::run,
+                Service::Role(Role::Lcd) => pixelstage_vision::lcd::run,
                 Service::ReplayFeeder => replay::feeder_main,
             };
             pixelstage_node::service_main(f)
@@ -331,6 +349,18 @@ pub fn main_entry() -> ExitCode {
                 }
             }
         }
+        Command::Lcd {
+            x_um,
+            y_um,
+            seconds,
+            launch,
+        } => match vision_cli::show_on_lcd(launch.as_deref(), x_um, y_um, seconds) {
+            Ok(()) => ExitCode::SUCCESS,
+            Err(e) => {
+                eprintln!("error: {e:#}");
+                ExitCode::FAILURE
+            }
+        },
         Command::Locate {
             pattern,
             method,

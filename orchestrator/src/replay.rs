@@ -36,9 +36,9 @@ pub const FEEDER: &str = "replay-feeder";
 /// A role `replay` can run again (every role but the sink).
 fn parse_role(s: &str) -> Result<Role, String> {
     match s.parse::<Role>()? {
-        Role::Sink => {
-            Err("the sink records nothing to replay (motion, supervisor, camera, locator)".into())
-        }
+        Role::Sink | Role::Lcd => Err(format!(
+            "the {s} publishes nothing to replay (motion, supervisor, camera, locator)"
+        )),
         r => Ok(r),
     }
 }

@@ -26,12 +26,40 @@ pub fn target_on_lcd(l: &Launch) -> (f64, f64) {
 
 /// The launch file whose `[display]` and `[camera]` describe the frames.
 pub fn load(launch: Option<&Path>, pattern: PatternKind) -> Result<Launch> {
-    let mut l = match launch {
-        Some(p) => Launch::load(p)?,
-        None => Launch::parse(Launch::DEFAULT_TEXT, "deploy/sim.toml (built in)")?,
-    };
+    let mut l = launch_or_builtin(launch)?;
     l.display.pattern = pattern;
     Ok(l)
+}
+
+/// The launch file at `launch`, or the built-in one.
+fn launch_or_builtin(launch: Option<&Path>) -> Result<Launch> {
+    Ok(match launch {
+        Some(p) => Launch::load(p)?,
+        None => Launch::parse(Launch::DEFAULT_TEXT, "deploy/sim.toml (built in)")?,
+    })
+}
+
+/// `pixelstage lcd`: show the launch file's target at (`x_um`, `y_um`) on the LCD
+/// window for `seconds` (default: until it is closed). Positions must lie on the
+/// LCD's plausible extent (|x|, |y| <= 1 m), the time within 0.01 s to 1e6 s.
+pub fn show_on_lcd(
+    launch: Option<&Path>,
+    x_um: f64,
+    y_um: f64,
+    seconds: Option<f64>,
+) -> Result<()> {
+    for (name, v) in [("--x-um", x_um), ("--y-um", y_um)] {
+        if !(v.is_finite() && v.abs() <= 1e6) {
+            bail!("{name} {v}: must be a finite position within 1e6 um (1 m) of the LCD's origin");
+        }
+    }
+    if let Some(s) = seconds {
+        if !(s.is_finite() && (0.01..=1e6).contains(&s)) {
+            bail!("--seconds {s}: must be 0.01 to 1e6");
+        }
+    }
+    let l = launch_or_builtin(launch)?;
+    pixelstage_vision::lcd::show_for(&l, x_um, y_um, seconds.unwrap_or(f64::INFINITY))
 }
 
 /// Render one frame to `out` (8-bit grayscale PNG); returns the ground truth as JSON.

@@ -1,0 +1,25 @@
+#!/usr/bin/env bash
+# The hardware boundaries' tests (issue 15, docs/deploy.md): pixelstage built with
+# `--features hardware` (a Video4Linux2 camera, the LCD as a full-screen window),
+# the LCD window checked pixel for pixel under Xvfb, the camera's errors.
+# Installs what they need from Debian's packages where it is missing: libclang
+# (the V4L2 bindings are generated at build time) and Xvfb.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+need=()
+if ! ls /usr/lib/llvm-*/lib/libclang*.so* >/dev/null 2>&1 \
+    && ! ls /usr/lib/*/libclang*.so* >/dev/null 2>&1; then
+    need+=(libclang-dev)
+fi
+command -v Xvfb >/dev/null 2>&1 || need+=(xvfb)
+if [ ${#need[@]} -gt 0 ]; then
+    if command -v apt-get >/dev/null 2>&1; then
+        echo "installing ${need[*]}"
+        apt-get update -qq && apt-get install -y -qq "${need[@]}"
+    else
+        echo "error: ${need[*]} missing and no apt-get to install them" >&2
+        exit 1
+    fi
+fi
+cargo test --release -p pixelstage-vision --features v4l2,window --lib -- lcd source
+cargo test --release -p pixelstage-tests --features hardware --test hardware
