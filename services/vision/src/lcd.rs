@@ -82,11 +82,64 @@ pub fn screen_pixel(i: i64, j: i64, (w, h): (usize, usize)) -> Option<(usize, us
         .then_some((col as usize, row as usize))
 }
 
+/// A rectangle of the screen: first column, first row, columns, rows (never empty).
+pub type ScreenRect = (usize, usize, usize, usize);
+
+/// The part of a `size` screen that framebuffer window `fb` covers, if any.
+pub fn screen_rect(fb: &Framebuffer, (w, h): (usize, usize)) -> Option<ScreenRect> {
+    if fb.cols == 0 || fb.rows == 0 {
+        return None;
+    }
+    let (i0, i1) = (
+        fb.k0.div_euclid(3),
+        (fb.k0 + fb.cols as i64 - 1).div_euclid(3),
+    );
+    let (j0, j1) = (fb.j0, fb.j0 + fb.rows as i64 - 1);
+    let (c0, c1) = ((w / 2) as i64 + i0, (w / 2) as i64 + i1);
+    let (r0, r1) = ((h / 2) as i64 - j1, (h / 2) as i64 - j0);
+    let (c0, c1) = (c0.max(0), c1.min(w as i64 - 1));
+    let (r0, r1) = (r0.max(0), r1.min(h as i64 - 1));
+    (c0 <= c1 && r0 <= r1).then(|| {
+        (
+            c0 as usize,
+            r0 as usize,
+            (c1 - c0 + 1) as usize,
+            (r1 - r0 + 1) as usize,
+        )
+    })
+}
+
 /// Paint `fb` on a `size` screen into `out` (`width * height` pixels, row-major,
 /// 0x00RRGGBB): black, and each LCD pixel of the window with its three stripes'
 /// codes as R, G and B. Parts of the window off the screen are left out.
 pub fn paint(fb: &Framebuffer, size: (usize, usize), out: &mut [u32]) {
     out.iter_mut().for_each(|p| *p = 0);
+    paint_cells(fb, size, out);
+}
+
+/// Turn a screen showing `old` (painted by [`paint`] or this) into one showing
+/// `new`, touching only the two windows' rectangles; returns them (the damage).
+pub fn repaint(
+    old: &Framebuffer,
+    new: &Framebuffer,
+    size: (usize, usize),
+    out: &mut [u32],
+) -> Vec<ScreenRect> {
+    let rects: Vec<ScreenRect> = [screen_rect(old, size), screen_rect(new, size)]
+        .into_iter()
+        .flatten()
+        .collect();
+    for &(c0, r0, cols, rows) in &rects {
+        for row in r0..r0 + rows {
+            out[row * size.0 + c0..row * size.0 + c0 + cols].fill(0);
+        }
+    }
+    paint_cells(new, size, out);
+    rects
+}
+
+/// OR each stripe's code into its sub-pixel (the window's pixels must be black).
+fn paint_cells(fb: &Framebuffer, size: (usize, usize), out: &mut [u32]) {
     for r in 0..fb.rows as i64 {
         let j = fb.j0 + r;
         for c in 0..fb.cols as i64 {
@@ -175,6 +228,35 @@ mod tests {
         paint(&fb, size, &mut out);
         assert_eq!(at(&out, 0, 2), 0x00FF_FFFF); // LCD (-2, 0); (-3, 0) is off
         assert_eq!(out.iter().filter(|&&p| p != 0).count(), 1);
+    }
+
+    #[test]
+    fn repainting_only_the_two_windows_gives_the_full_paint() {
+        let l = Launch::parse(Launch::DEFAULT_TEXT, "sim.toml").unwrap();
+        let scene = Scene::from_launch(&l);
+        let size = (160, 120);
+        // Moves by sub-pixel steps, by many pixels, and partly off the screen.
+        let at = [(0.0, 0.0), (33.3, -7.0), (5000.0, 2000.0), (-23_000.0, 0.0)];
+        let mut screen = vec![0; size.0 * size.1];
+        let mut shown = scene.framebuffer(at[0].0, at[0].1);
+        paint(&shown, size, &mut screen);
+        for (x, y) in &at[1..] {
+            let next = scene.framebuffer(*x, *y);
+            let damage = repaint(&shown, &next, size, &mut screen);
+            let mut want = vec![0xDEAD; size.0 * size.1];
+            paint(&next, size, &mut want);
+            assert_eq!(screen, want, "at ({x}, {y})");
+            assert!(!damage.is_empty() && damage.len() <= 2);
+            for (c0, r0, cols, rows) in damage {
+                assert!(c0 + cols <= size.0 && r0 + rows <= size.1);
+            }
+            shown = next;
+        }
+        assert_eq!(
+            screen_rect(&scene.framebuffer(-1e6, 0.0), size),
+            None,
+            "a window off the screen covers nothing"
+        );
     }
 
     #[test]

@@ -26,7 +26,7 @@ use winit::platform::pump_events::{EventLoopExtPumpEvents, PumpStatus};
 use winit::platform::x11::EventLoopBuilderExtX11;
 use winit::window::{Fullscreen, Window, WindowId};
 
-use super::{paint, Lcd};
+use super::{paint, repaint, Lcd};
 use crate::display::Framebuffer;
 use crate::scene::Scene;
 
@@ -38,6 +38,11 @@ struct App {
     window: Option<(Rc<Window>, Surface)>,
     /// The target position shown and its framebuffer window.
     shown: Option<((f64, f64), Framebuffer)>,
+    /// The framebuffer window the window's buffer holds.
+    painted: Option<Framebuffer>,
+    /// Repaint and send the whole screen at every update (the baseline of
+    /// `cargo bench -p pixelstage-vision --features window --bench lcd`).
+    full_repaint: bool,
     /// The window wants painting again (it was resized or exposed).
     dirty: bool,
     closed: bool,
@@ -45,8 +50,10 @@ struct App {
 }
 
 impl App {
-    /// Paint what is shown and present it.
-    fn draw(&mut self) -> Result<()> {
+    /// Put what is shown on the screen. Only the rectangles of the old and the new
+    /// target are repainted and sent to the X server when the buffer still holds the
+    /// last frame (its age is 1) and `full` is false; otherwise the whole screen.
+    fn draw(&mut self, full: bool) -> Result<()> {
         let (Some((win, surface)), Some((_, fb))) = (self.window.as_mut(), self.shown.as_ref())
         else {
             return Ok(());
@@ -61,9 +68,30 @@ impl App {
         let mut buf = surface
             .buffer_mut()
             .map_err(|e| anyhow!("LCD window: its buffer: {e}"))?;
-        paint(fb, (w.get() as usize, h.get() as usize), &mut buf);
-        buf.present()
-            .map_err(|e| anyhow!("LCD window: present: {e}"))?;
+        let screen = (w.get() as usize, h.get() as usize);
+        let partial = !full && !self.full_repaint && buf.age() == 1;
+        let presented = match (&self.painted, partial) {
+            (Some(old), true) => {
+                let damage: Vec<softbuffer::Rect> = repaint(old, fb, screen, &mut buf)
+                    .into_iter()
+                    .filter_map(|(x, y, cols, rows)| {
+                        Some(softbuffer::Rect {
+                            x: x as u32,
+                            y: y as u32,
+                            width: NonZeroU32::new(cols as u32)?,
+                            height: NonZeroU32::new(rows as u32)?,
+                        })
+                    })
+                    .collect();
+                buf.present_with_damage(&damage)
+            }
+            _ => {
+                paint(fb, screen, &mut buf);
+                buf.present()
+            }
+        };
+        presented.map_err(|e| anyhow!("LCD window: present: {e}"))?;
+        self.painted = Some(fb.clone());
         self.dirty = false;
         Ok(())
     }
@@ -160,6 +188,8 @@ impl WindowLcd {
                 scene: Scene::from_launch(l),
                 window: None,
                 shown: None,
+                painted: None,
+                full_repaint: false,
                 dirty: false,
                 closed: false,
                 error: None,
@@ -187,9 +217,16 @@ impl WindowLcd {
             bail!("LCD window: closed");
         }
         if self.app.dirty {
-            self.app.draw()?;
+            // Resized or exposed: the whole screen again.
+            self.app.draw(true)?;
         }
         Ok(())
+    }
+
+    /// Repaint and send the whole screen at every update instead of the target's
+    /// rectangles only (for measuring what the partial update saves).
+    pub fn set_full_repaint(&mut self, on: bool) {
+        self.app.full_repaint = on;
     }
 
     /// The window's size, px (the monitor's native resolution).
@@ -212,7 +249,7 @@ impl Lcd for WindowLcd {
             return Ok(());
         }
         self.app.shown = Some((key, self.app.scene.framebuffer(x_um, y_um)));
-        self.app.draw()
+        self.app.draw(false)
     }
 }
 
