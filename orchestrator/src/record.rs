@@ -110,7 +110,11 @@ pub struct Recorder {
     last_measurement_tick: Option<u64>,
     /// How late the servo loop woke for each tick, ns (realtime mode).
     pub tick_late: hdrhistogram::Histogram<u64>,
-    last_second_from_s: f64,
+    /// The planned duration, s.
+    duration_s: f64,
+    /// The radial errors of the last second recorded (time s, error um), oldest
+    /// first: at most a second of ticks.
+    recent: std::collections::VecDeque<(f64, f64)>,
     /// Rows written since trace.csv was last flushed.
     unflushed: u32,
     /// summary.json, rewritten as a partial summary while the run goes on.
@@ -309,7 +313,8 @@ impl Recorder {
             // 1 ns to 100 s at three significant digits.
             tick_late: hdrhistogram::Histogram::new_with_bounds(1, 100_000_000_000, 3)
                 .context("latency histogram")?,
-            last_second_from_s: duration_s - 1.0,
+            duration_s,
+            recent: std::collections::VecDeque::new(),
             unflushed: 0,
             summary_path: dir.join("summary.json"),
             partial_at: std::time::Instant::now(),
@@ -351,8 +356,13 @@ impl Recorder {
             self.tracking.x.add(ex);
             self.tracking.y.add(ey);
             self.tracking.radial.add(ex.hypot(ey));
-            if t_s >= self.last_second_from_s {
-                self.tracking.radial_last_second.add(ex.hypot(ey));
+            self.recent.push_back((t_s, ex.hypot(ey)));
+            while self
+                .recent
+                .front()
+                .is_some_and(|&(t0, _)| t0 < t_s - 1.0 - 1e-3)
+            {
+                self.recent.pop_front();
             }
         }
         if self.ticks.is_multiple_of(self.keep_every) {
@@ -422,9 +432,29 @@ impl Recorder {
         Ok(true)
     }
 
+    /// Set `tracking.radial_last_second` to the last second recorded: the second
+    /// before the planned end of a run that ran its course, the second before the
+    /// last tick of one that stopped early (interrupted, failed) or is still going.
+    fn settle_last_second(&mut self) {
+        let mut last = self.recent.iter().rev();
+        let end = match (last.next(), last.next()) {
+            (Some(&(t1, _)), Some(&(t0, _))) => (t1 + (t1 - t0)).min(self.duration_s),
+            (Some(&(t1, _)), None) => t1,
+            _ => return,
+        };
+        let mut e = ErrStats::default();
+        for &(t, r) in &self.recent {
+            if t >= end - 1.0 {
+                e.add(r);
+            }
+        }
+        self.tracking.radial_last_second = e;
+    }
+
     /// Write the partial summary now.
     pub fn write_partial(&mut self) -> Result<()> {
         self.partial_at = std::time::Instant::now();
+        self.settle_last_second();
         let p = PartialSummary {
             run_id: &self.run_label.0,
             launch: &self.run_label.1,
@@ -471,8 +501,9 @@ impl Recorder {
         (inside, outside)
     }
 
-    /// Flush trace.csv.
+    /// Flush trace.csv and settle the last second's statistics.
     pub fn finish(&mut self) -> Result<()> {
+        self.settle_last_second();
         self.out.flush().context("cannot write trace.csv")
     }
 }
@@ -495,6 +526,38 @@ mod tests {
             missed_ticks: missed,
             ..Telemetry::default()
         }
+    }
+
+    #[test]
+    fn the_last_second_is_the_last_second_recorded_when_a_run_stops_early() {
+        let dir = std::env::temp_dir().join(format!("pxs-last-second-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        // A 6 s run stopped at 1.5 s: an error of 2 um until 0.5 s, 0.5 um after.
+        let mut rec = Recorder::create(&dir, 6000, 6.0).unwrap();
+        for seq in 0..1500u64 {
+            let mut t = tel(1, seq, 0, 0);
+            t.cmd_x_um = if seq < 500 { 2.0 } else { 0.5 };
+            rec.add(&t).unwrap();
+        }
+        rec.finish().unwrap();
+        let last = rec.tracking.radial_last_second;
+        assert!(
+            (last.rms_um - 0.5).abs() < 1e-12 && last.max_um == 0.5,
+            "{last:?}"
+        );
+        assert!((999..=1001).contains(&last.n), "{last:?}");
+        // A 2 s run that ran its course: the second before its planned end.
+        let mut rec = Recorder::create(&dir, 2000, 2.0).unwrap();
+        for seq in 0..2000u64 {
+            let mut t = tel(1, seq, 0, 0);
+            t.cmd_x_um = if seq < 1000 { 2.0 } else { 0.25 };
+            rec.add(&t).unwrap();
+        }
+        rec.finish().unwrap();
+        let last = rec.tracking.radial_last_second;
+        assert_eq!(last.n, 1000, "{last:?}");
+        assert!((last.rms_um - 0.25).abs() < 1e-12, "{last:?}");
+        let _ = std::fs::remove_dir_all(&dir);
     }
 
     #[test]
