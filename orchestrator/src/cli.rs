@@ -128,8 +128,8 @@ enum Command {
         json: bool,
     },
     /// Replace the running process of ROLE by a `[[standby]]` entry of the launch
-    /// file, without stopping the rest (realtime runs): start it, let it attach,
-    /// hand over, stop the old one.
+    /// file, without stopping the rest (in both clocks; in lockstep between two
+    /// ticks): start it, let it attach, hand over, stop the old one.
     Swap {
         /// motion | camera | locator | supervisor
         role: String,

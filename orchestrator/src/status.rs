@@ -110,9 +110,21 @@ pub struct BeatStatus {
     pub ticks: u64,
     /// How long ago the heartbeat was sent, ms.
     pub age_ms: f64,
-    /// Latency of what it received over the heartbeat's interval, per series:
-    /// samples, p50, p99 and max in us.
-    pub latency: std::collections::BTreeMap<String, [f64; 4]>,
+    /// Latency of what it received over the heartbeat's interval, per series.
+    pub latency: std::collections::BTreeMap<String, LatencyStatus>,
+}
+
+/// The latency of one series over a heartbeat's interval.
+#[derive(Debug, Clone, Copy, serde::Serialize)]
+pub struct LatencyStatus {
+    /// Samples in the interval.
+    pub samples: u64,
+    /// Median, us.
+    pub p50_us: f64,
+    /// 99th percentile, us.
+    pub p99_us: f64,
+    /// Largest, us.
+    pub max_us: f64,
 }
 
 /// What `status` found of one run.
@@ -203,12 +215,12 @@ pub fn read(run_id: &str, watch: Duration) -> Result<RunStatus> {
             .map(|(i, l)| {
                 (
                     series::NAMES[i].to_string(),
-                    [
-                        l.count as f64,
-                        l.p50_ns as f64 * 1e-3,
-                        l.p99_ns as f64 * 1e-3,
-                        l.max_ns as f64 * 1e-3,
-                    ],
+                    LatencyStatus {
+                        samples: l.count as u64,
+                        p50_us: l.p50_ns as f64 * 1e-3,
+                        p99_us: l.p99_ns as f64 * 1e-3,
+                        max_us: l.max_ns as f64 * 1e-3,
+                    },
                 )
             })
             .collect(),
@@ -245,7 +257,9 @@ pub fn read(run_id: &str, watch: Duration) -> Result<RunStatus> {
     })
 }
 
-/// `pixelstage status [--run-id ID] [--json]`: false if no run is going.
+/// `pixelstage status [--run-id ID] [--json]`. With `--run-id`, that run (an error
+/// if it is not going; `--json`: one object); without, every run going (`--json`:
+/// an array of them, `[]` when there is none).
 pub fn status(run_id: Option<&str>, json: bool) -> Result<()> {
     let ids = match run_id {
         Some(id) => {
@@ -256,16 +270,25 @@ pub fn status(run_id: Option<&str>, json: bool) -> Result<()> {
         }
         None => runs(),
     };
-    if ids.is_empty() {
-        bail!("no pixelstage run is going on this machine");
-    }
     ipc::quiet_logs();
+    if json {
+        let all = ids
+            .iter()
+            .map(|id| read(id, Duration::from_millis(300)))
+            .collect::<Result<Vec<_>>>()?;
+        let text = match (run_id, all.as_slice()) {
+            (Some(_), [one]) => serde_json::to_string(one)?,
+            _ => serde_json::to_string(&all)?,
+        };
+        println!("{text}");
+        return Ok(());
+    }
+    if ids.is_empty() {
+        println!("no pixelstage run is going on this machine");
+        return Ok(());
+    }
     for id in ids {
         let s = read(&id, Duration::from_millis(300))?;
-        if json {
-            println!("{}", serde_json::to_string(&s)?);
-            continue;
-        }
         println!("run {}", s.run_id);
         for p in &s.processes {
             let Some(h) = &p.heartbeat else {
@@ -275,7 +298,7 @@ pub fn status(run_id: Option<&str>, json: bool) -> Result<()> {
             let lat: Vec<String> = h
                 .latency
                 .iter()
-                .map(|(k, v)| format!("{k} {:.0}/{:.0} us", v[1], v[2]))
+                .map(|(k, v)| format!("{k} {:.0}/{:.0} us", v.p50_us, v.p99_us))
                 .collect();
             println!(
                 "  {:<14} {:<6} pid {:<7} generation {} restarts {} {:>6.0} ticks/s, heartbeat {:.0} ms ago{}",

@@ -181,12 +181,18 @@ fn status_reads_a_running_run_from_outside_and_says_when_none_is_going() {
     assert_eq!(hb["generation"], 0, "{m}");
     assert!(hb["rate_hz"].as_f64().unwrap() > 100.0, "{m}");
     assert!(hb["age_ms"].as_f64().unwrap() < 1000.0, "{m}");
-    assert!(hb["latency"]["setpoint"][0].as_f64().unwrap() >= 1.0, "{m}");
+    assert!(
+        hb["latency"]["setpoint"]["samples"].as_u64().unwrap() >= 1,
+        "{m}"
+    );
     let l = proc_of("locator-0");
     let frames = &l["heartbeat"]["latency"]["frames"];
-    assert!(frames[0].as_f64().unwrap() >= 1.0, "{l}");
+    assert!(frames["samples"].as_u64().unwrap() >= 1, "{l}");
     // p50 <= p99 <= max, all positive.
-    let v: Vec<f64> = (1..4).map(|i| frames[i].as_f64().unwrap()).collect();
+    let v: Vec<f64> = ["p50_us", "p99_us", "max_us"]
+        .iter()
+        .map(|k| frames[k].as_f64().unwrap())
+        .collect();
     assert!(v[0] > 0.0 && v[0] <= v[1] && v[1] <= v[2], "{l}");
     assert!(proc_of("orchestrator")["heartbeat"].is_null());
     // The servo loop runs at 1 kHz in realtime; telemetry flows while we watch.
@@ -203,6 +209,13 @@ fn status_reads_a_running_run_from_outside_and_says_when_none_is_going() {
         "{}",
         String::from_utf8_lossy(&o.stderr)
     );
+    // Without --run-id, --json lists the runs going (an array, empty when there is
+    // none; other tests' runs may be going) and succeeds.
+    let o = pixelstage().args(["status", "--json"]).output().unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let all: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let all = all.as_array().expect("an array of runs");
+    assert!(all.iter().all(|r| r["run_id"] != id.as_str()), "{all:?}");
 }
 
 /// The default launch file with a standby locator of another method (the model
