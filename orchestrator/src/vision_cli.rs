@@ -81,6 +81,18 @@ pub fn render(
         }
     }
     let cam = Camera::from_launch(l);
+    // A frame whose target centre is off the sensor has nothing to locate: refused
+    // (no file written), with the field of view.
+    let (u, v) = cam.project(x_um, y_um);
+    if !((0.0..cam.width as f64).contains(&u) && (0.0..cam.height as f64).contains(&v)) {
+        bail!(
+            "--x-um {x_um} --y-um {y_um}: the target's centre would be at ({u:.1}, {v:.1}) px, outside the {} x {} px frame; the field of view is {:.0} x {:.0} um around the principal point",
+            cam.width,
+            cam.height,
+            cam.width as f64 * cam.um_per_px,
+            cam.height as f64 * cam.um_per_px
+        );
+    }
     let scene = Scene::from_launch(l);
     let (tx, ty) = target_on_lcd(l);
     // Put the stage so that the target's centre is at (x, y) in the world.
@@ -95,7 +107,6 @@ pub fn render(
         .context("frame buffer of the wrong size")?
         .save(out)
         .with_context(|| format!("cannot write {}", out.display()))?;
-    let (u, v) = cam.project(x_um, y_um);
     Ok(serde_json::json!({
         "file": out.display().to_string(),
         "pattern": format!("{:?}", l.display.pattern).to_lowercase(),

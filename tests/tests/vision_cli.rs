@@ -48,6 +48,33 @@ fn rendered_frames_are_located_at_their_ground_truth() {
 }
 
 #[test]
+fn a_target_outside_the_field_of_view_is_refused_and_nothing_is_written() {
+    let dir = scratch("cli-fov");
+    let png = dir.join("f.png");
+    let o = pixelstage()
+        .args(["render", "--x-um", "5000000", "--out"])
+        .arg(&png)
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        e.contains("outside the 640 x 480 px frame")
+            && e.contains("field of view is 14336 x 10752 um"),
+        "{e}"
+    );
+    assert!(!png.exists());
+    // Just inside the frame's corner: rendered.
+    let o = pixelstage()
+        .args(["render", "--x-um=-7150", "--y-um=5350", "--out"])
+        .arg(&png)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(png.exists());
+}
+
+#[test]
 fn bad_files_get_a_status_each_and_a_non_zero_exit() {
     let dir = scratch("cli-bad");
     let good = dir.join("good.png");
