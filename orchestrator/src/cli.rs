@@ -83,11 +83,14 @@ enum Command {
         #[arg(long)]
         launch: Option<PathBuf>,
     },
-    /// Locate the target in PNG frames; one JSON object per line per file.
+    /// Locate the target in PNG frames; one JSON object per line per file. A frame
+    /// without a target is a status of its line (`not_found`, `low_contrast`, ...);
+    /// the exit status is 1 only when a file cannot be read.
     Locate {
-        /// Target pattern.
-        #[arg(long, value_enum, default_value = "crosshair")]
-        pattern: PatternArg,
+        /// Target pattern: auto (a crosshair, else a checker: the first that is
+        /// found), crosshair or checker.
+        #[arg(long, value_enum, default_value = "auto")]
+        pattern: LocatePatternArg,
         /// fit (the better-posed of the two model fits: generic, needing only the
         /// frame, and display, needing the launch file's display and camera),
         /// generic, display, or paper (the paper's method).
@@ -213,6 +216,25 @@ impl PatternArg {
         match self {
             PatternArg::Crosshair => pixelstage_interfaces::launch::PatternKind::Crosshair,
             PatternArg::Checker => pixelstage_interfaces::launch::PatternKind::Checker,
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy, clap::ValueEnum)]
+enum LocatePatternArg {
+    Auto,
+    Crosshair,
+    Checker,
+}
+
+impl LocatePatternArg {
+    /// The patterns to try, in order.
+    fn kinds(self) -> Vec<pixelstage_interfaces::launch::PatternKind> {
+        use pixelstage_interfaces::launch::PatternKind;
+        match self {
+            Self::Auto => vec![PatternKind::Crosshair, PatternKind::Checker],
+            Self::Crosshair => vec![PatternKind::Crosshair],
+            Self::Checker => vec![PatternKind::Checker],
         }
     }
 }
@@ -367,8 +389,12 @@ pub fn main_entry() -> ExitCode {
             launch,
             files,
         } => {
-            let r = vision_cli::load(launch.as_deref(), pattern.kind())
-                .and_then(|l| vision_cli::locate(&l, method.method(), &files));
+            let r = pattern
+                .kinds()
+                .into_iter()
+                .map(|k| vision_cli::load(launch.as_deref(), k))
+                .collect::<anyhow::Result<Vec<_>>>()
+                .and_then(|ls| vision_cli::locate(&ls, method.method(), &files));
             match r {
                 Ok(true) => ExitCode::SUCCESS,
                 Ok(false) => ExitCode::FAILURE,

@@ -216,7 +216,7 @@ pub fn read(run_id: &str, watch: Duration) -> Result<RunStatus> {
                 (
                     series::NAMES[i].to_string(),
                     LatencyStatus {
-                        samples: l.count as u64,
+                        samples: l.count,
                         p50_us: l.p50_ns as f64 * 1e-3,
                         p99_us: l.p99_ns as f64 * 1e-3,
                         max_us: l.max_ns as f64 * 1e-3,

@@ -372,13 +372,18 @@ fn generic_located(g: &GenericFit) -> Located {
 
 /// Locate the target in each file, printing one JSON object per line. Returns false
 /// if any file could not be read.
-pub fn locate(l: &Launch, method: Method, files: &[PathBuf]) -> Result<bool> {
-    let scene = Scene::from_launch(l);
-    let (tx, ty) = target_on_lcd(l);
-    let em = scene.emission(tx, ty);
-    let mut model = Model::default();
+pub fn locate(patterns: &[Launch], method: Method, files: &[PathBuf]) -> Result<bool> {
+    // Per pattern tried: its launch, the emission of its target, its fit's model.
+    let mut tries: Vec<(&Launch, Emission, Model, String)> = patterns
+        .iter()
+        .map(|l| {
+            let (tx, ty) = target_on_lcd(l);
+            let em = Scene::from_launch(l).emission(tx, ty);
+            let name = format!("{:?}", l.display.pattern).to_lowercase();
+            (l, em, Model::default(), name)
+        })
+        .collect();
     let mut all_read = true;
-    let pattern = format!("{:?}", l.display.pattern).to_lowercase();
     for f in files {
         let name = f.display().to_string();
         let line = match pixelstage_vision::png::read_frame(f) {
@@ -387,9 +392,35 @@ pub fn locate(l: &Launch, method: Method, files: &[PathBuf]) -> Result<bool> {
                 serde_json::json!({"file": name, "status": "unreadable", "error": format!("{e:#}")})
             }
             Ok(frame) => {
-                let mut j = locate_one(l, &em, method, &frame, &mut model);
+                // The first pattern found; when none is, the first's answer, with
+                // what the others said.
+                let mut first: Option<serde_json::Value> = None;
+                let mut others = serde_json::Map::new();
+                let mut found = None;
+                for (l, em, model, pattern) in tries.iter_mut() {
+                    let mut j = locate_one(l, em, method, &frame, model);
+                    j["pattern"] = serde_json::json!(pattern);
+                    if j["status"] == "ok" {
+                        found = Some(j);
+                        break;
+                    }
+                    if first.is_none() {
+                        first = Some(j);
+                    } else {
+                        others.insert(pattern.clone(), j["reason"].clone());
+                    }
+                }
+                let mut j = match found {
+                    Some(j) => j,
+                    None => {
+                        let mut j = first.unwrap_or_default();
+                        if !others.is_empty() {
+                            j["also_tried"] = serde_json::Value::Object(others);
+                        }
+                        j
+                    }
+                };
                 j["file"] = serde_json::json!(name);
-                j["pattern"] = serde_json::json!(pattern);
                 j["bits"] = serde_json::json!(frame.bits);
                 j["width"] = serde_json::json!(frame.width);
                 j["height"] = serde_json::json!(frame.height);

@@ -75,6 +75,58 @@ fn a_target_outside_the_field_of_view_is_refused_and_nothing_is_written() {
 }
 
 #[test]
+fn without_a_pattern_a_checker_is_found_as_a_checker_and_a_blank_frame_as_nothing() {
+    let dir = scratch("cli-auto");
+    let checker = dir.join("checker.png");
+    let o = pixelstage()
+        .args([
+            "render",
+            "--pattern",
+            "checker",
+            "--x-um",
+            "300",
+            "--seed",
+            "5",
+            "--out",
+        ])
+        .arg(&checker)
+        .output()
+        .unwrap();
+    assert!(o.status.success());
+    let truth = &json_lines(&o.stdout)[0];
+    let blank = dir.join("blank.png");
+    image::GrayImage::from_pixel(640, 480, image::Luma([12]))
+        .save(&blank)
+        .unwrap();
+    let o = pixelstage()
+        .arg("locate")
+        .args([&checker, &blank])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let l = json_lines(&o.stdout);
+    assert_eq!(
+        (&l[0]["status"], &l[0]["pattern"]),
+        (&"ok".into(), &"checker".into()),
+        "{}",
+        l[0]
+    );
+    let ex = l[0]["x_px"].as_f64().unwrap() - truth["x_px"].as_f64().unwrap();
+    assert!(ex.abs() < 0.01, "{ex}");
+    // Nothing in the blank frame, by either pattern, each with its reason.
+    assert_ne!(l[1]["status"], "ok", "{}", l[1]);
+    assert_eq!(l[1]["pattern"], "crosshair", "{}", l[1]);
+    assert!(l[1]["also_tried"]["checker"].is_string(), "{}", l[1]);
+    // Asked for a crosshair only, the checker frame is not one.
+    let o = pixelstage()
+        .args(["locate", "--pattern", "crosshair"])
+        .arg(&checker)
+        .output()
+        .unwrap();
+    assert_ne!(json_lines(&o.stdout)[0]["status"], "ok");
+}
+
+#[test]
 fn bad_files_get_a_status_each_and_a_non_zero_exit() {
     let dir = scratch("cli-bad");
     let good = dir.join("good.png");
@@ -109,14 +161,16 @@ fn bad_files_get_a_status_each_and_a_non_zero_exit() {
     assert!(lines[1]["error"].as_str().unwrap().len() > 5);
 }
 
-/// A frame with no target in it.
+/// A frame with no target in it (`render` refuses a target off the frame): the
+/// dark level and a little noise.
 fn image_black(path: &std::path::Path) {
-    let o = pixelstage()
-        .args(["render", "--x-um", "100000", "--out"])
-        .arg(path)
-        .output()
-        .unwrap();
-    assert!(o.status.success());
+    let mut state = 1u32;
+    image::GrayImage::from_fn(640, 480, |_, _| {
+        state = state.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
+        image::Luma([10 + (state >> 30) as u8])
+    })
+    .save(path)
+    .unwrap();
 }
 
 #[test]
