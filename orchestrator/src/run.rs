@@ -80,9 +80,17 @@ fn new_run_id() -> String {
     format!("{:08x}", (x ^ (x >> 32)) as u32)
 }
 
-/// "YYYYmmdd-HHMMSS" of now, UTC: the name of an output folder.
+/// "YYYYmmdd-HHMMSS" of now in the machine's time zone (`TZ`, else
+/// /etc/localtime; UTC when neither names one): the name of an output folder.
 pub(crate) fn stamp_now() -> String {
-    jiff::Timestamp::now().strftime("%Y%m%d-%H%M%S").to_string()
+    stamp_of(jiff::Timestamp::now(), &jiff::tz::TimeZone::system())
+}
+
+/// "YYYYmmdd-HHMMSS" of `t` in zone `tz`.
+fn stamp_of(t: jiff::Timestamp, tz: &jiff::tz::TimeZone) -> String {
+    t.to_zoned_datetime(tz.clone())
+        .strftime("%Y%m%d-%H%M%S")
+        .to_string()
 }
 
 /// The launch file `path`, or the built-in `builtin` (the text of `name`): the
@@ -783,3 +791,20 @@ pub fn compare_feedback(
 
 /// The built-in launch file of `compare-feedback`.
 pub const COMPARE_FEEDBACK_TEXT: &str = include_str!("../../deploy/compare-feedback.toml");
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn output_folders_are_named_in_local_time() {
+        let t: jiff::Timestamp = "2026-12-17T23:30:05Z".parse().unwrap();
+        let tokyo = jiff::tz::TimeZone::fixed(jiff::tz::offset(9));
+        assert_eq!(stamp_of(t, &tokyo), "20261218-083005");
+        assert_eq!(stamp_of(t, &jiff::tz::TimeZone::UTC), "20261217-233005");
+        // A named zone from the system's database, across a date line.
+        if let Ok(la) = jiff::tz::TimeZone::get("America/Los_Angeles") {
+            assert_eq!(stamp_of(t, &la), "20261217-153005");
+        }
+    }
+}
