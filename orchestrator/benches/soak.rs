@@ -346,104 +346,106 @@ fn plot_rss(
     minutes: f64,
 ) -> Result<(), String> {
     use plotters::prelude::*;
-    let e = |x: &dyn std::fmt::Display| x.to_string();
     register_font();
-    let root = BitMapBackend::new(file, (1100, 950)).into_drawing_area();
-    root.fill(&WHITE).map_err(|x| e(&x))?;
-    let root = root.titled(title, ("sans-serif", 24)).map_err(|x| e(&x))?;
-    let panels = root.split_evenly((2, 1));
-    let t1 = minutes;
-    type Field = fn(&Sample) -> u64;
-    let fields: [(&str, Field, f64); 2] = [
-        ("VmRSS (MB)", |s| s.rss_kb, 0.9),
-        ("RssAnon (MB)", |s| s.anon_kb, 0.15),
-    ];
-    for (p, (panel, (y_desc, field, room))) in panels.iter().zip(fields).enumerate() {
-        let (lo, hi) = samples
-            .iter()
-            .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), s| {
-                (lo.min(mb(field(s))), hi.max(mb(field(s))))
-            });
-        let span = (hi - lo).max(1.0);
-        // Head room above the lines for the legend (top) and the kills' names.
-        let (y0, y1) = ((lo - 0.05 * span).max(0.0), hi + room * span);
-        let mut chart = ChartBuilder::on(panel)
-            .margin(15)
-            .x_label_area_size(45)
-            .y_label_area_size(70)
-            .build_cartesian_2d(0.0..t1 * 1.02, y0..y1)
-            .map_err(|x| e(&x))?;
-        chart
-            .configure_mesh()
-            .x_desc("run time (min)")
-            .y_desc(y_desc)
-            .label_style(("sans-serif", 15))
-            .draw()
-            .map_err(|x| e(&x))?;
-        let mark = BLACK.mix(0.55);
-        for (i, k) in kills.iter().enumerate() {
-            let x = k.t_s / 60.0;
-            let a = chart
-                .draw_series(std::iter::once(PathElement::new(
-                    vec![(x, y0), (x, y1)],
-                    mark.stroke_width(2),
-                )))
-                .map_err(|x| e(&x))?;
-            if i == 0 && p == 0 {
-                a.label("SIGKILL").legend(move |(x, y)| {
-                    PathElement::new(vec![(x, y), (x + 20, y)], mark.stroke_width(2))
+    pixelstage::report::save_png(file, (1100, 950), |root| {
+        root.fill(&WHITE).map_err(|x| anyhow::anyhow!("{x}"))?;
+        let root = root
+            .titled(title, ("sans-serif", 24))
+            .map_err(|x| anyhow::anyhow!("{x}"))?;
+        let panels = root.split_evenly((2, 1));
+        let t1 = minutes;
+        type Field = fn(&Sample) -> u64;
+        let fields: [(&str, Field, f64); 2] = [
+            ("VmRSS (MB)", |s| s.rss_kb, 0.9),
+            ("RssAnon (MB)", |s| s.anon_kb, 0.15),
+        ];
+        for (p, (panel, (y_desc, field, room))) in panels.iter().zip(fields).enumerate() {
+            let (lo, hi) = samples
+                .iter()
+                .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), s| {
+                    (lo.min(mb(field(s))), hi.max(mb(field(s))))
                 });
-            }
-            if p == 0 && kills.len() <= 24 {
-                chart
-                    .draw_series(std::iter::once(Text::new(
-                        format!(" {}", k.process),
-                        (x, y1),
-                        ("sans-serif", 13).into_font().color(&BLACK),
-                    )))
-                    .map_err(|x| e(&x))?;
-            }
-        }
-        for (i, name) in NAMES.iter().enumerate() {
-            let color = PALETTE[i];
-            let mut pids: Vec<u32> = Vec::new();
-            for s in samples.iter().filter(|s| s.name == *name) {
-                if !pids.contains(&s.pid) {
-                    pids.push(s.pid);
-                }
-            }
-            for (g, pid) in pids.iter().enumerate() {
-                let pts: Vec<(f64, f64)> = samples
-                    .iter()
-                    .filter(|s| s.pid == *pid && s.name == *name)
-                    .map(|s| (s.t_s / 60.0, mb(field(s))))
-                    .collect();
-                chart
-                    .draw_series(pts.iter().map(|&q| Circle::new(q, 2, color.filled())))
-                    .map_err(|x| e(&x))?;
+            let span = (hi - lo).max(1.0);
+            // Head room above the lines for the legend (top) and the kills' names.
+            let (y0, y1) = ((lo - 0.05 * span).max(0.0), hi + room * span);
+            let mut chart = ChartBuilder::on(panel)
+                .margin(15)
+                .x_label_area_size(45)
+                .y_label_area_size(70)
+                .build_cartesian_2d(0.0..t1 * 1.02, y0..y1)
+                .map_err(|x| anyhow::anyhow!("{x}"))?;
+            chart
+                .configure_mesh()
+                .x_desc("run time (min)")
+                .y_desc(y_desc)
+                .label_style(("sans-serif", 15))
+                .draw()
+                .map_err(|x| anyhow::anyhow!("{x}"))?;
+            let mark = BLACK.mix(0.55);
+            for (i, k) in kills.iter().enumerate() {
+                let x = k.t_s / 60.0;
                 let a = chart
-                    .draw_series(LineSeries::new(pts, color.stroke_width(2)))
-                    .map_err(|x| e(&x))?;
-                if g == 0 && p == 0 {
-                    a.label(*name).legend(move |(x, y)| {
-                        PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2))
+                    .draw_series(std::iter::once(PathElement::new(
+                        vec![(x, y0), (x, y1)],
+                        mark.stroke_width(2),
+                    )))
+                    .map_err(|x| anyhow::anyhow!("{x}"))?;
+                if i == 0 && p == 0 {
+                    a.label("SIGKILL").legend(move |(x, y)| {
+                        PathElement::new(vec![(x, y), (x + 20, y)], mark.stroke_width(2))
                     });
                 }
+                if p == 0 && kills.len() <= 24 {
+                    chart
+                        .draw_series(std::iter::once(Text::new(
+                            format!(" {}", k.process),
+                            (x, y1),
+                            ("sans-serif", 13).into_font().color(&BLACK),
+                        )))
+                        .map_err(|x| anyhow::anyhow!("{x}"))?;
+                }
+            }
+            for (i, name) in NAMES.iter().enumerate() {
+                let color = PALETTE[i];
+                let mut pids: Vec<u32> = Vec::new();
+                for s in samples.iter().filter(|s| s.name == *name) {
+                    if !pids.contains(&s.pid) {
+                        pids.push(s.pid);
+                    }
+                }
+                for (g, pid) in pids.iter().enumerate() {
+                    let pts: Vec<(f64, f64)> = samples
+                        .iter()
+                        .filter(|s| s.pid == *pid && s.name == *name)
+                        .map(|s| (s.t_s / 60.0, mb(field(s))))
+                        .collect();
+                    chart
+                        .draw_series(pts.iter().map(|&q| Circle::new(q, 2, color.filled())))
+                        .map_err(|x| anyhow::anyhow!("{x}"))?;
+                    let a = chart
+                        .draw_series(LineSeries::new(pts, color.stroke_width(2)))
+                        .map_err(|x| anyhow::anyhow!("{x}"))?;
+                    if g == 0 && p == 0 {
+                        a.label(*name).legend(move |(x, y)| {
+                            PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2))
+                        });
+                    }
+                }
+            }
+            if p == 0 {
+                chart
+                    .configure_series_labels()
+                    .position(SeriesLabelPosition::UpperLeft)
+                    .background_style(WHITE.mix(0.85))
+                    .border_style(BLACK)
+                    .label_font(("sans-serif", 14))
+                    .draw()
+                    .map_err(|x| anyhow::anyhow!("{x}"))?;
             }
         }
-        if p == 0 {
-            chart
-                .configure_series_labels()
-                .position(SeriesLabelPosition::UpperLeft)
-                .background_style(WHITE.mix(0.85))
-                .border_style(BLACK)
-                .label_font(("sans-serif", 14))
-                .draw()
-                .map_err(|x| e(&x))?;
-        }
-    }
-    root.present().map_err(|x| e(&x))?;
-    Ok(())
+        Ok(())
+    })
+    .map_err(|x| x.to_string())
 }
 
 fn main() {

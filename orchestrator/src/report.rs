@@ -31,6 +31,26 @@ pub fn register_font() {
     });
 }
 
+/// Draw a `size` (width, height) RGB picture with `draw` and write it to `file` as
+/// a PNG (plotters draws into memory; the PNG is encoded by the `image` crate, the
+/// one image stack of the workspace).
+pub fn save_png(
+    file: &Path,
+    size: (u32, u32),
+    draw: impl FnOnce(&DrawingArea<BitMapBackend<'_>, plotters::coord::Shift>) -> Result<()>,
+) -> Result<()> {
+    let mut rgb = vec![0u8; size.0 as usize * size.1 as usize * 3];
+    {
+        let root = BitMapBackend::with_buffer(&mut rgb, size).into_drawing_area();
+        draw(&root)?;
+        root.present().map_err(|e| anyhow!("{e}"))?;
+    }
+    image::RgbImage::from_raw(size.0, size.1, rgb)
+        .ok_or_else(|| anyhow!("a {} x {} picture of the wrong size", size.0, size.1))?
+        .save(file)
+        .map_err(|e| anyhow!("cannot write {}: {e}", file.display()))
+}
+
 fn range(vals: impl Iterator<Item = f64>) -> (f64, f64) {
     let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
     for v in vals.filter(|v| v.is_finite()) {
@@ -47,107 +67,107 @@ fn range(vals: impl Iterator<Item = f64>) -> (f64, f64) {
 /// Commanded against true path in the XY plane, mm.
 pub fn plot_path(rows: &[Row], file: &Path) -> Result<()> {
     register_font();
-    let root = BitMapBackend::new(file, (900, 800)).into_drawing_area();
-    root.fill(&WHITE).map_err(|e| anyhow!("{e}"))?;
-    let all_x = rows
-        .iter()
-        .flat_map(|r| [r.cmd[0], r.truth[0]])
-        .map(|v| v / 1000.0);
-    let all_y = rows
-        .iter()
-        .flat_map(|r| [r.cmd[1], r.truth[1]])
-        .map(|v| v / 1000.0);
-    let (x0, x1) = range(all_x);
-    let (y0, y1) = range(all_y);
-    // Equal scales on both axes.
-    let span = (x1 - x0).max(y1 - y0);
-    let (xc, yc) = ((x0 + x1) / 2.0, (y0 + y1) / 2.0);
-    let mut chart = ChartBuilder::on(&root)
-        .caption("Stage path: commanded vs true", ("sans-serif", 26))
-        .margin(15)
-        .x_label_area_size(45)
-        .y_label_area_size(60)
-        .build_cartesian_2d(
-            xc - span / 2.0..xc + span / 2.0,
-            yc - span / 2.0..yc + span / 2.0,
-        )
-        .map_err(|e| anyhow!("{e}"))?;
-    chart
-        .configure_mesh()
-        .x_desc("x (mm)")
-        .y_desc("y (mm)")
-        .label_style(("sans-serif", 15))
-        .draw()
-        .map_err(|e| anyhow!("{e}"))?;
-    chart
-        .draw_series(LineSeries::new(
-            rows.iter().map(|r| (r.cmd[0] / 1000.0, r.cmd[1] / 1000.0)),
-            BLUE.stroke_width(3),
-        ))
-        .map_err(|e| anyhow!("{e}"))?
-        .label("commanded")
-        .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLUE.stroke_width(3)));
-    chart
-        .draw_series(LineSeries::new(
-            rows.iter()
-                .map(|r| (r.truth[0] / 1000.0, r.truth[1] / 1000.0)),
-            RED.stroke_width(1),
-        ))
-        .map_err(|e| anyhow!("{e}"))?
-        .label("true")
-        .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], RED));
-    chart
-        .configure_series_labels()
-        .background_style(WHITE.mix(0.8))
-        .border_style(BLACK)
-        .label_font(("sans-serif", 16))
-        .draw()
-        .map_err(|e| anyhow!("{e}"))?;
-    root.present().map_err(|e| anyhow!("{e}"))?;
-    Ok(())
+    save_png(file, (900, 800), |root| {
+        root.fill(&WHITE).map_err(|e| anyhow!("{e}"))?;
+        let all_x = rows
+            .iter()
+            .flat_map(|r| [r.cmd[0], r.truth[0]])
+            .map(|v| v / 1000.0);
+        let all_y = rows
+            .iter()
+            .flat_map(|r| [r.cmd[1], r.truth[1]])
+            .map(|v| v / 1000.0);
+        let (x0, x1) = range(all_x);
+        let (y0, y1) = range(all_y);
+        // Equal scales on both axes.
+        let span = (x1 - x0).max(y1 - y0);
+        let (xc, yc) = ((x0 + x1) / 2.0, (y0 + y1) / 2.0);
+        let mut chart = ChartBuilder::on(&root)
+            .caption("Stage path: commanded vs true", ("sans-serif", 26))
+            .margin(15)
+            .x_label_area_size(45)
+            .y_label_area_size(60)
+            .build_cartesian_2d(
+                xc - span / 2.0..xc + span / 2.0,
+                yc - span / 2.0..yc + span / 2.0,
+            )
+            .map_err(|e| anyhow!("{e}"))?;
+        chart
+            .configure_mesh()
+            .x_desc("x (mm)")
+            .y_desc("y (mm)")
+            .label_style(("sans-serif", 15))
+            .draw()
+            .map_err(|e| anyhow!("{e}"))?;
+        chart
+            .draw_series(LineSeries::new(
+                rows.iter().map(|r| (r.cmd[0] / 1000.0, r.cmd[1] / 1000.0)),
+                BLUE.stroke_width(3),
+            ))
+            .map_err(|e| anyhow!("{e}"))?
+            .label("commanded")
+            .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLUE.stroke_width(3)));
+        chart
+            .draw_series(LineSeries::new(
+                rows.iter()
+                    .map(|r| (r.truth[0] / 1000.0, r.truth[1] / 1000.0)),
+                RED.stroke_width(1),
+            ))
+            .map_err(|e| anyhow!("{e}"))?
+            .label("true")
+            .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], RED));
+        chart
+            .configure_series_labels()
+            .background_style(WHITE.mix(0.8))
+            .border_style(BLACK)
+            .label_font(("sans-serif", 16))
+            .draw()
+            .map_err(|e| anyhow!("{e}"))?;
+        Ok(())
+    })
 }
 
 /// Tracking error (commanded - true) of each axis against time, um.
 pub fn plot_error(rows: &[Row], file: &Path) -> Result<()> {
     register_font();
-    let root = BitMapBackend::new(file, (1100, 600)).into_drawing_area();
-    root.fill(&WHITE).map_err(|e| anyhow!("{e}"))?;
-    let err = |r: &Row, i: usize| r.cmd[i] - r.truth[i];
-    let (t0, t1) = range(rows.iter().map(|r| r.t_s));
-    let (e0, e1) = range(rows.iter().flat_map(|r| [err(r, 0), err(r, 1)]));
-    let mut chart = ChartBuilder::on(&root)
-        .caption("Tracking error (commanded - true)", ("sans-serif", 26))
-        .margin(15)
-        .x_label_area_size(45)
-        .y_label_area_size(70)
-        .build_cartesian_2d(t0..t1, e0..e1)
-        .map_err(|e| anyhow!("{e}"))?;
-    chart
-        .configure_mesh()
-        .x_desc("t (s)")
-        .y_desc("error (um)")
-        .label_style(("sans-serif", 15))
-        .draw()
-        .map_err(|e| anyhow!("{e}"))?;
-    for (i, (name, color)) in [("x", BLUE), ("y", RED)].into_iter().enumerate() {
+    save_png(file, (1100, 600), |root| {
+        root.fill(&WHITE).map_err(|e| anyhow!("{e}"))?;
+        let err = |r: &Row, i: usize| r.cmd[i] - r.truth[i];
+        let (t0, t1) = range(rows.iter().map(|r| r.t_s));
+        let (e0, e1) = range(rows.iter().flat_map(|r| [err(r, 0), err(r, 1)]));
+        let mut chart = ChartBuilder::on(&root)
+            .caption("Tracking error (commanded - true)", ("sans-serif", 26))
+            .margin(15)
+            .x_label_area_size(45)
+            .y_label_area_size(70)
+            .build_cartesian_2d(t0..t1, e0..e1)
+            .map_err(|e| anyhow!("{e}"))?;
         chart
-            .draw_series(LineSeries::new(
-                rows.iter().map(|r| (r.t_s, err(r, i))),
-                color,
-            ))
-            .map_err(|e| anyhow!("{e}"))?
-            .label(name)
-            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color));
-    }
-    chart
-        .configure_series_labels()
-        .background_style(WHITE.mix(0.8))
-        .border_style(BLACK)
-        .label_font(("sans-serif", 16))
-        .draw()
-        .map_err(|e| anyhow!("{e}"))?;
-    root.present().map_err(|e| anyhow!("{e}"))?;
-    Ok(())
+            .configure_mesh()
+            .x_desc("t (s)")
+            .y_desc("error (um)")
+            .label_style(("sans-serif", 15))
+            .draw()
+            .map_err(|e| anyhow!("{e}"))?;
+        for (i, (name, color)) in [("x", BLUE), ("y", RED)].into_iter().enumerate() {
+            chart
+                .draw_series(LineSeries::new(
+                    rows.iter().map(|r| (r.t_s, err(r, i))),
+                    color,
+                ))
+                .map_err(|e| anyhow!("{e}"))?
+                .label(name)
+                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color));
+        }
+        chart
+            .configure_series_labels()
+            .background_style(WHITE.mix(0.8))
+            .border_style(BLACK)
+            .label_font(("sans-serif", 16))
+            .draw()
+            .map_err(|e| anyhow!("{e}"))?;
+        Ok(())
+    })
 }
 
 /// One series of a line or scatter plot.
@@ -171,55 +191,55 @@ pub fn plot_series(
     series: &[Series],
 ) -> Result<()> {
     register_font();
-    let root = BitMapBackend::new(file, (1000, 620)).into_drawing_area();
-    root.fill(&WHITE).map_err(|e| anyhow!("{e}"))?;
-    let (x0, x1) = range(series.iter().flat_map(|s| s.points.iter().map(|p| p.0)));
-    let (y0, y1) = range(series.iter().flat_map(|s| s.points.iter().map(|p| p.1)));
-    let mut chart = ChartBuilder::on(&root)
-        .caption(title, ("sans-serif", 24))
-        .margin(15)
-        .x_label_area_size(45)
-        .y_label_area_size(80)
-        .build_cartesian_2d(x0..x1, y0..y1)
-        .map_err(|e| anyhow!("{e}"))?;
-    chart
-        .configure_mesh()
-        .x_desc(x_desc)
-        .y_desc(y_desc)
-        .label_style(("sans-serif", 15))
-        .draw()
-        .map_err(|e| anyhow!("{e}"))?;
-    for s in series {
-        let color = s.color;
-        let legend = move |(x, y): (i32, i32)| {
-            PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2))
-        };
-        if s.markers {
-            chart
-                .draw_series(s.points.iter().map(|&p| Circle::new(p, 4, color.filled())))
-                .map_err(|e| anyhow!("{e}"))?
-                .label(s.label)
-                .legend(legend);
-        } else {
-            chart
-                .draw_series(LineSeries::new(
-                    s.points.iter().copied(),
-                    color.stroke_width(2),
-                ))
-                .map_err(|e| anyhow!("{e}"))?
-                .label(s.label)
-                .legend(legend);
+    save_png(file, (1000, 620), |root| {
+        root.fill(&WHITE).map_err(|e| anyhow!("{e}"))?;
+        let (x0, x1) = range(series.iter().flat_map(|s| s.points.iter().map(|p| p.0)));
+        let (y0, y1) = range(series.iter().flat_map(|s| s.points.iter().map(|p| p.1)));
+        let mut chart = ChartBuilder::on(&root)
+            .caption(title, ("sans-serif", 24))
+            .margin(15)
+            .x_label_area_size(45)
+            .y_label_area_size(80)
+            .build_cartesian_2d(x0..x1, y0..y1)
+            .map_err(|e| anyhow!("{e}"))?;
+        chart
+            .configure_mesh()
+            .x_desc(x_desc)
+            .y_desc(y_desc)
+            .label_style(("sans-serif", 15))
+            .draw()
+            .map_err(|e| anyhow!("{e}"))?;
+        for s in series {
+            let color = s.color;
+            let legend = move |(x, y): (i32, i32)| {
+                PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2))
+            };
+            if s.markers {
+                chart
+                    .draw_series(s.points.iter().map(|&p| Circle::new(p, 4, color.filled())))
+                    .map_err(|e| anyhow!("{e}"))?
+                    .label(s.label)
+                    .legend(legend);
+            } else {
+                chart
+                    .draw_series(LineSeries::new(
+                        s.points.iter().copied(),
+                        color.stroke_width(2),
+                    ))
+                    .map_err(|e| anyhow!("{e}"))?
+                    .label(s.label)
+                    .legend(legend);
+            }
         }
-    }
-    chart
-        .configure_series_labels()
-        .background_style(WHITE.mix(0.8))
-        .border_style(BLACK)
-        .label_font(("sans-serif", 15))
-        .draw()
-        .map_err(|e| anyhow!("{e}"))?;
-    root.present().map_err(|e| anyhow!("{e}"))?;
-    Ok(())
+        chart
+            .configure_series_labels()
+            .background_style(WHITE.mix(0.8))
+            .border_style(BLACK)
+            .label_font(("sans-serif", 15))
+            .draw()
+            .map_err(|e| anyhow!("{e}"))?;
+        Ok(())
+    })
 }
 
 /// Run `exe run --quiet --launch LAUNCH --out OUT` (a benchmark's run of the whole
