@@ -64,26 +64,51 @@ fn range(vals: impl Iterator<Item = f64>) -> (f64, f64) {
     (lo - pad, hi + pad)
 }
 
-/// Commanded against true path in the XY plane, mm.
+/// The magnification that shows errors of up to `emax_um` as 4 % of a path
+/// `span_um` across: a 1-2-5 step, at least 1.
+pub fn error_magnification(emax_um: f64, span_um: f64) -> f64 {
+    if !(emax_um > 0.0 && span_um > 0.0) {
+        return 1.0;
+    }
+    let want = 0.04 * span_um / emax_um;
+    if want <= 1.0 {
+        return 1.0;
+    }
+    let decade = 10f64.powf(want.log10().floor());
+    let step = [5.0, 2.0, 1.0]
+        .into_iter()
+        .find(|m| m * decade <= want)
+        .unwrap_or(1.0);
+    step * decade
+}
+
+/// Commanded path and the true one with its error magnified (ballbar style: the
+/// true point drawn at commanded + k (true - commanded)) in the XY plane, mm.
 pub fn plot_path(rows: &[Row], file: &Path) -> Result<()> {
     register_font();
     save_png(file, (900, 800), |root| {
         root.fill(&WHITE).map_err(|e| anyhow!("{e}"))?;
-        let all_x = rows
+        let (x0, x1) = range(rows.iter().map(|r| r.cmd[0] / 1000.0));
+        let (y0, y1) = range(rows.iter().map(|r| r.cmd[1] / 1000.0));
+        let emax = rows
             .iter()
-            .flat_map(|r| [r.cmd[0], r.truth[0]])
-            .map(|v| v / 1000.0);
-        let all_y = rows
-            .iter()
-            .flat_map(|r| [r.cmd[1], r.truth[1]])
-            .map(|v| v / 1000.0);
-        let (x0, x1) = range(all_x);
-        let (y0, y1) = range(all_y);
-        // Equal scales on both axes.
-        let span = (x1 - x0).max(y1 - y0);
+            .map(|r| (r.truth[0] - r.cmd[0]).hypot(r.truth[1] - r.cmd[1]))
+            .filter(|e| e.is_finite())
+            .fold(0.0, f64::max);
+        let k = error_magnification(emax, 1000.0 * (x1 - x0).max(y1 - y0));
+        let shown = |r: &Row, i: usize| (r.cmd[i] + k * (r.truth[i] - r.cmd[i])) / 1000.0;
+        let (x0, x1) = range(rows.iter().flat_map(|r| [r.cmd[0] / 1000.0, shown(r, 0)]));
+        let (y0, y1) = range(rows.iter().flat_map(|r| [r.cmd[1] / 1000.0, shown(r, 1)]));
+        // Equal scales on both axes, and room in the corners for the legend.
+        let span = 1.3 * (x1 - x0).max(y1 - y0);
         let (xc, yc) = ((x0 + x1) / 2.0, (y0 + y1) / 2.0);
-        let mut chart = ChartBuilder::on(&root)
-            .caption("Stage path: commanded vs true", ("sans-serif", 26))
+        let caption = if k > 1.0 {
+            format!("Stage path: commanded and true, error x{k}")
+        } else {
+            "Stage path: commanded and true".to_string()
+        };
+        let mut chart = ChartBuilder::on(root)
+            .caption(caption, ("sans-serif", 26))
             .margin(15)
             .x_label_area_size(45)
             .y_label_area_size(60)
@@ -102,22 +127,26 @@ pub fn plot_path(rows: &[Row], file: &Path) -> Result<()> {
         chart
             .draw_series(LineSeries::new(
                 rows.iter().map(|r| (r.cmd[0] / 1000.0, r.cmd[1] / 1000.0)),
-                BLUE.stroke_width(3),
+                BLUE.stroke_width(2),
             ))
             .map_err(|e| anyhow!("{e}"))?
             .label("commanded")
-            .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLUE.stroke_width(3)));
+            .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLUE.stroke_width(2)));
         chart
             .draw_series(LineSeries::new(
-                rows.iter()
-                    .map(|r| (r.truth[0] / 1000.0, r.truth[1] / 1000.0)),
+                rows.iter().map(|r| (shown(r, 0), shown(r, 1))),
                 RED.stroke_width(1),
             ))
             .map_err(|e| anyhow!("{e}"))?
-            .label("true")
+            .label(if k > 1.0 {
+                format!("true, error x{k} (largest {emax:.2} um)")
+            } else {
+                format!("true (largest error {emax:.2} um)")
+            })
             .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], RED));
         chart
             .configure_series_labels()
+            .position(SeriesLabelPosition::UpperLeft)
             .background_style(WHITE.mix(0.8))
             .border_style(BLACK)
             .label_font(("sans-serif", 16))
@@ -364,5 +393,23 @@ pub fn trace_figures(trace: &Path, settle_s: f64, limit_v: f64) -> TraceFigures 
         settled_max_um: late.1,
         saturated: saturated as f64 / all.2.max(1) as f64,
         drive_step_rms_v: (steps / nsteps.max(1) as f64).sqrt(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn path_errors_are_magnified_to_a_few_percent_of_the_path_by_1_2_5_steps() {
+        // 1.75 um on a 2 mm square: 80 um wanted, x 45.7, so x 20.
+        assert_eq!(error_magnification(1.75, 2000.0), 20.0);
+        assert_eq!(error_magnification(0.35, 2000.0), 200.0);
+        assert_eq!(error_magnification(8.0, 2000.0), 10.0);
+        assert_eq!(error_magnification(1.0, 2_000_000.0), 50_000.0);
+        // Errors already visible, or none: no magnification.
+        assert_eq!(error_magnification(500.0, 2000.0), 1.0);
+        assert_eq!(error_magnification(0.0, 2000.0), 1.0);
+        assert_eq!(error_magnification(f64::NAN, 2000.0), 1.0);
     }
 }
