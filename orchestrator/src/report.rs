@@ -164,7 +164,7 @@ pub fn plot_error(rows: &[Row], file: &Path) -> Result<()> {
         let err = |r: &Row, i: usize| r.cmd[i] - r.truth[i];
         let (t0, t1) = range(rows.iter().map(|r| r.t_s));
         let (e0, e1) = range(rows.iter().flat_map(|r| [err(r, 0), err(r, 1)]));
-        let mut chart = ChartBuilder::on(&root)
+        let mut chart = ChartBuilder::on(root)
             .caption("Tracking error (commanded - true)", ("sans-serif", 26))
             .margin(15)
             .x_label_area_size(45)
@@ -224,7 +224,7 @@ pub fn plot_series(
         root.fill(&WHITE).map_err(|e| anyhow!("{e}"))?;
         let (x0, x1) = range(series.iter().flat_map(|s| s.points.iter().map(|p| p.0)));
         let (y0, y1) = range(series.iter().flat_map(|s| s.points.iter().map(|p| p.1)));
-        let mut chart = ChartBuilder::on(&root)
+        let mut chart = ChartBuilder::on(root)
             .caption(title, ("sans-serif", 24))
             .margin(15)
             .x_label_area_size(45)
