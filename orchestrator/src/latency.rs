@@ -7,7 +7,7 @@ use std::path::Path;
 
 use anyhow::{Context as _, Result};
 use hdrhistogram::Histogram;
-use pixelstage_node::latency::{self as lat, ProcessFile};
+use pixelstage_node::latency as lat;
 
 use crate::report::{self, Series};
 
@@ -53,22 +53,33 @@ pub fn collect(log_dir: &Path) -> Result<BTreeMap<String, Histogram<u64>>> {
     let Ok(rd) = std::fs::read_dir(log_dir) else {
         return Ok(out);
     };
-    let mut files: Vec<_> = rd
+    // latency-PROCESS-GENERATION.hlog (a process name may hold '-').
+    let mut files: Vec<(std::path::PathBuf, String)> = rd
         .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| {
-            p.file_name()
-                .and_then(|n| n.to_str())
-                .is_some_and(|n| n.starts_with("latency-") && n.ends_with(".json"))
+        .filter_map(|p| {
+            let n = p.file_name()?.to_str()?;
+            let stem = n.strip_prefix("latency-")?.strip_suffix(".hlog")?;
+            let (process, generation) = stem.rsplit_once('-')?;
+            generation.parse::<u32>().ok()?;
+            let process = process.to_string();
+            Some((p, process))
         })
         .collect();
     files.sort();
-    for f in files {
-        let text = std::fs::read(&f).with_context(|| format!("cannot read {}", f.display()))?;
-        let pf: ProcessFile = serde_json::from_slice(&text)
-            .with_context(|| format!("{}: not a latency file", f.display()))?;
-        for s in &pf.series {
-            let h = lat::histogram(s);
-            let key = format!("{}@{}", s.series, pf.process);
+    for (f, process) in files {
+        let size = std::fs::metadata(&f).map(|m| m.len()).unwrap_or(0);
+        if size > lat::MAX_LOG_BYTES as u64 {
+            anyhow::bail!(
+                "{}: {size} bytes, more than the {} of a latency log",
+                f.display(),
+                lat::MAX_LOG_BYTES
+            );
+        }
+        let bytes = std::fs::read(&f).with_context(|| format!("cannot read {}", f.display()))?;
+        let series = lat::read(&bytes)
+            .map_err(|e| anyhow::anyhow!("{}: not a latency log: {e}", f.display()))?;
+        for (name, h) in series {
+            let key = format!("{name}@{process}");
             match out.get_mut(&key) {
                 Some(m) => {
                     let _ = m.add(&h);

@@ -199,6 +199,16 @@ fn status_reads_a_running_run_from_outside_and_says_when_none_is_going() {
     assert!(s["telemetry_hz"].as_f64().unwrap() > 100.0, "{s}");
     assert!(s["latest"]["tick"].as_u64().unwrap() > 100, "{s}");
     assert!(child.wait_with_output().unwrap().status.success());
+    // The whole run's latency histograms: standard HdrHistogram interval logs, merged
+    // into the summary.
+    let log = std::fs::read_to_string(dir.join("out/logs/latency-locator-0.hlog")).unwrap();
+    assert!(
+        log.starts_with("#pixelstage latency of process locator"),
+        "{log}"
+    );
+    assert!(log.lines().any(|l| l.starts_with("Tag=frames,")), "{log}");
+    let sum = summary(&dir.join("out"));
+    assert!(sum["latency"]["frames@locator"].is_object(), "{sum}");
     let o = pixelstage()
         .args(["status", "--run-id", &id])
         .output()

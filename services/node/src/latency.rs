@@ -82,63 +82,73 @@ fn summarise(h: &Histogram<u64>) -> SeriesLatency {
     }
 }
 
-/// One series of a run as written to disk: its recorded values and their counts.
-#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
-pub struct SeriesFile {
-    /// The series' name ([`series::NAMES`]).
-    pub series: String,
-    /// `[value_ns, count]` of every distinct recorded value (HDR, 3 digits).
-    pub counts: Vec<[u64; 2]>,
-}
-
-/// The whole run's histograms of one process, as written by [`write`].
-#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
-pub struct ProcessFile {
-    /// The process's name.
-    pub process: String,
-    /// Its generation.
-    pub generation: u32,
-    /// Its series that have samples.
-    pub series: Vec<SeriesFile>,
-}
-
-/// Write the whole run's histograms to `path` (nothing if none was recorded).
+/// Write the whole run's histograms to `path` (nothing if none was recorded) as a
+/// standard HdrHistogram interval log: one interval per series, tagged with the
+/// series' name ([`series::NAMES`]), values in ns, V2 compressed encoding; a comment
+/// names the process and its generation. HdrHistogram's tools (HistogramLogAnalyzer,
+/// `HistogramLogProcessor`) read it.
 pub fn write(path: &Path, process: &str, generation: u32) -> std::io::Result<bool> {
+    use hdrhistogram::serialization::interval_log::{IntervalLogWriterBuilder, Tag};
+    use hdrhistogram::serialization::V2DeflateSerializer;
     let g = BOOK.lock().unwrap_or_else(|p| p.into_inner());
     let Some(b) = g.as_ref() else {
         return Ok(false);
     };
-    let series = b
-        .total
-        .iter()
-        .enumerate()
-        .filter_map(|(i, h)| {
-            let h = h.as_ref()?;
-            Some(SeriesFile {
-                series: series::NAMES[i].to_string(),
-                counts: h
-                    .iter_recorded()
-                    .map(|v| [v.value_iterated_to(), v.count_at_value()])
-                    .collect(),
-            })
-        })
-        .collect();
-    let f = ProcessFile {
-        process: process.to_string(),
-        generation,
-        series,
-    };
-    std::fs::write(path, serde_json::to_vec(&f).map_err(std::io::Error::other)?)?;
+    let mut out = Vec::new();
+    let mut ser = V2DeflateSerializer::new();
+    let start = std::time::SystemTime::now();
+    let mut log = IntervalLogWriterBuilder::new()
+        .add_comment(&format!(
+            "pixelstage latency of process {process}, generation {generation}; values in ns; one interval per series, tagged with its name"
+        ))
+        .with_start_time(start)
+        .with_base_time(start)
+        .begin_log_with(&mut out, &mut ser)?;
+    for (i, h) in b.total.iter().enumerate() {
+        let Some(h) = h.as_ref() else { continue };
+        let tag = Tag::new(series::NAMES[i]);
+        log.write_histogram(h, std::time::Duration::ZERO, std::time::Duration::ZERO, tag)
+            .map_err(|e| std::io::Error::other(format!("{e:?}")))?;
+    }
+    drop(log);
+    std::fs::write(path, out)?;
     Ok(true)
 }
 
-/// Rebuild a histogram from a written series.
-pub fn histogram(s: &SeriesFile) -> Histogram<u64> {
-    let mut h = new_hist();
-    for &[v, n] in &s.counts {
-        h.saturating_record_n(v.clamp(1, MAX_NS), n);
+/// Most bytes of an interval log [`read`] takes (a run's log is a few kB).
+pub const MAX_LOG_BYTES: usize = 16 << 20;
+
+/// The series of an interval log written by [`write`]: (series name, histogram),
+/// in the file's order. Errors name what is wrong (not a log, a bad histogram, an
+/// untagged or oversized one).
+pub fn read(bytes: &[u8]) -> Result<Vec<(String, Histogram<u64>)>, String> {
+    use base64::Engine as _;
+    use hdrhistogram::serialization::interval_log::{IntervalLogIterator, LogEntry};
+    use hdrhistogram::serialization::Deserializer;
+    if bytes.len() > MAX_LOG_BYTES {
+        return Err(format!(
+            "{} bytes: more than the {MAX_LOG_BYTES} of a latency log",
+            bytes.len()
+        ));
     }
-    h
+    let mut out = Vec::new();
+    let mut de = Deserializer::new();
+    for (n, e) in IntervalLogIterator::new(bytes).enumerate() {
+        let e = e.map_err(|e| format!("entry {}: not an interval log entry: {e:?}", n + 1))?;
+        let LogEntry::Interval(ih) = e else { continue };
+        let name = ih
+            .tag()
+            .map(|t| t.as_str().to_string())
+            .ok_or_else(|| format!("entry {}: a histogram without its series tag", n + 1))?;
+        let raw = base64::engine::general_purpose::STANDARD
+            .decode(ih.encoded_histogram())
+            .map_err(|e| format!("series {name}: not base64: {e}"))?;
+        let h: Histogram<u64> = de
+            .deserialize(&mut std::io::Cursor::new(raw))
+            .map_err(|e| format!("series {name}: not an HdrHistogram: {e:?}"))?;
+        out.push((name, h));
+    }
+    Ok(out)
 }
 
 #[cfg(test)]
@@ -161,14 +171,30 @@ mod tests {
         assert_eq!(interval()[Channel::Frames as usize].count, 0);
         let dir = std::env::temp_dir().join(format!("pxs-lat-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
-        let p = dir.join("l.json");
+        let p = dir.join("l.hlog");
         assert!(write(&p, "locator", 2).unwrap());
-        let back: ProcessFile = serde_json::from_slice(&std::fs::read(&p).unwrap()).unwrap();
-        assert_eq!(back.generation, 2);
-        let s = back.series.iter().find(|s| s.series == "frames").unwrap();
-        let h = histogram(s);
+        let text = std::fs::read(&p).unwrap();
+        // The standard interval log: a comment, StartTime and BaseTime, one tagged
+        // line per series.
+        let t = String::from_utf8_lossy(&text);
+        assert!(
+            t.starts_with("#pixelstage latency of process locator, generation 2"),
+            "{t}"
+        );
+        assert!(
+            t.contains("#[StartTime: ") && t.contains("#[BaseTime: "),
+            "{t}"
+        );
+        assert!(t.lines().any(|l| l.starts_with("Tag=frames,")), "{t}");
+        let back = read(&text).unwrap();
+        let h = &back.iter().find(|(n, _)| n == "frames").unwrap().1;
         assert_eq!(h.len(), 1000);
         assert!((h.value_at_quantile(0.99) as f64 - 990_000.0).abs() < 1000.0);
         std::fs::remove_dir_all(&dir).unwrap();
+        // Not a log, a bad histogram: errors, no panic.
+        assert!(read(b"Tag=frames,0.0,0.0,0.0,AAAA\n").is_err());
+        assert!(read(b"Tag=frames,0.0,0.0,0.0,!!!\n").is_err());
+        assert!(read(b"1.0,x\n").is_err());
+        assert!(read(b"").unwrap().is_empty());
     }
 }

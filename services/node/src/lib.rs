@@ -1015,7 +1015,7 @@ pub fn service_main(f: impl FnOnce(&Ctx) -> Result<()>) -> std::process::ExitCod
     let result = Ctx::from_env().and_then(|ctx| {
         let r = f(&ctx);
         if let Some(dir) = &ctx.log_dir {
-            let p = dir.join(format!("latency-{}-{}.json", ctx.worker, ctx.generation));
+            let p = dir.join(format!("latency-{}-{}.hlog", ctx.worker, ctx.generation));
             if let Err(e) = latency::write(&p, &ctx.worker, ctx.generation) {
                 eprintln!("warning: cannot write {}: {e}", p.display());
             }
