@@ -157,6 +157,17 @@ enum Command {
     /// Benchmarks of the running system.
     #[command(subcommand)]
     Bench(BenchCommand),
+    /// Print the processes of a launch file by host and the channels between them
+    /// (publisher -> subscribers, marked where they cross hosts); `--mermaid`: a
+    /// Mermaid flowchart for docs.
+    Graph {
+        /// The launch file; default: the built-in one.
+        #[arg(long)]
+        launch: Option<PathBuf>,
+        /// Print a Mermaid flowchart instead of text.
+        #[arg(long)]
+        mermaid: bool,
+    },
     /// Validate a launch file without running it: its fields, its path (or
     /// --toolpath), its programs and frame folders; prints what it would run.
     Check {
@@ -449,6 +460,25 @@ pub fn main_entry() -> ExitCode {
             match run::compare_feedback(launch, out, quiet) {
                 Ok(run::Outcome::Completed) => ExitCode::SUCCESS,
                 Ok(run::Outcome::Interrupted) => ExitCode::from(130),
+                Err(e) => {
+                    eprintln!("error: {e:#}");
+                    ExitCode::FAILURE
+                }
+            }
+        }
+        Command::Graph { launch, mermaid } => {
+            match vision_cli::launch_or_builtin(launch.as_deref()) {
+                Ok(l) => {
+                    print!(
+                        "{}",
+                        if mermaid {
+                            crate::graph::mermaid(&l)
+                        } else {
+                            crate::graph::text(&l)
+                        }
+                    );
+                    ExitCode::SUCCESS
+                }
                 Err(e) => {
                     eprintln!("error: {e:#}");
                     ExitCode::FAILURE

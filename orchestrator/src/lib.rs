@@ -18,6 +18,7 @@ pub mod control_cli;
 pub mod faults;
 pub mod floor;
 pub mod fuzz;
+pub mod graph;
 pub mod latency;
 pub mod locate_eval;
 pub mod procs;

@@ -32,7 +32,7 @@ pub fn load(launch: Option<&Path>, pattern: PatternKind) -> Result<Launch> {
 }
 
 /// The launch file at `launch`, or the built-in one.
-fn launch_or_builtin(launch: Option<&Path>) -> Result<Launch> {
+pub fn launch_or_builtin(launch: Option<&Path>) -> Result<Launch> {
     Ok(match launch {
         Some(p) => Launch::load(p)?,
         None => Launch::parse(Launch::DEFAULT_TEXT, "deploy/sim.toml (built in)")?,
