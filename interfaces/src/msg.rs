@@ -15,7 +15,15 @@ use iceoryx2::prelude::ZeroCopySend;
 
 /// Header carried by every message.
 #[derive(
-    Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable,
+    Debug,
+    Clone,
+    Copy,
+    Default,
+    PartialEq,
+    ZeroCopySend,
+    bytemuck::Pod,
+    bytemuck::Zeroable,
+    serde::Serialize,
 )]
 #[repr(C)]
 pub struct Stamp {
@@ -102,7 +110,15 @@ pub struct Control {
 
 /// Supervisor -> vision: what the LCD shows from `stamp.t_ns` on.
 #[derive(
-    Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable,
+    Debug,
+    Clone,
+    Copy,
+    Default,
+    PartialEq,
+    ZeroCopySend,
+    bytemuck::Pod,
+    bytemuck::Zeroable,
+    serde::Serialize,
 )]
 #[type_name("pixelstage::Display")]
 #[repr(C)]
@@ -121,7 +137,15 @@ pub struct Display {
 /// loop interpolates between them (cubic Hermite) every tick and feeds forward the
 /// interpolant's velocity and acceleration.
 #[derive(
-    Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable,
+    Debug,
+    Clone,
+    Copy,
+    Default,
+    PartialEq,
+    ZeroCopySend,
+    bytemuck::Pod,
+    bytemuck::Zeroable,
+    serde::Serialize,
 )]
 #[type_name("pixelstage::Setpoint")]
 #[repr(C)]
@@ -157,7 +181,15 @@ pub mod pixel_format {
 /// Camera -> locator, recorder: header of a frame; the pixels follow as the `[u8]`
 /// payload of the same sample (`stride * height` bytes).
 #[derive(
-    Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable,
+    Debug,
+    Clone,
+    Copy,
+    Default,
+    PartialEq,
+    ZeroCopySend,
+    bytemuck::Pod,
+    bytemuck::Zeroable,
+    serde::Serialize,
 )]
 #[type_name("pixelstage::FrameHeader")]
 #[repr(C)]
@@ -249,7 +281,15 @@ pub mod status {
 
 /// Vision -> motion, supervisor: where the camera saw the target.
 #[derive(
-    Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable,
+    Debug,
+    Clone,
+    Copy,
+    Default,
+    PartialEq,
+    ZeroCopySend,
+    bytemuck::Pod,
+    bytemuck::Zeroable,
+    serde::Serialize,
 )]
 #[type_name("pixelstage::Measurement")]
 #[repr(C)]
@@ -301,7 +341,15 @@ impl Measurement {
 
 /// Motion -> supervisor, recorder: one servo tick.
 #[derive(
-    Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable,
+    Debug,
+    Clone,
+    Copy,
+    Default,
+    PartialEq,
+    ZeroCopySend,
+    bytemuck::Pod,
+    bytemuck::Zeroable,
+    serde::Serialize,
 )]
 #[type_name("pixelstage::Telemetry")]
 #[repr(C)]
@@ -437,7 +485,15 @@ pub fn from_field(f: &[u8]) -> String {
 /// Supervisor -> motion: a plant model identified online for one axis, in the form
 /// of Eq. 12 (u in V, y in mm, 1 ms samples).
 #[derive(
-    Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable,
+    Debug,
+    Clone,
+    Copy,
+    Default,
+    PartialEq,
+    ZeroCopySend,
+    bytemuck::Pod,
+    bytemuck::Zeroable,
+    serde::Serialize,
 )]
 #[type_name("pixelstage::PlantModel")]
 #[repr(C)]
@@ -459,7 +515,15 @@ pub struct PlantModel {
 
 /// Motion (plant) -> camera: the true stage pose (simulation only).
 #[derive(
-    Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable,
+    Debug,
+    Clone,
+    Copy,
+    Default,
+    PartialEq,
+    ZeroCopySend,
+    bytemuck::Pod,
+    bytemuck::Zeroable,
+    serde::Serialize,
 )]
 #[type_name("pixelstage::StageTruth")]
 #[repr(C)]

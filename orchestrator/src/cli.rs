@@ -157,6 +157,12 @@ enum Command {
     /// Benchmarks of the running system.
     #[command(subcommand)]
     Bench(BenchCommand),
+    /// Print each message of a channel of a running run as a JSON line (frames:
+    /// their header; --save DIR writes them as PNGs).
+    Echo(crate::echo::ChannelArgs),
+    /// Print the rate of a channel of a running run and the spread of the intervals
+    /// between its messages, once a second.
+    Hz(crate::echo::ChannelArgs),
     /// Print the processes of a launch file by host and the channels between them
     /// (publisher -> subscribers, marked where they cross hosts); `--mermaid`: a
     /// Mermaid flowchart for docs.
@@ -466,6 +472,20 @@ pub fn main_entry() -> ExitCode {
                 }
             }
         }
+        Command::Echo(a) => match crate::echo::echo(&a) {
+            Ok(()) => ExitCode::SUCCESS,
+            Err(e) => {
+                eprintln!("error: {e:#}");
+                ExitCode::FAILURE
+            }
+        },
+        Command::Hz(a) => match crate::echo::hz(&a) {
+            Ok(()) => ExitCode::SUCCESS,
+            Err(e) => {
+                eprintln!("error: {e:#}");
+                ExitCode::FAILURE
+            }
+        },
         Command::Graph { launch, mermaid } => {
             match vision_cli::launch_or_builtin(launch.as_deref()) {
                 Ok(l) => {

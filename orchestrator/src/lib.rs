@@ -15,6 +15,7 @@ pub mod bridge;
 pub mod cli;
 pub mod clock;
 pub mod control_cli;
+pub mod echo;
 pub mod faults;
 pub mod floor;
 pub mod fuzz;
