@@ -182,6 +182,9 @@ enum Command {
         /// A toolpath to check with it, as `run --toolpath` would run it.
         #[arg(long)]
         toolpath: Option<PathBuf>,
+        /// Override a field, as `run --set section.key=value` (repeatable).
+        #[arg(long = "set", value_name = "SECTION.KEY=VALUE")]
+        set: Vec<String>,
     },
     /// Run some of a recorded run's processes again against the recorded messages
     /// of the others (lockstep) and check they publish the same, bit for bit: prints
@@ -505,7 +508,11 @@ pub fn main_entry() -> ExitCode {
                 }
             }
         }
-        Command::Check { file, toolpath } => match run::check(file, toolpath) {
+        Command::Check {
+            file,
+            toolpath,
+            set,
+        } => match run::check(file, toolpath, set) {
             Ok(line) => {
                 println!("{line}");
                 ExitCode::SUCCESS

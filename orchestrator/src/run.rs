@@ -51,6 +51,11 @@ pub struct RunArgs {
     /// joined only by zenoh): for launch files whose hosts all have local endpoints.
     #[arg(long)]
     pub spawn_agents: bool,
+    /// Override one field of the launch file: `section.key=value` (a TOML value;
+    /// a bare word is taken as a string), repeatable, validated like the file. The
+    /// run folder's launch.toml is the effective file.
+    #[arg(long = "set", value_name = "SECTION.KEY=VALUE")]
+    pub set: Vec<String>,
 }
 
 /// `run --clock`.
@@ -118,12 +123,58 @@ pub(crate) fn load_file_or(
     })
 }
 
+/// Most `--set` overrides on one command line.
+pub const MAX_SETS: usize = 64;
+
+/// `launch` with the `--set section.key=value` overrides: the new launch, validated
+/// like a file, and its effective text. Errors name the override.
+pub fn with_overrides(launch: &Launch, sets: &[String], name: &str) -> Result<(Launch, String)> {
+    if sets.len() > MAX_SETS {
+        bail!("{} --set overrides: at most {MAX_SETS}", sets.len());
+    }
+    let mut doc = toml::Table::try_from(launch).context("the launch file as TOML")?;
+    for s in sets {
+        let shown = pixelstage_supervisor::path::clip(s);
+        let Some((key, value)) = s.split_once('=') else {
+            bail!("--set {shown}: not section.key=value");
+        };
+        let Some((section, field)) = key.trim().split_once('.') else {
+            bail!("--set {shown}: the key must be section.key (for example vision.tau_ms)");
+        };
+        let value = value.trim();
+        // A TOML value (number, boolean, string in quotes, array, inline table);
+        // anything else is a bare string (clock=realtime).
+        let v = toml::from_str::<toml::Table>(&format!("v = {value}"))
+            .ok()
+            .and_then(|mut t| t.remove("v"))
+            .unwrap_or_else(|| toml::Value::String(value.to_string()));
+        let Some(toml::Value::Table(t)) = doc.get_mut(section) else {
+            bail!("--set {shown}: there is no section [{section}] to set a field of");
+        };
+        t.insert(field.to_string(), v);
+    }
+    let text = format!(
+        "# {name} with --set {}\n{}",
+        sets.join(" --set "),
+        toml::to_string(&doc).context("the overridden launch file as TOML")?
+    );
+    let l = Launch::parse(&text, "the launch file with --set")
+        .map_err(|e| anyhow::anyhow!("--set {}: {e}", sets.join(" --set ")))?;
+    Ok((l, text))
+}
+
 fn load_launch(args: &RunArgs) -> Result<(Launch, String, String)> {
-    let (mut launch, text, name) = load_file_or(
+    let (mut launch, mut text, mut name) = load_file_or(
         args.launch.as_deref(),
         Launch::DEFAULT_TEXT,
         "deploy/sim.toml",
     )?;
+    if !args.set.is_empty() {
+        (launch, text) = with_overrides(&launch, &args.set, &name)?;
+        // Later errors name lines of the effective text (the run folder's
+        // launch.toml), not of the file.
+        name = format!("{name} with --set {}", args.set.join(" --set "));
+    }
     if let Some(d) = args.duration {
         if !(d.is_finite() && d > 0.0 && d <= 86_400.0) {
             bail!("--duration {d}: must be a number of seconds > 0 and <= 86400");
@@ -162,10 +213,11 @@ fn load_launch(args: &RunArgs) -> Result<(Launch, String, String)> {
 }
 
 /// `pixelstage check`: everything `run` validates before it starts a process.
-pub fn check(file: PathBuf, toolpath: Option<PathBuf>) -> Result<String> {
+pub fn check(file: PathBuf, toolpath: Option<PathBuf>, set: Vec<String>) -> Result<String> {
     let args = RunArgs {
         launch: Some(file),
         toolpath,
+        set,
         ..RunArgs::default()
     };
     let (launch, text, name) = load_launch(&args)?;
@@ -273,7 +325,7 @@ pub(crate) fn run_launch(
     }
     // The launch file, or with `extends` the merged document (self-contained).
     let saved = match &args.launch {
-        Some(p) if text.contains("extends") => Launch::load_with_text(p)?.1,
+        Some(p) if args.set.is_empty() && text.contains("extends") => Launch::load_with_text(p)?.1,
         _ => text.to_string(),
     };
     std::fs::write(out.join("launch.toml"), saved)?;

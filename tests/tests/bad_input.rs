@@ -386,3 +386,52 @@ fn hosts_are_validated_and_a_process_on_another_host_is_refused_before_anything_
     );
     assert!(!out.exists(), "nothing is written for a refused run");
 }
+
+#[test]
+fn set_overrides_a_field_validated_like_the_file_and_the_run_keeps_the_effective_file() {
+    let dir = scratch("set");
+    let out = dir.join("run");
+    let o = pixelstage()
+        .args([
+            "run",
+            "--quiet",
+            "--duration",
+            "1",
+            "--set",
+            "vision.tau_ms=300",
+            "--set",
+            "motion.kp=2.5",
+            "--out",
+        ])
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let saved = Launch::load(&out.join("launch.toml")).unwrap();
+    assert_eq!(saved.vision.tau_ms, 300.0);
+    assert_eq!(saved.motion.kp, 2.5);
+    assert!(std::fs::read_to_string(out.join("launch.toml"))
+        .unwrap()
+        .starts_with(
+            "# deploy/sim.toml (built in) with --set vision.tau_ms=300 --set motion.kp=2.5"
+        ));
+    for (set, want) in [
+        ("vision.tau_ms=-5", "vision.tau_ms = -5: must be > 0"),
+        ("bogus.x=1", "there is no section [bogus]"),
+        ("vision.nope=1", "unknown field `nope`"),
+        ("vision", "not section.key=value"),
+        ("tau_ms=3", "the key must be section.key"),
+    ] {
+        let o = pixelstage()
+            .args(["check", "deploy/sim.toml", "--set", set])
+            .current_dir(concat!(env!("CARGO_MANIFEST_DIR"), "/.."))
+            .output()
+            .unwrap();
+        let e = String::from_utf8_lossy(&o.stderr);
+        assert!(!o.status.success(), "{set}");
+        assert!(
+            e.contains(&format!("--set {set}")) && e.contains(want),
+            "{set}: {e}"
+        );
+    }
+}
