@@ -7,8 +7,12 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 need=()
-if ! ls /usr/lib/llvm-*/lib/libclang*.so* >/dev/null 2>&1 \
-    && ! ls /usr/lib/*/libclang*.so* >/dev/null 2>&1; then
+# libclang itself (libclang.so or libclang-N.so), which bindgen loads; not
+# libclang-cpp, which a machine may have without it.
+if ! compgen -G "/usr/lib/llvm-*/lib/libclang.so*" >/dev/null \
+    && ! compgen -G "/usr/lib/llvm-*/lib/libclang-[0-9]*.so*" >/dev/null \
+    && ! compgen -G "/usr/lib/*/libclang-[0-9]*.so*" >/dev/null \
+    && ! compgen -G "/usr/lib/*/libclang.so*" >/dev/null; then
     need+=(libclang-dev)
 fi
 command -v Xvfb >/dev/null 2>&1 || need+=(xvfb)
