@@ -3,11 +3,18 @@
 //!
 //! Supported: `G0` (rapid), `G1` (line), `G2`/`G3` (arcs, cw / ccw, centre by `I J`
 //! offsets from the start or by radius `R`, negative for the long way round), `G4`
-//! (dwell: `P` seconds, on a line of its own words), `G17` (XY plane), `G20`/`G21`
-//! (inch / mm), `G54` (work coordinate system 1: no offsets, no effect), `G90`/`G91`
-//! (absolute / incremental), `G94` (feed per minute), `F` (feed, per minute), `N`
-//! line numbers, `( )` and `;` comments, `%` lines, and the program-flow words
-//! `M0 M1 M2 M30` and spindle words `M3 M4 M5` (accepted, no effect on a stage).
+//! (dwell: `P` seconds, on a line of its own words), `G17` (XY plane; `G18` and
+//! `G19` are refused by name), `G20`/`G21` (inch / mm), `G54`-`G59` (work
+//! coordinate systems 1-6, whose offsets are zero until `G10 L2 Pn X.. Y..` sets
+//! them in the program: an absolute end point is the program's coordinate plus the
+//! offset of the system in force), `G61` (exact stop: every move starts and ends
+//! at rest, which is how pixelstage moves), `G90`/`G91` (absolute / incremental),
+//! `G94` (feed per minute), `F` (feed, per minute), `N` line numbers, a program
+//! number `O1234` on a line of its own, `( )` and `;` comments, `%` lines, and the
+//! program-flow words `M0 M1 M2 M30` and spindle words `M3 M4 M5` (accepted, no
+//! effect on a stage). `G64` (blending) and O-word subroutines and flow control
+//! (`o100 sub`, `call`, `if`, `while`) are refused by name: post the program with
+//! exact stops and without subroutines.
 //! Motion modes and `F` are modal. The stage starts at (0, 0). Anything else, an
 //! arc whose radius is inconsistent, or a feed move before any `F`, is an error
 //! naming the line and the column of the word.
@@ -163,6 +170,9 @@ fn parse_into(
     let mut feed_um_s: Option<f64> = None;
     let mut scale = 1000.0; // um per program unit (G21)
     let mut absolute = true;
+    // Work offsets of G54..G59, um (set by G10 L2), and the system in force.
+    let mut offsets = [[0.0f64; 2]; 6];
+    let mut wcs = 0usize;
     let mut words = Vec::with_capacity(MAX_WORDS);
     let mut last_line = 0;
     for (i, raw) in text.lines().enumerate() {
@@ -174,12 +184,20 @@ fn parse_into(
             col,
             message,
         };
+        if let Some(o) = o_word(raw) {
+            match o {
+                Ok(()) => continue,
+                Err((col, m)) => return Err(err(col, m)),
+            }
+        }
         line_words(raw, &mut words).map_err(|(col, m)| err(col, m))?;
         let mut target: [Option<Word>; 2] = [None, None];
         let mut ij: [Option<Word>; 2] = [None, None];
         let mut radius: Option<Word> = None;
         let mut dwell: Option<Word> = None;
         let mut p_word: Option<Word> = None;
+        let mut l_word: Option<Word> = None;
+        let mut g10: Option<Word> = None;
         let mut motion_col = 0;
         let mut new_mode = None;
         let mut feed_word: Option<Word> = None;
@@ -193,7 +211,28 @@ fn parse_into(
                     Some(20) => new_mode = Some(Mode::Cw),
                     Some(30) => new_mode = Some(Mode::Ccw),
                     Some(40) => dwell = Some(*w),
-                    Some(170) | Some(540) | Some(940) => {}
+                    Some(170) | Some(610) | Some(940) => {}
+                    Some(t @ (540 | 550 | 560 | 570 | 580 | 590)) => wcs = (t as usize - 540) / 10,
+                    Some(100) => g10 = Some(*w),
+                    Some(t @ (180 | 190)) => {
+                        return Err(err(
+                            col,
+                            format!(
+                                "{}: the {} plane; the stage moves in the XY plane only (G17)",
+                                w.shown(),
+                                if t == 180 { "XZ" } else { "YZ" }
+                            ),
+                        ))
+                    }
+                    Some(640) => {
+                        return Err(err(
+                            col,
+                            format!(
+                                "{}: blending between moves is not supported; pixelstage stops exactly at each end point (G61): post the program with exact stops",
+                                w.shown()
+                            ),
+                        ))
+                    }
                     Some(200) => scale = 25_400.0,
                     Some(210) => scale = 1000.0,
                     Some(900) => absolute = true,
@@ -218,6 +257,7 @@ fn parse_into(
                 'I' | 'J' => ij[(letter == 'J') as usize] = Some(*w),
                 'R' => radius = Some(*w),
                 'P' => p_word = Some(*w),
+                'L' => l_word = Some(*w),
                 other => {
                     let what = if other == 'Z' {
                         " (the stage has two axes, X and Y)"
@@ -281,8 +321,19 @@ fn parse_into(
             }
             continue;
         }
+        if let Some(g) = g10 {
+            set_offset(g, l_word, p_word, target, &words, scale, wcs, &mut offsets)
+                .map_err(|(c, m)| err(c, m))?;
+            continue;
+        }
+        if let Some(l) = l_word {
+            return Err(err(l.col, format!("{} without G10", l.shown())));
+        }
         if let Some(p) = p_word {
-            return Err(err(p.col, format!("{} without G4 (dwell)", p.shown())));
+            return Err(err(
+                p.col,
+                format!("{} without G4 (dwell) or G10", p.shown()),
+            ));
         }
         let moves_here = target.iter().any(Option::is_some);
         if !moves_here {
@@ -304,7 +355,7 @@ fn parse_into(
         for k in 0..2 {
             if let Some(w) = target[k] {
                 end[k] = if absolute {
-                    w.value * scale
+                    w.value * scale + offsets[wcs][k]
                 } else {
                     pos[k] + w.value * scale
                 };
@@ -387,6 +438,116 @@ fn parse_into(
         });
     }
     Ok(())
+}
+
+/// Most a work offset (`G10 L2`) may be, um (10 m).
+pub const MAX_OFFSET_UM: f64 = 1e7;
+
+/// `G10 L2 Pn X.. Y..`: set the offsets of work coordinate system n (1-6 for
+/// G54-G59; 0: the one in force) to X, Y (in program units; an axis not given
+/// keeps its offset).
+#[allow(clippy::too_many_arguments)]
+fn set_offset(
+    g10: Word,
+    l: Option<Word>,
+    p: Option<Word>,
+    target: [Option<Word>; 2],
+    words: &[Word],
+    scale: f64,
+    wcs: usize,
+    offsets: &mut [[f64; 2]; 6],
+) -> Result<(), (usize, String)> {
+    if let Some(w) = words.iter().find(|w| {
+        matches!(w.letter, 'I' | 'J' | 'R' | 'F') || (w.letter == 'G' && w.col != g10.col)
+    }) {
+        return Err((
+            w.col,
+            format!(
+                "{}: G10 takes L2, P and X Y only, on a line of its own",
+                w.shown()
+            ),
+        ));
+    }
+    match l {
+        Some(l) if l.value == 2.0 => {}
+        Some(l) => {
+            return Err((
+                l.col,
+                format!(
+                    "{}: only G10 L2 (set a work offset) is supported",
+                    l.shown()
+                ),
+            ))
+        }
+        None => return Err((g10.col, "G10 needs L2 (set a work offset)".to_string())),
+    }
+    let Some(p) = p else {
+        return Err((
+            g10.col,
+            "G10 L2 needs P, the coordinate system (1-6 for G54-G59, 0 the one in force)"
+                .to_string(),
+        ));
+    };
+    let n = match tenths(p.value) {
+        Some(0) => wcs,
+        Some(t @ (10 | 20 | 30 | 40 | 50 | 60)) => t as usize / 10 - 1,
+        _ => {
+            return Err((
+                p.col,
+                format!(
+                    "{}: the coordinate system must be 1-6 (G54-G59) or 0",
+                    p.shown()
+                ),
+            ))
+        }
+    };
+    for (k, w) in target.iter().enumerate() {
+        if let Some(w) = w {
+            let v = w.value * scale;
+            if !at_most(v.abs(), MAX_OFFSET_UM) {
+                return Err((
+                    w.col,
+                    format!(
+                        "work offset {}: {} mm, beyond the {} mm an offset may be",
+                        w.shown(),
+                        num(v / 1000.0),
+                        num(MAX_OFFSET_UM / 1000.0)
+                    ),
+                ));
+            }
+            offsets[n][k] = v;
+        }
+    }
+    Ok(())
+}
+
+/// A line that starts with an O word: `Some(Ok)` for a program number alone on its
+/// line (`O1234`, perhaps with a comment), `Some(Err)` for O-word flow control
+/// (`o100 sub`, `call`, `if`, ...), which is refused; `None` for any other line.
+fn o_word(raw: &str) -> Option<Result<(), (usize, String)>> {
+    let lead = raw.len() - raw.trim_start().len();
+    let t = raw.trim_start();
+    let rest = t.strip_prefix(['O', 'o'])?;
+    let col = raw[..lead].chars().count() + 1;
+    let digits = rest.len() - rest.trim_start_matches(|c: char| c.is_ascii_digit()).len();
+    let (number, after) = rest.split_at(digits);
+    let after = after.trim();
+    if !number.is_empty() && (after.is_empty() || after.starts_with('(') || after.starts_with(';'))
+    {
+        return Some(Ok(()));
+    }
+    let keyword: String = after
+        .chars()
+        .take_while(|c| c.is_ascii_alphabetic())
+        .take(12)
+        .collect();
+    Some(Err((
+        col,
+        format!(
+            "O-word {}: subroutines and flow control (sub, call, if, while, repeat) are not supported; post the program without them (expand subroutines in the CAM post-processor)",
+            clip(&format!("o{number} {keyword}"))
+        ),
+    )))
 }
 
 /// A word's value in tenths when it is a whole number of tenths (G91.1 is 911).
@@ -653,8 +814,8 @@ mod tests {
         assert_eq!(x.col, 7);
         let x = e("G1 X1.2.3 F60\n");
         assert!(x.message.contains("not a number"), "{x}");
-        let x = e("G55 G1 X1 F60\n");
-        assert!(x.message.contains("unsupported word G55"), "{x}");
+        let x = e("G56.1 G1 X1 F60\n");
+        assert!(x.message.contains("unsupported word G56.1"), "{x}");
         assert_eq!(x.to_string(), format!("bad.nc:1:1: {}", x.message));
         let x = e("(nothing)\n");
         assert!(x.message.contains("no move"), "{x}");
@@ -871,7 +1032,95 @@ mod tests {
         assert!(x.message.contains("X1: G4 (dwell) takes P only"), "{x}");
         let x = e("G1 X1 P1 F60\n");
         assert_eq!(x.col, 7);
-        assert!(x.message.contains("P1 without G4"), "{x}");
+        assert!(x.message.contains("P1 without G4 (dwell) or G10"), "{x}");
         assert!(e("G4 P0\n").message.contains("no move"));
+    }
+
+    #[test]
+    fn work_offsets_planes_exact_stop_and_o_words() {
+        let m = |p: &str| parse(p, "w.nc", &travel()).unwrap();
+        let e = |p: &str| parse(p, "bad.nc", &travel()).unwrap_err();
+        // G55 with an offset set by G10 L2 P2: absolute points move by it; G54's
+        // offset stays zero; incremental moves and arc centres are unaffected.
+        let p = "G21 G90 G17 G61\nG10 L2 P2 X5 Y-2\nG55 G1 X1 Y1 F60\nG91 X1\nG90 G54 X1 Y1\n";
+        let v = m(p);
+        assert_eq!(v.len(), 3);
+        assert_eq!(
+            v[0].geom,
+            Geom::Line {
+                p0: [0.0, 0.0],
+                p1: [6000.0, -1000.0]
+            }
+        );
+        assert_eq!(
+            v[1].geom,
+            Geom::Line {
+                p0: [6000.0, -1000.0],
+                p1: [7000.0, -1000.0]
+            }
+        );
+        assert_eq!(
+            v[2].geom,
+            Geom::Line {
+                p0: [7000.0, -1000.0],
+                p1: [1000.0, 1000.0]
+            }
+        );
+        // P0: the system in force; inches scale the offset; one axis keeps the other.
+        let v = m("G20 G57\nG10 L2 P0 X0.1\nG10 L2 P4 Y0.2\nG1 X0 Y0 F1\n");
+        assert_eq!(
+            v[0].geom,
+            Geom::Line {
+                p0: [0.0, 0.0],
+                p1: [2540.0, 5080.0]
+            }
+        );
+        // An offset that puts a point off the display is caught at the point.
+        let x = e("G10 L2 P1 X200\nG1 X0 F60\n");
+        assert_eq!((x.line, x.col), (2, 4));
+        let x = e("G10 L2 P7 X1\n");
+        assert!(
+            x.message.contains("P7: the coordinate system must be 1-6"),
+            "{x}"
+        );
+        let x = e("G10 L20 P1 X1\n");
+        assert!(x.message.contains("only G10 L2"), "{x}");
+        let x = e("G10 P1 X1\n");
+        assert!(x.message.contains("G10 needs L2"), "{x}");
+        let x = e("G10 L2 P1 X100000\n");
+        assert!(
+            x.message
+                .contains("X100000: 100000.000 mm, beyond the 10000.000 mm"),
+            "{x}"
+        );
+        let x = e("G10 L2 P1 X1 G1\n");
+        assert_eq!(x.col, 14);
+        let x = e("G1 X1 L2 F60\n");
+        assert!(x.message.contains("L2 without G10"), "{x}");
+        // Planes other than XY, and blending, refused by name.
+        let x = e("G18\nG1 X1 F60\n");
+        assert!(
+            x.message
+                .contains("G18: the XZ plane; the stage moves in the XY plane only (G17)"),
+            "{x}"
+        );
+        assert!(e("G19 G1 X1 F60\n").message.contains("G19: the YZ plane"));
+        let x = e("G64 P0.01\nG1 X1 F60\n");
+        assert!(
+            x.message
+                .contains("G64: blending between moves is not supported"),
+            "{x}"
+        );
+        // O words: a program number alone is fine; subroutines are refused by name.
+        assert_eq!(m("%\nO1234 (bracket)\nG1 X1 F60\n%\n").len(), 1);
+        let x = e("G1 X1 F60\n  o100 sub\nG1 X2\no100 endsub\n");
+        assert_eq!((x.line, x.col), (2, 3));
+        assert!(
+            x.message
+                .contains("O-word o100 sub: subroutines and flow control"),
+            "{x}"
+        );
+        assert!(e("O200 call\n").message.contains("O-word o200 call"));
+        assert!(e("O\n").message.contains("O-word"));
     }
 }

@@ -764,34 +764,77 @@ pub fn parse_csv(
         line,
         message,
     };
-    fn unquote(c: &str) -> &str {
-        c.strip_prefix('"')
-            .and_then(|c| c.strip_suffix('"'))
-            .map_or(c, str::trim)
-    }
     let text = text.strip_prefix('\u{feff}').unwrap_or(text);
     let mut fields: Option<&[&str]> = None;
     let mut rows = 0usize;
     // Time-stamped points, and the line and time (as written) of the last.
     let mut samples: Vec<(f64, [f64; 2])> = Vec::new();
-    let mut last = (0, "");
+    let mut last = (0, String::new());
     // Bare points: the moves, and where the last ended.
     let mut moves = Builder::new(feed.accel_um_s2, feed.start_s);
     let mut at = [0.0, 0.0];
-    for (i, raw) in text.lines().enumerate() {
-        let line = i + 1;
-        let content = raw.split('#').next().unwrap_or("").trim();
-        if content.is_empty() {
+    // The csv crate splits the fields (quoted ones too); `#` starts a comment,
+    // on a line of its own or after the fields.
+    let mut reader = csv::ReaderBuilder::new()
+        .has_headers(false)
+        .flexible(true)
+        .trim(csv::Trim::All)
+        .comment(Some(b'#'))
+        .from_reader(text.as_bytes());
+    let mut record = csv::StringRecord::new();
+    loop {
+        match reader.read_record(&mut record) {
+            Ok(false) => break,
+            Ok(true) => {}
+            Err(e) => {
+                let line = e.position().map_or(0, |p| p.line() as usize);
+                return Err(err(line, format!("not CSV: {e}")));
+            }
+        }
+        let line = record.position().map_or(0, |p| p.line() as usize);
+        let mut cols_v: Vec<&str> = Vec::with_capacity(record.len());
+        for c in record.iter() {
+            match c.split_once('#') {
+                Some((before, _)) => {
+                    cols_v.push(before.trim());
+                    break;
+                }
+                None => cols_v.push(c),
+            }
+        }
+        while cols_v.last() == Some(&"") && cols_v.len() == 1 {
+            cols_v.pop();
+        }
+        if cols_v.is_empty() {
             continue;
         }
-        let n_cols = content.bytes().filter(|&c| c == b',').count() + 1;
-        let cols = || content.split(',').map(str::trim);
+        if cols_v.len() == 1 && cols_v[0].contains(';') {
+            return Err(err(
+                line,
+                format!(
+                    "fields separated by ';' ({:?}): a pixelstage CSV separates them by ',' (export it with comma separators and '.' decimals)",
+                    clip(cols_v[0])
+                ),
+            ));
+        }
+        let n_cols = cols_v.len();
+        let content = cols_v.join(",");
+        let cols = || cols_v.iter().copied();
+        // A header's names, quoted or not (a quote after a space is no CSV quote:
+        // `"t_s", "x_mm"` keeps the second's quotes).
+        let names_of = || {
+            cols().map(|c| {
+                c.strip_prefix('"')
+                    .and_then(|c| c.strip_suffix('"'))
+                    .map_or(c, str::trim)
+            })
+        };
         if fields.is_none() && cols().next().is_some_and(|c| c.parse::<f64>().is_err()) {
-            if cols().map(unquote).eq(TIMED) {
+            if names_of().eq(TIMED) {
                 fields = Some(&TIMED);
                 continue;
             }
-            if cols().map(unquote).eq(POINTS) {
+            if names_of().eq(POINTS) {
                 fields = Some(&POINTS);
                 continue;
             }
@@ -799,7 +842,7 @@ pub fn parse_csv(
                 line,
                 format!(
                     "header must be \"t_s,x_mm,y_mm\" or \"x_mm,y_mm\", found {:?}",
-                    clip(content)
+                    clip(&content)
                 ),
             ));
         }
@@ -854,7 +897,7 @@ pub fn parse_csv(
                         line,
                         format!(
                             "field t_s = {t_text}: time must increase (previous {})",
-                            clip(last.1)
+                            clip(&last.1)
                         ),
                     ));
                 }
@@ -885,7 +928,7 @@ pub fn parse_csv(
                 return Err(err(line, format!("more than {MAX_SAMPLES} points")));
             }
             samples.push((t, p));
-            last = (line, text_of[0]);
+            last = (line, text_of[0].to_string());
         } else {
             let p = [v[0] * 1000.0, v[1] * 1000.0];
             if p != at {
@@ -1232,6 +1275,32 @@ mod tests {
             let e = csv_err(&text);
             assert!(e.len() < 200, "{} bytes: {}", e.len(), &e[..300]);
         }
+    }
+
+    #[test]
+    fn csv_with_semicolons_or_broken_quotes_is_refused_by_line() {
+        let e = csv_err("x_mm;y_mm\n1;0\n");
+        assert!(
+            e.starts_with("p.csv:1: fields separated by ';' (\"x_mm;y_mm\"): a pixelstage CSV separates them by ','"),
+            "{e}"
+        );
+        let e = csv_err("x_mm,y_mm\n1,0\n2;0\n");
+        assert!(e.starts_with("p.csv:3: fields separated by ';'"), "{e}");
+        // Quoted numbers are numbers; a trailing comment is a comment.
+        let t = parse_csv(
+            "x_mm,y_mm\n\"1\",0 # first corner\n",
+            "p.csv",
+            FEED,
+            &TRAVEL,
+        )
+        .unwrap();
+        assert_eq!(t.sample(10.0).pos, [1000.0, 0.0]);
+        // A quote left open takes the lines after it into its field.
+        let e = csv_err("x_mm,y_mm\n1,0\n1,\"1\n2,0\n");
+        assert!(
+            e.starts_with("p.csv:3:") && e.contains("not a number"),
+            "{e}"
+        );
     }
 
     #[test]
