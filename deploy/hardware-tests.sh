@@ -16,14 +16,6 @@ if ! compgen -G "/usr/lib/llvm-*/lib/libclang.so*" >/dev/null \
     need+=(libclang-dev)
 fi
 command -v Xvfb >/dev/null 2>&1 || need+=(xvfb)
-if [ ${#need[@]} -gt 0 ]; then
-    if command -v apt-get >/dev/null 2>&1; then
-        echo "installing ${need[*]}"
-        apt-get update -qq && apt-get install -y -qq "${need[@]}"
-    else
-        echo "error: ${need[*]} missing and no apt-get to install them" >&2
-        exit 1
-    fi
-fi
+bash deploy/install-missing.sh "${need[@]}"
 cargo test --release -p pixelstage-vision --features v4l2,window --lib -- lcd source
 cargo test --release -p pixelstage-tests --features hardware --test hardware

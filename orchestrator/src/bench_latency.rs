@@ -24,7 +24,7 @@ use crate::latency::{self, Quantiles};
 /// Arguments of `pixelstage bench latency`.
 #[derive(Debug, clap::Args)]
 pub struct BenchLatencyArgs {
-    /// Seconds of each system run.
+    /// Duration of each system run, s.
     #[arg(long, default_value_t = 6.0)]
     pub duration: f64,
     /// Output folder; default: out/bench-latency-<date>-<time>.

@@ -31,7 +31,7 @@ enum Command {
         /// Inputs per target.
         #[arg(long, default_value_t = 10_000)]
         iters: u64,
-        /// Seed of the mutations (a run is reproducible from it).
+        /// Seed of the mutations (any number; a run is reproducible from it).
         #[arg(long, default_value_t = 1)]
         seed: u64,
         /// Folder for crashing or hanging inputs.
@@ -53,10 +53,10 @@ enum Command {
         /// Target centre in the world, um.
         #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
         y_um: f64,
-        /// Target rotation, degrees.
+        /// Target rotation, deg.
         #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
         theta_deg: f64,
-        /// Noise seed; without it the frame is noise-free.
+        /// Noise seed (any number); default: none, a noise-free frame.
         #[arg(long)]
         seed: Option<u64>,
         /// Launch file for [display] and [camera]; default: the built-in one.
@@ -113,7 +113,7 @@ enum Command {
         /// Launch file; default: the built-in deploy/compare-feedback.toml.
         #[arg(long)]
         launch: Option<PathBuf>,
-        /// Output folder.
+        /// Output folder; default: out/compare-feedback-<date>-<time>.
         #[arg(long)]
         out: Option<PathBuf>,
         /// Print no progress.
@@ -123,7 +123,7 @@ enum Command {
     /// The runs going on this machine: their processes and the servo loop's latest
     /// telemetry, read from their iceoryx2 services (works from any terminal).
     Status {
-        /// Only this run.
+        /// Only this run; default: every run going.
         #[arg(long)]
         run_id: Option<String>,
         /// One JSON object per run.
@@ -136,7 +136,7 @@ enum Command {
     Swap {
         /// motion | camera | locator | supervisor
         role: String,
-        /// The standby entry's name.
+        /// The standby entry's name (required unless --binary is given).
         #[arg(
             long = "with",
             required_unless_present = "binary",
@@ -144,7 +144,7 @@ enum Command {
         )]
         with: Option<String>,
         /// Instead of a standby entry: this program (or "builtin"), with the running
-        /// process's launch entry otherwise.
+        /// process's launch entry otherwise (required unless --with is given).
         #[arg(long)]
         binary: Option<String>,
         /// The program's arguments (with --binary; everything after --args).
@@ -157,6 +157,22 @@ enum Command {
     /// Benchmarks of the running system.
     #[command(subcommand)]
     Bench(BenchCommand),
+    /// A live view of a running run in the terminal: its processes (generation,
+    /// restarts, rate, latency), the servo loop's counters and watchdog, and plots
+    /// of the tracking error and the positions. Keys: p pause, n next run, q quit.
+    Top(crate::top::TopArgs),
+    /// Print a shell's completion script for pixelstage (to source, or to put in
+    /// the shell's completion folder).
+    Completions {
+        /// bash | zsh | fish | elvish | powershell
+        shell: clap_complete::Shell,
+    },
+    /// Write the man pages of pixelstage and of each subcommand (troff) into DIR.
+    Man {
+        /// Output folder (created).
+        #[arg(long, default_value = "target/man")]
+        out: PathBuf,
+    },
     /// Print each message of a channel of a running run as a JSON line (frames:
     /// their header; --save DIR writes them as PNGs).
     Echo(crate::echo::ChannelArgs),
@@ -174,12 +190,42 @@ enum Command {
         #[arg(long)]
         mermaid: bool,
     },
+    /// The launch files built into pixelstage: `launch list`, `launch show NAME`
+    /// (`--write DIR`: the file and the toolpaths it names, to edit and run). Every
+    /// `--launch` also takes a built-in's NAME.
+    #[command(subcommand)]
+    Launch(LaunchCommand),
+    /// Write RUN_DIR/report.html: one self-contained page (every image inlined) with
+    /// the run's summary, its plots, a few camera frames with the located target
+    /// drawn on them, and its launch file. Every run writes it at its end.
+    Report {
+        /// The run's folder (out/latest for the newest).
+        run_dir: PathBuf,
+    },
+    /// Plan a toolpath (G-code .nc/.ngc/.gcode or CSV) as `run --toolpath` would,
+    /// without running: writes the path and its feed profile as plan.png, the
+    /// samples as plan.csv, and prints its duration, length and top speed.
+    Plan {
+        /// The toolpath.
+        file: PathBuf,
+        /// Launch file whose [path] settings (acceleration, display travel) apply;
+        /// default: the built-in one.
+        #[arg(long)]
+        launch: Option<PathBuf>,
+        /// Override a field, as `run --set section.key=value` (repeatable).
+        #[arg(long = "set", value_name = "SECTION.KEY=VALUE")]
+        set: Vec<String>,
+        /// Output folder; default: out/plan-<file stem>.
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
     /// Validate a launch file without running it: its fields, its path (or
     /// --toolpath), its programs and frame folders; prints what it would run.
     Check {
         /// The launch file.
         file: PathBuf,
-        /// A toolpath to check with it, as `run --toolpath` would run it.
+        /// A toolpath to check with it, as `run --toolpath` would run it; default:
+        /// the launch file's [path].
         #[arg(long)]
         toolpath: Option<PathBuf>,
         /// Override a field, as `run --set section.key=value` (repeatable).
@@ -201,7 +247,8 @@ enum Command {
         /// not given either).
         #[arg(long)]
         listen: Option<String>,
-        /// zenoh endpoint to connect to (the orchestrator's or another agent's).
+        /// zenoh endpoint to connect to (the orchestrator's or another agent's);
+        /// default: none, only listen.
         #[arg(long)]
         connect: Option<String>,
     },
@@ -211,6 +258,22 @@ enum Command {
         /// motion | camera | locator | supervisor | sink | lcd | replay-feeder
         #[arg(value_parser = parse_service)]
         role: Service,
+    },
+}
+
+/// `pixelstage launch ...`.
+#[derive(Debug, Subcommand)]
+enum LaunchCommand {
+    /// Each built-in launch file's name and what it runs.
+    List,
+    /// Print a built-in launch file (or write it out).
+    Show {
+        /// Its name (`launch list`).
+        name: String,
+        /// Write it, and the toolpath files it names, into this folder instead
+        /// (nothing is overwritten); default: print it.
+        #[arg(long, value_name = "DIR")]
+        write: Option<PathBuf>,
     },
 }
 
@@ -298,6 +361,29 @@ fn parse_service(s: &str) -> Result<Service, String> {
         return Ok(Service::ReplayFeeder);
     }
     s.parse::<Role>().map(Service::Role)
+}
+
+/// Write pixelstage.1 and pixelstage-SUB.1 for each visible subcommand (and their
+/// subcommands) into `out`; returns how many.
+fn write_man(out: &std::path::Path) -> anyhow::Result<usize> {
+    std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
+    let cmd = <Cli as clap::CommandFactory>::command();
+    let mut stack = vec![(String::from("pixelstage"), cmd)];
+    let mut n = 0;
+    while let Some((name, c)) = stack.pop() {
+        let c = c.name(name.clone());
+        for sub in c.get_subcommands().filter(|s| !s.is_hide_set()) {
+            stack.push((format!("{name}-{}", sub.get_name()), sub.clone()));
+        }
+        let mut page = Vec::new();
+        clap_mangen::Man::new(c)
+            .render(&mut page)
+            .with_context(|| format!("render the man page of {name}"))?;
+        let file = out.join(format!("{name}.1"));
+        std::fs::write(&file, page).with_context(|| format!("cannot write {}", file.display()))?;
+        n += 1;
+    }
+    Ok(n)
 }
 
 /// Entry point of the `pixelstage` executable.
@@ -475,6 +561,28 @@ pub fn main_entry() -> ExitCode {
                 }
             }
         }
+        Command::Top(a) => match crate::top::top(&a) {
+            Ok(()) => ExitCode::SUCCESS,
+            Err(e) => {
+                eprintln!("error: {e:#}");
+                ExitCode::FAILURE
+            }
+        },
+        Command::Completions { shell } => {
+            let mut cmd = <Cli as clap::CommandFactory>::command();
+            clap_complete::generate(shell, &mut cmd, "pixelstage", &mut std::io::stdout());
+            ExitCode::SUCCESS
+        }
+        Command::Man { out } => match write_man(&out) {
+            Ok(n) => {
+                println!("wrote {n} man pages into {}", out.display());
+                ExitCode::SUCCESS
+            }
+            Err(e) => {
+                eprintln!("error: {e:#}");
+                ExitCode::FAILURE
+            }
+        },
         Command::Echo(a) => match crate::echo::echo(&a) {
             Ok(()) => ExitCode::SUCCESS,
             Err(e) => {
@@ -508,6 +616,60 @@ pub fn main_entry() -> ExitCode {
                 }
             }
         }
+        Command::Launch(LaunchCommand::List) => {
+            print!("{}", crate::builtin::list());
+            ExitCode::SUCCESS
+        }
+        Command::Launch(LaunchCommand::Show { name, write }) => {
+            match crate::builtin::show(&name, write.as_deref()) {
+                Ok(text) => {
+                    print!("{text}");
+                    ExitCode::SUCCESS
+                }
+                Err(e) => {
+                    eprintln!("error: {e:#}");
+                    ExitCode::FAILURE
+                }
+            }
+        }
+        Command::Plan {
+            file,
+            launch,
+            set,
+            out,
+        } => match crate::plan_cli::plan(&file, launch, set, out) {
+            Ok(p) => {
+                println!(
+                    "{}: {:.3} s, {:.3} mm, top speed {:.3} mm/s, still {:.3} s; wrote {}/plan.png and plan.csv",
+                    file.display(),
+                    p.duration_s,
+                    p.length_mm,
+                    p.top_speed_mm_s,
+                    p.still_s,
+                    p.out.display()
+                );
+                ExitCode::SUCCESS
+            }
+            Err(e) => {
+                eprintln!("error: {e:#}");
+                ExitCode::FAILURE
+            }
+        },
+        Command::Report { run_dir } => match crate::report_html::write(&run_dir, None) {
+            Ok(m) => {
+                println!(
+                    "wrote {} ({} images, {:.0} kB)",
+                    m.file.display(),
+                    m.images,
+                    m.bytes as f64 / 1024.0
+                );
+                ExitCode::SUCCESS
+            }
+            Err(e) => {
+                eprintln!("error: {e:#}");
+                ExitCode::FAILURE
+            }
+        },
         Command::Check {
             file,
             toolpath,
@@ -584,5 +746,87 @@ pub fn main_entry() -> ExitCode {
                 }
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::builder::ValueParser;
+    use clap::CommandFactory;
+
+    /// Units an option's help may name (a word of its own, or in parentheses).
+    const UNITS: &[&str] = &[
+        "s", "ms", "us", "ns", "um", "mm", "Hz", "deg", "px", "V", "%", "bytes", "kB", "MB",
+        "inputs", "runs", "messages", "frames", "samples", "seconds", "count", "rad", "min",
+        "ratio", "number",
+    ];
+
+    fn numeric(p: &ValueParser) -> bool {
+        use std::any::TypeId;
+        let id = p.type_id();
+        [
+            TypeId::of::<f64>(),
+            TypeId::of::<u64>(),
+            TypeId::of::<u32>(),
+            TypeId::of::<usize>(),
+            TypeId::of::<i64>(),
+        ]
+        .iter()
+        .any(|t| id == *t)
+    }
+
+    fn names_a_unit(help: &str) -> bool {
+        let words: Vec<&str> = help
+            .split(|c: char| c.is_whitespace() || matches!(c, '(' | ')' | ',' | ';' | '.' | ':'))
+            .filter(|w| !w.is_empty())
+            .collect();
+        UNITS.iter().any(|u| words.contains(u)) || help.contains("um/s") || help.contains("per ")
+    }
+
+    #[test]
+    fn every_option_gives_its_default_and_every_number_its_unit() {
+        let mut missing = Vec::new();
+        let mut stack = vec![("pixelstage".to_string(), Cli::command())];
+        while let Some((name, c)) = stack.pop() {
+            for sub in c.get_subcommands().filter(|s| !s.is_hide_set()) {
+                stack.push((format!("{name} {}", sub.get_name()), sub.clone()));
+            }
+            for a in c.get_arguments() {
+                let id = a.get_id().as_str();
+                let flag = matches!(
+                    a.get_action(),
+                    clap::ArgAction::SetTrue
+                        | clap::ArgAction::SetFalse
+                        | clap::ArgAction::Count
+                        | clap::ArgAction::Help
+                        | clap::ArgAction::Version
+                );
+                if flag {
+                    continue;
+                }
+                let help = a.get_help().map(|h| h.to_string()).unwrap_or_default();
+                let optional = !a.is_required_set() && !a.is_positional();
+                let many = matches!(a.get_action(), clap::ArgAction::Append);
+                let has_default = !a.get_default_values().is_empty()
+                    || help.contains("default")
+                    || help.contains("Default")
+                    || help.contains("required unless");
+                if optional && !many && !has_default && !a.is_positional() {
+                    missing.push(format!("{name} --{id}: no default given: {help:?}"));
+                }
+                if numeric(a.get_value_parser()) && !names_a_unit(&help) {
+                    missing.push(format!(
+                        "{name} --{id}: a number without its unit: {help:?}"
+                    ));
+                }
+            }
+        }
+        assert!(
+            missing.is_empty(),
+            "{} options:\n{}",
+            missing.len(),
+            missing.join("\n")
+        );
     }
 }

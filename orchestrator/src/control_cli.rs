@@ -20,7 +20,7 @@ pub struct StepArgs {
     /// Proportional gain, V per mm (Table 2: Smith 16 / 14, PI 4.2 / 2).
     #[arg(long, default_value_t = 16.0, allow_negative_numbers = true)]
     pub p: f64,
-    /// Integral time, minutes, LabVIEW form (Table 2's I); 0: no integral action.
+    /// Integral time, min, LabVIEW form (Table 2's I); 0: no integral action.
     #[arg(long, default_value_t = 0.5, allow_negative_numbers = true)]
     pub i: f64,
     /// Delay in the feedback path, ms (a whole number of 1 ms ticks).
@@ -32,10 +32,12 @@ pub struct StepArgs {
     /// Simulated time, s.
     #[arg(long, default_value_t = 5.0)]
     pub duration: f64,
-    /// The plant's gain relative to the controller's model (1: a perfect model).
+    /// The plant's gain relative to the controller's model, a ratio (1: a perfect
+    /// model).
     #[arg(long, default_value_t = 1.0)]
     pub plant_gain: f64,
-    /// A step added to the fed-back measurement, mm (with --disturbance-at).
+    /// A step added to the fed-back measurement, mm (with --disturbance-at);
+    /// default: none.
     #[arg(long, allow_negative_numbers = true)]
     pub disturbance_mm: Option<f64>,
     /// When the disturbance starts, s.
@@ -44,7 +46,8 @@ pub struct StepArgs {
     /// Drive limit, V; default none (the paper's linear simulations).
     #[arg(long)]
     pub drive_limit_v: Option<f64>,
-    /// Output folder for response.csv and response.png.
+    /// Output folder for response.csv and response.png; default:
+    /// out/step-<controller>.
     #[arg(long)]
     pub out: Option<PathBuf>,
 }

@@ -9,7 +9,7 @@ use std::time::{Duration, Instant};
 use anyhow::{anyhow, bail, Context, Result};
 use pixelstage_interfaces::ipc;
 use pixelstage_interfaces::msg::{
-    Display, FrameHeader, Measurement, PlantModel, Setpoint, StageTruth, Telemetry,
+    pixel_format, Display, FrameHeader, Measurement, PlantModel, Setpoint, StageTruth, Telemetry,
 };
 use pixelstage_interfaces::names::Channel;
 
@@ -34,7 +34,7 @@ pub struct ChannelArgs {
     #[arg(long)]
     pub seconds: Option<u64>,
     /// echo of frames: also write each frame as DIR/frame-SEQ.png (at most
-    /// 10000; --count bounds it).
+    /// 10000; --count bounds it); default: none written.
     #[arg(long)]
     pub save: Option<PathBuf>,
 }
@@ -145,6 +145,34 @@ fn wait(run: &str, at: &mut Instant, sink: &mut dyn Sink) -> Result<bool> {
     Ok(crate::status::runs().iter().any(|r| r == run))
 }
 
+/// The pixels of a MONO8 frame as an image (its rows without their stride's padding).
+pub fn frame_image(h: &FrameHeader, px: &[u8]) -> Result<image::GrayImage> {
+    let (w, ht, stride) = (h.width as usize, h.height as usize, h.stride as usize);
+    if h.format != pixel_format::MONO8
+        || w == 0
+        || ht == 0
+        || w > MAX_FRAME_SIDE
+        || ht > MAX_FRAME_SIDE
+        || stride < w
+        || px.len() < stride * (ht - 1) + w
+    {
+        bail!(
+            "frame {}: {w} x {ht} (format {}) with stride {stride} in {} bytes",
+            h.stamp.seq,
+            h.format,
+            px.len()
+        );
+    }
+    let mut img = Vec::with_capacity(w * ht);
+    for r in 0..ht {
+        img.extend_from_slice(&px[r * stride..r * stride + w]);
+    }
+    image::GrayImage::from_raw(w as u32, ht as u32, img).context("frame of the wrong size")
+}
+
+/// The widest and tallest frame taken as an image, px.
+pub const MAX_FRAME_SIDE: usize = 16_384;
+
 struct Echo {
     left: Option<u64>,
     save: Option<PathBuf>,
@@ -161,21 +189,8 @@ impl Sink for Echo {
         }
         println!("{json}");
         if let (Some(dir), Some((h, px))) = (&self.save, pixels) {
-            let (w, ht, stride) = (h.width as usize, h.height as usize, h.stride as usize);
-            if stride < w || px.len() < stride * ht.saturating_sub(1) + w {
-                bail!(
-                    "frame {}: {w} x {ht} with stride {stride} in {} bytes",
-                    h.stamp.seq,
-                    px.len()
-                );
-            }
-            let mut img = Vec::with_capacity(w * ht);
-            for r in 0..ht {
-                img.extend_from_slice(&px[r * stride..r * stride + w]);
-            }
             let file = dir.join(format!("frame-{:06}.png", h.stamp.seq));
-            image::GrayImage::from_raw(w as u32, ht as u32, img)
-                .context("frame of the wrong size")?
+            frame_image(h, px)?
                 .save(&file)
                 .with_context(|| format!("cannot write {}", file.display()))?;
         }

@@ -12,6 +12,7 @@
 pub mod agent;
 pub mod bench_latency;
 pub mod bridge;
+pub mod builtin;
 pub mod cli;
 pub mod clock;
 pub mod control_cli;
@@ -22,15 +23,19 @@ pub mod fuzz;
 pub mod graph;
 pub mod latency;
 pub mod locate_eval;
+pub mod plan_cli;
 pub mod procs;
 pub mod record;
 pub mod replay;
 pub mod report;
+pub mod report_html;
 pub mod run;
 pub mod secure;
+pub mod snapshot;
 pub mod status;
 pub mod summary;
 pub mod tap;
+pub mod top;
 pub mod vision_cli;
 
 pub use cli::{main_entry, Cli};

@@ -20,18 +20,18 @@ pub struct RunArgs {
     /// Launch file (TOML); default: the built-in deploy/sim.toml.
     #[arg(long)]
     pub launch: Option<PathBuf>,
-    /// Override run.duration_s, s.
+    /// Override run.duration_s, s; default: the launch file's.
     #[arg(long)]
     pub duration: Option<f64>,
     /// Output folder; default: out/<date>-<time>-<run id> (and out/latest points to it).
     #[arg(long)]
     pub out: Option<PathBuf>,
-    /// Override run.clock.
+    /// Override run.clock; default: the launch file's.
     #[arg(long, value_enum)]
     pub clock: Option<ClockArg>,
     /// Run the launch file's experiment on this toolpath: G-code (.nc, .ngc, .gcode)
     /// or CSV (.csv: t_s,x_mm,y_mm or x_mm,y_mm at the path's feed rate); validated
-    /// whole before any process starts.
+    /// whole before any process starts; default: the launch file's [path].
     #[arg(long)]
     pub toolpath: Option<PathBuf>,
     /// Run id (prefix of every service name and of the iceoryx2 domain); default: random.
@@ -106,6 +106,9 @@ pub(crate) fn load_file_or(
     builtin: &str,
     name: &str,
 ) -> Result<(Launch, String, String)> {
+    if let Some(b) = path.map(crate::builtin::resolve).transpose()?.flatten() {
+        return Ok((b.launch()?, b.text.to_string(), b.label()));
+    }
     Ok(match path {
         Some(p) => (
             Launch::load(p)?,
@@ -163,7 +166,7 @@ pub fn with_overrides(launch: &Launch, sets: &[String], name: &str) -> Result<(L
     Ok((l, text))
 }
 
-fn load_launch(args: &RunArgs) -> Result<(Launch, String, String)> {
+pub(crate) fn load_launch(args: &RunArgs) -> Result<(Launch, String, String)> {
     let (mut launch, mut text, mut name) = load_file_or(
         args.launch.as_deref(),
         Launch::DEFAULT_TEXT,
@@ -325,7 +328,12 @@ pub(crate) fn run_launch(
     }
     // The launch file, or with `extends` the merged document (self-contained).
     let saved = match &args.launch {
-        Some(p) if args.set.is_empty() && text.contains("extends") => Launch::load_with_text(p)?.1,
+        Some(p) if args.set.is_empty() && text.contains("extends") => {
+            match crate::builtin::resolve(p)? {
+                Some(_) => toml::to_string(&launch).context("the built-in launch file as TOML")?,
+                None => Launch::load_with_text(p)?.1,
+            }
+        }
         _ => text.to_string(),
     };
     std::fs::write(out.join("launch.toml"), saved)?;
@@ -620,6 +628,14 @@ impl Prepared<'_> {
                 &meta,
             )?);
         }
+        // A few frames for the report (not where the frames stay on another host).
+        let frames_here = hosts.is_none() || launch.run.frames_cross_hosts;
+        if frames_here {
+            match crate::snapshot::Snapshots::new(master.node(), run_id, launch.run.duration_s) {
+                Ok(s) => master.snapshots = Some(s),
+                Err(e) => eprintln!("warning: the report will show no frames: {e:#}"),
+            }
+        }
         // The node management segment iceoryx2 made is everyone's; make it ours alone.
         secure::restrict_domain_files(&names::domain_prefix(run_id))?;
         // Over hosts: the bridges first, then the processes (some through agents).
@@ -718,7 +734,13 @@ impl Prepared<'_> {
             }
             None => None,
         };
+        let snapshots = master.snapshots.take();
         drop(master);
+        if let Some(s) = snapshots {
+            if let Err(e) = s.write(out) {
+                eprintln!("warning: the report's frames: {e:#}");
+            }
+        }
 
         // A run that failed still leaves its summary, naming the cause.
         let (status, cause, failure) = match result {

@@ -141,8 +141,8 @@ pub struct RunStatus {
     pub latest: Option<serde_json::Value>,
 }
 
-/// Read run `run_id` for `watch`.
-pub fn read(run_id: &str, watch: Duration) -> Result<RunStatus> {
+/// The nodes of run `run_id`'s domain, alive or dead, with their pids (no heartbeats).
+pub fn processes(run_id: &str) -> Result<Vec<ProcessStatus>> {
     let cfg = ipc::run_config(run_id)?;
     let mut processes = Vec::new();
     Node::<ipc::Svc>::list(&cfg, |state| {
@@ -162,6 +162,40 @@ pub fn read(run_id: &str, watch: Duration) -> Result<RunStatus> {
         CallbackProgression::Continue
     })
     .map_err(|e| anyhow::anyhow!("list the nodes of run {run_id}: {e:?}"))?;
+    Ok(processes)
+}
+
+/// What heartbeat `h` says, `mono` being CLOCK_MONOTONIC now, ns.
+pub fn beat_status(h: &Heartbeat, mono: u64) -> BeatStatus {
+    BeatStatus {
+        generation: h.stamp.generation,
+        restarts: h.restarts,
+        rate_hz: h.rate_hz,
+        ticks: h.ticks,
+        age_ms: mono.saturating_sub(h.stamp.pub_ns) as f64 * 1e-6,
+        latency: h
+            .latency
+            .iter()
+            .enumerate()
+            .filter(|(_, l)| l.count > 0)
+            .map(|(i, l)| {
+                (
+                    series::NAMES[i].to_string(),
+                    LatencyStatus {
+                        samples: l.count,
+                        p50_us: l.p50_ns as f64 * 1e-3,
+                        p99_us: l.p99_ns as f64 * 1e-3,
+                        max_us: l.max_ns as f64 * 1e-3,
+                    },
+                )
+            })
+            .collect(),
+    }
+}
+
+/// Read run `run_id` for `watch`.
+pub fn read(run_id: &str, watch: Duration) -> Result<RunStatus> {
+    let mut processes = processes(run_id)?;
     processes.retain(|p| p.name != "status");
     if processes.iter().all(|p| p.state != "alive") {
         return Ok(RunStatus {
@@ -201,30 +235,7 @@ pub fn read(run_id: &str, watch: Duration) -> Result<RunStatus> {
         std::thread::sleep(Duration::from_millis(5));
     }
     let mono = pixelstage_interfaces::time::monotonic_ns();
-    let beat = |h: &Heartbeat| BeatStatus {
-        generation: h.stamp.generation,
-        restarts: h.restarts,
-        rate_hz: h.rate_hz,
-        ticks: h.ticks,
-        age_ms: mono.saturating_sub(h.stamp.pub_ns) as f64 * 1e-6,
-        latency: h
-            .latency
-            .iter()
-            .enumerate()
-            .filter(|(_, l)| l.count > 0)
-            .map(|(i, l)| {
-                (
-                    series::NAMES[i].to_string(),
-                    LatencyStatus {
-                        samples: l.count,
-                        p50_us: l.p50_ns as f64 * 1e-3,
-                        p99_us: l.p99_ns as f64 * 1e-3,
-                        max_us: l.max_ns as f64 * 1e-3,
-                    },
-                )
-            })
-            .collect(),
-    };
+    let beat = |h: &Heartbeat| beat_status(h, mono);
     for p in processes.iter_mut() {
         if let Some(h) = newest.remove(&p.name) {
             p.heartbeat = Some(beat(&h));

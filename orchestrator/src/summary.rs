@@ -65,6 +65,13 @@ pub(crate) fn report(e: &RunEnd) -> Result<Summary> {
         )?;
         outputs.push("latency.png".to_string());
     }
+    if !rec.rows.is_empty() {
+        outputs.extend(["contour.png".to_string(), "histogram.png".to_string()]);
+    }
+    if out.join(crate::snapshot::DIR).join("frames.json").exists() {
+        outputs.push(format!("{}/", crate::snapshot::DIR));
+    }
+    outputs.push("report.html".to_string());
     let simulated_s = rec.ticks as f64 * launch.tick_ns() as f64 * 1e-9;
     let summary = Summary {
         run_id: e.run_id.to_string(),
@@ -131,6 +138,10 @@ pub(crate) fn report(e: &RunEnd) -> Result<Summary> {
         &out.join("summary.json"),
         &serde_json::to_string_pretty(&summary)?,
     )?;
+    // The report of everything above; a run's figures stand without it.
+    if let Err(e) = crate::report_html::write(out, Some(&rec.rows)) {
+        eprintln!("warning: report.html: {e:#}");
+    }
     print_summary(&summary, out);
     Ok(summary)
 }

@@ -33,6 +33,9 @@ pub fn load(launch: Option<&Path>, pattern: PatternKind) -> Result<Launch> {
 
 /// The launch file at `launch`, or the built-in one.
 pub fn launch_or_builtin(launch: Option<&Path>) -> Result<Launch> {
+    if let Some(b) = launch.map(crate::builtin::resolve).transpose()?.flatten() {
+        return b.launch();
+    }
     Ok(match launch {
         Some(p) => Launch::load(p)?,
         None => Launch::parse(Launch::DEFAULT_TEXT, "deploy/sim.toml (built in)")?,

@@ -214,6 +214,8 @@ pub struct Master {
     beats: supervise::Heartbeats,
     /// `run --record`: the subscribers that write the run's record.
     pub tap: Option<crate::tap::Tap>,
+    /// The few frames the run's report shows, with their measurements.
+    pub snapshots: Option<crate::snapshot::Snapshots>,
     /// `[run] allow_programs`: what `swap --binary` may start besides the programs
     /// beside pixelstage.
     allow: Vec<String>,
@@ -254,6 +256,7 @@ impl Master {
             swap_replies: sup.replies,
             swap_ids: Default::default(),
             tap: None,
+            snapshots: None,
             allow: launch.run.allow_programs.clone(),
             seen: Seen::default(),
             restarted: false,
@@ -322,6 +325,9 @@ impl Master {
         }
         if let Some(tap) = &mut self.tap {
             tap.drain(tick, published)?;
+        }
+        if let Some(s) = &mut self.snapshots {
+            s.drain()?;
         }
         Ok(())
     }

@@ -1,0 +1,269 @@
+//! The tools a lab looks at a run with (issue 16's figures), measured in one run:
+//!
+//! - `pixelstage top` attached (in a tmux terminal) to a lockstep run and to a
+//!   realtime run, against the same runs without it: the lockstep run's speed
+//!   (simulated s per wall s), the realtime run's servo tick lateness and latency
+//!   percentiles, and how often top refreshed its screen.
+//! - The report of a default run: how long `pixelstage report RUN_DIR` takes and
+//!   how much report.html weighs.
+//!
+//! Run: `cargo bench -p pixelstage --bench tools` (about two minutes; needs tmux).
+//! Writes target/bench-tools/results.md and results.json. `TOOLS_ROUNDS` sets how
+//! many times each pair of runs is repeated (2; the medians are reported).
+
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+fn json(p: &Path) -> serde_json::Value {
+    let b = std::fs::read(p).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
+    serde_json::from_slice(&b).unwrap_or_else(|e| panic!("{}: {e}", p.display()))
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    if v.is_empty() {
+        return f64::NAN;
+    }
+    v[v.len() / 2]
+}
+
+fn start_run(exe: &str, id: &str, clock: &str, secs: f64, out: &Path) -> Child {
+    Command::new(exe)
+        .args([
+            "run",
+            "--quiet",
+            "--clock",
+            clock,
+            "--run-id",
+            id,
+            "--duration",
+        ])
+        .arg(secs.to_string())
+        .arg("--out")
+        .arg(out)
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("start pixelstage")
+}
+
+/// Wait until run `id`'s motion process has a node in its domain.
+fn wait_going(id: &str) {
+    let t0 = Instant::now();
+    while t0.elapsed() < Duration::from_secs(20) {
+        if pixelstage::faults::worker_pid(id, "motion").is_some() {
+            return;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    panic!("run {id} did not start");
+}
+
+/// `top --run-id ID --stats FILE` in a tmux server of its own; quit with q.
+struct Top {
+    socket: String,
+    stats: PathBuf,
+}
+
+impl Top {
+    fn attach(exe: &str, id: &str, stats: &Path) -> Self {
+        let socket = format!("pxs-bench-{id}");
+        let cmd = format!("{exe} top --run-id {id} --stats {}", stats.display());
+        let st = Command::new("tmux")
+            .args([
+                "-L",
+                &socket,
+                "new-session",
+                "-d",
+                "-s",
+                "top",
+                "-x",
+                "160",
+                "-y",
+                "48",
+                &cmd,
+            ])
+            .status()
+            .expect("tmux (install it: apt-get install tmux)");
+        assert!(st.success(), "tmux new-session");
+        Top {
+            socket,
+            stats: stats.to_path_buf(),
+        }
+    }
+
+    /// Quit it; its refresh rate, Hz.
+    fn quit(self) -> f64 {
+        let _ = Command::new("tmux")
+            .args(["-L", &self.socket, "send-keys", "-t", "top", "q"])
+            .status();
+        let t0 = Instant::now();
+        while !self.stats.exists() && t0.elapsed() < Duration::from_secs(10) {
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        let _ = Command::new("tmux")
+            .args(["-L", &self.socket, "kill-server"])
+            .status();
+        json(&self.stats)["refresh_hz"].as_f64().unwrap_or(f64::NAN)
+    }
+}
+
+/// One run, with or without top; its summary and top's refresh rate.
+fn one(
+    exe: &str,
+    root: &Path,
+    tag: &str,
+    clock: &str,
+    secs: f64,
+    with_top: bool,
+) -> (serde_json::Value, f64) {
+    let id: String = format!("b{tag}{}", std::process::id())
+        .chars()
+        .filter(char::is_ascii_alphanumeric)
+        .take(16)
+        .collect();
+    let out = root.join(tag);
+    let mut run = start_run(exe, &id, clock, secs, &out);
+    let top = with_top.then(|| {
+        wait_going(&id);
+        Top::attach(exe, &id, &root.join(format!("{tag}-top.json")))
+    });
+    // top stays until the run has ended (it shows "ENDED"), then quits.
+    let st = run.wait().expect("wait");
+    let hz = top.map_or(f64::NAN, Top::quit);
+    assert!(st.success(), "{tag}: {st}");
+    (json(&out.join("summary.json")), hz)
+}
+
+fn main() {
+    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../target/bench-tools");
+    let _ = std::fs::remove_dir_all(&root);
+    std::fs::create_dir_all(&root).expect("bench folder");
+    let exe = env!("CARGO_BIN_EXE_pixelstage");
+    let rounds: usize = std::env::var("TOOLS_ROUNDS")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(2usize)
+        .clamp(1, 20);
+
+    // Lockstep: 60 s simulated, alternately without and with top.
+    let (mut speed, mut hz_ls) = ([Vec::new(), Vec::new()], Vec::new());
+    // Realtime: 8 s, the same.
+    let (mut late, mut lat, mut hz_rt) = (
+        [Vec::new(), Vec::new()],
+        [Vec::new(), Vec::new()],
+        Vec::new(),
+    );
+    for r in 0..rounds {
+        for with in [false, true] {
+            let w = with as usize;
+            eprintln!(
+                "tools bench: round {} of {rounds}, lockstep, top {}",
+                r + 1,
+                if with { "attached" } else { "not attached" }
+            );
+            let (s, hz) = one(exe, &root, &format!("ls{r}{w}"), "lockstep", 60.0, with);
+            speed[w].push(s["sim_s_per_wall_s"].as_f64().unwrap_or(f64::NAN));
+            if with {
+                hz_ls.push(hz);
+            }
+            eprintln!(
+                "tools bench: round {} of {rounds}, realtime, top {}",
+                r + 1,
+                if with { "attached" } else { "not attached" }
+            );
+            let (s, hz) = one(exe, &root, &format!("rt{r}{w}"), "realtime", 8.0, with);
+            late[w].push(s["tick_jitter"]["p99_us"].as_f64().unwrap_or(f64::NAN));
+            lat[w].push(
+                s["latency"]["measurement@motion"]["p99_us"]
+                    .as_f64()
+                    .unwrap_or(f64::NAN),
+            );
+            if with {
+                hz_rt.push(hz);
+            }
+        }
+    }
+    // The report of a default run.
+    eprintln!("tools bench: the report of a default run");
+    let dflt = root.join("default");
+    let o = Command::new(exe)
+        .args(["run", "--quiet", "--out"])
+        .arg(&dflt)
+        .output()
+        .expect("start pixelstage");
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let run_wall = json(&dflt.join("summary.json"))["wall_s"]
+        .as_f64()
+        .unwrap_or(f64::NAN);
+    let mut report_s = Vec::new();
+    for _ in 0..5 {
+        let t0 = Instant::now();
+        let o = Command::new(exe)
+            .arg("report")
+            .arg(&dflt)
+            .output()
+            .expect("report");
+        report_s.push(t0.elapsed().as_secs_f64());
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    }
+    let report_bytes = std::fs::metadata(dflt.join("report.html"))
+        .map(|m| m.len())
+        .unwrap_or(0);
+
+    let (s0, s1) = (median(speed[0].clone()), median(speed[1].clone()));
+    let (l0, l1) = (median(late[0].clone()), median(late[1].clone()));
+    let (q0, q1) = (median(lat[0].clone()), median(lat[1].clone()));
+    let (hls, hrt) = (median(hz_ls.clone()), median(hz_rt.clone()));
+    let rep = median(report_s.clone());
+    let mut md = String::new();
+    let _ = writeln!(
+        md,
+        "# pixelstage top and the run report: {rounds} round(s), medians\n"
+    );
+    let _ = writeln!(
+        md,
+        "| | without top | with top | with / without |\n|---|---|---|---|"
+    );
+    let _ = writeln!(
+        md,
+        "| lockstep, 60 s simulated: simulated s per wall s | {s0:.2} | {s1:.2} | {:.3} |",
+        s1 / s0
+    );
+    let _ = writeln!(
+        md,
+        "| realtime, 8 s: servo tick lateness p99 | {l0:.1} us | {l1:.1} us | {:.2} |",
+        l1 / l0
+    );
+    let _ = writeln!(
+        md,
+        "| realtime, 8 s: measurement latency at motion p99 | {q0:.1} us | {q1:.1} us | {:.2} |",
+        q1 / q0
+    );
+    let _ = writeln!(md, "\ntop refreshed its screen at {hls:.2} Hz attached to the lockstep runs and {hrt:.2} Hz attached to the realtime runs (asked for 10 Hz).\n");
+    let _ = writeln!(
+        md,
+        "The report of the default run (10 s lockstep, {run_wall:.2} s wall): `pixelstage report` took {rep:.3} s (median of 5, the whole command; {:.2}x the run's own wall time), report.html weighs {:.0} kB.",
+        rep / run_wall,
+        report_bytes as f64 / 1024.0
+    );
+    print!("{md}");
+    std::fs::write(root.join("results.md"), &md).expect("write results.md");
+    let j = serde_json::json!({
+        "rounds": rounds,
+        "lockstep_sim_s_per_wall_s": {"without_top": speed[0], "with_top": speed[1]},
+        "realtime_tick_late_p99_us": {"without_top": late[0], "with_top": late[1]},
+        "realtime_measurement_latency_p99_us": {"without_top": lat[0], "with_top": lat[1]},
+        "top_refresh_hz": {"lockstep": hz_ls, "realtime": hz_rt},
+        "report_s": report_s,
+        "report_bytes": report_bytes,
+        "default_run_wall_s": run_wall,
+    });
+    std::fs::write(
+        root.join("results.json"),
+        serde_json::to_string_pretty(&j).unwrap(),
+    )
+    .expect("write results.json");
+}

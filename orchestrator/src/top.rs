@@ -1,0 +1,630 @@
+//! `pixelstage top [--run-id ID]`: a live terminal view of a running system,
+//! attached from any terminal to the run's iceoryx2 domain like `status`: its
+//! processes (generation, restarts, rate, latency percentiles from their
+//! heartbeats), the servo loop's counters and watchdog state, and live plots of
+//! the tracking error and of the commanded and measured positions. Keys: p or
+//! space pauses the view, n switches to the next run going, q or Esc quits.
+//!
+//! It only subscribes: the run's processes do not know it is there, and a
+//! lockstep run is not slowed by it beyond the CPU it takes (bench `top`).
+
+use std::collections::{BTreeMap, VecDeque};
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+use anyhow::{anyhow, Context as _, Result};
+use pixelstage_interfaces::ipc::{self, Sub, Svc};
+use pixelstage_interfaces::msg::{from_field, Heartbeat, Telemetry};
+use ratatui::crossterm::event::{self, Event, KeyCode, KeyEventKind, KeyModifiers};
+use ratatui::layout::{Constraint, Layout, Rect};
+use ratatui::style::{Color, Modifier, Style, Stylize as _};
+use ratatui::symbols::Marker;
+use ratatui::text::{Line, Span};
+use ratatui::widgets::{Axis, Block, Cell, Chart, Dataset, GraphType, Paragraph, Row, Table};
+use ratatui::Frame;
+
+use crate::status::{self, ProcessStatus};
+
+/// `pixelstage top`'s arguments.
+#[derive(Debug, Clone, clap::Args)]
+pub struct TopArgs {
+    /// The run to attach to; default: the first one going (n switches).
+    #[arg(long)]
+    pub run_id: Option<String>,
+    /// Screen refreshes per second (1 to 60).
+    #[arg(long, default_value_t = 10.0, value_parser = parse_hz)]
+    pub hz: f64,
+    /// Simulated seconds the plots show (0.5 to 600).
+    #[arg(long, default_value_t = 10.0, value_parser = parse_window)]
+    pub window_s: f64,
+    /// On quitting, write how often the screen was refreshed (JSON) to this file;
+    /// default: none.
+    #[arg(long, value_name = "FILE")]
+    pub stats: Option<PathBuf>,
+}
+
+fn bounded(s: &str, lo: f64, hi: f64, unit: &str) -> Result<f64, String> {
+    let v: f64 = s.parse().map_err(|_| format!("{s:?} is not a number"))?;
+    if !(lo..=hi).contains(&v) {
+        return Err(format!("{v} {unit}: must be within {lo} to {hi} {unit}"));
+    }
+    Ok(v)
+}
+
+fn parse_hz(s: &str) -> Result<f64, String> {
+    bounded(s, 1.0, 60.0, "Hz")
+}
+
+fn parse_window(s: &str) -> Result<f64, String> {
+    bounded(s, 0.5, 600.0, "s")
+}
+
+/// One telemetry sample as the plots keep it.
+#[derive(Debug, Clone, Copy)]
+struct Point {
+    t_s: f64,
+    /// Tracking error: commanded - true (simulation) or commanded - measured, um.
+    err: [f64; 2],
+    cmd: [f64; 2],
+    meas: [f64; 2],
+}
+
+/// The ports on one run and what they brought.
+struct Attached {
+    run_id: String,
+    // Kept for the life of the ports.
+    _node: iceoryx2::node::Node<Svc>,
+    telemetry: Sub<Telemetry>,
+    heartbeats: Sub<Heartbeat>,
+    points: VecDeque<Point>,
+    latest: Option<Telemetry>,
+    beats: BTreeMap<String, Heartbeat>,
+    processes: Vec<ProcessStatus>,
+    listed_at: Instant,
+    /// Telemetry arrivals of the last second (wall clock), for its rate.
+    arrivals: VecDeque<(Instant, u64)>,
+    /// The error is against the true position (a simulation) or the measured one.
+    against_truth: bool,
+    alive: bool,
+}
+
+/// Most telemetry points kept for the plots (a lockstep run at 10x real time
+/// delivers 10 kHz).
+const MAX_POINTS: usize = 600_000;
+
+impl Attached {
+    fn new(run_id: &str) -> Result<Self> {
+        let node = ipc::node(run_id, "top")?;
+        let telemetry = ipc::attach::<Telemetry>(&node, run_id)?
+            .subscriber_builder()
+            .create()
+            .map_err(|e| anyhow!("subscribe to the telemetry of run {run_id}: {e:?}"))?;
+        let heartbeats = ipc::attach::<Heartbeat>(&node, run_id)?
+            .subscriber_builder()
+            .create()
+            .map_err(|e| anyhow!("subscribe to the heartbeats of run {run_id}: {e:?}"))?;
+        Ok(Self {
+            run_id: run_id.to_string(),
+            _node: node,
+            telemetry,
+            heartbeats,
+            points: VecDeque::new(),
+            latest: None,
+            beats: BTreeMap::new(),
+            processes: status::processes(run_id).unwrap_or_default(),
+            listed_at: Instant::now(),
+            arrivals: VecDeque::new(),
+            against_truth: true,
+            alive: true,
+        })
+    }
+
+    /// Take what arrived; forget points older than `window_s` before the newest.
+    fn drain(&mut self, window_s: f64) -> Result<()> {
+        let mut n = 0u64;
+        while let Some(s) = self
+            .telemetry
+            .receive()
+            .map_err(|e| anyhow!("receive telemetry: {e:?}"))?
+        {
+            let t = *s;
+            n += 1;
+            let truth = [t.true_x_um, t.true_y_um];
+            let meas = [t.meas_x_um, t.meas_y_um];
+            let against_truth = truth.iter().all(|v| v.is_finite());
+            self.against_truth = against_truth;
+            let other = if against_truth { truth } else { meas };
+            self.points.push_back(Point {
+                t_s: t.stamp.t_ns as f64 * 1e-9,
+                err: [t.cmd_x_um - other[0], t.cmd_y_um - other[1]],
+                cmd: [t.cmd_x_um, t.cmd_y_um],
+                meas,
+            });
+            self.latest = Some(t);
+        }
+        // A restarted motion process starts its time again: keep only the newest.
+        if let Some(newest) = self.points.back().map(|p| p.t_s) {
+            while self
+                .points
+                .front()
+                .is_some_and(|p| p.t_s < newest - window_s || p.t_s > newest)
+                || self.points.len() > MAX_POINTS
+            {
+                self.points.pop_front();
+            }
+        }
+        while let Some(h) = self
+            .heartbeats
+            .receive()
+            .map_err(|e| anyhow!("receive heartbeats: {e:?}"))?
+        {
+            let key = format!("{}-{}", from_field(&h.name), h.stamp.generation);
+            self.beats.insert(key, *h);
+        }
+        let now = Instant::now();
+        self.arrivals.push_back((now, n));
+        while self
+            .arrivals
+            .front()
+            .is_some_and(|(t, _)| now.duration_since(*t) > Duration::from_secs(1))
+        {
+            self.arrivals.pop_front();
+        }
+        if now.duration_since(self.listed_at) >= Duration::from_secs(1) {
+            self.processes = status::processes(&self.run_id).unwrap_or_default();
+            self.processes
+                .retain(|p| p.name != "top" && p.name != "status");
+            self.alive = self.processes.iter().any(|p| p.state == "alive");
+            self.listed_at = now;
+        }
+        Ok(())
+    }
+
+    fn telemetry_hz(&self) -> f64 {
+        let (Some(first), Some(last)) = (self.arrivals.front(), self.arrivals.back()) else {
+            return 0.0;
+        };
+        let span = last.0.duration_since(first.0).as_secs_f64();
+        let n: u64 = self.arrivals.iter().skip(1).map(|a| a.1).sum();
+        if span > 0.05 {
+            n as f64 / span
+        } else {
+            0.0
+        }
+    }
+}
+
+/// What the screen shows besides the run.
+struct View {
+    paused: bool,
+    frames: u64,
+    started: Instant,
+    /// Refreshes in the last second.
+    drawn: VecDeque<Instant>,
+    message: String,
+    window_s: f64,
+}
+
+impl View {
+    fn refresh_hz(&self) -> f64 {
+        match (self.drawn.front(), self.drawn.back()) {
+            (Some(a), Some(b)) if self.drawn.len() > 1 => {
+                (self.drawn.len() - 1) as f64 / b.duration_since(*a).as_secs_f64().max(1e-6)
+            }
+            _ => 0.0,
+        }
+    }
+}
+
+fn watchdog_name(w: u64) -> (&'static str, Color) {
+    match w {
+        0 => ("acting on measurements", Color::Green),
+        1 => ("predicting (no fresh measurement)", Color::Yellow),
+        2 => ("HOLDING on the encoders", Color::Red),
+        _ => ("unknown", Color::Magenta),
+    }
+}
+
+/// Every `n`-th point, at most about `max` of them.
+fn thin(points: &VecDeque<Point>, max: usize) -> impl Iterator<Item = &Point> {
+    let every = points.len() / max.max(1) + 1;
+    points.iter().step_by(every)
+}
+
+fn bounds(vals: impl Iterator<Item = f64>) -> [f64; 2] {
+    let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
+    for v in vals.filter(|v| v.is_finite()) {
+        lo = lo.min(v);
+        hi = hi.max(v);
+    }
+    if !lo.is_finite() {
+        return [-1.0, 1.0];
+    }
+    let pad = ((hi - lo) * 0.05).max(1e-3);
+    [lo - pad, hi + pad]
+}
+
+fn fmt_num(v: f64) -> String {
+    if v.abs() >= 100.0 {
+        format!("{v:.0}")
+    } else if v.abs() >= 1.0 {
+        format!("{v:.2}")
+    } else {
+        format!("{v:.3}")
+    }
+}
+
+fn draw(f: &mut Frame, run: Option<&Attached>, runs: &[String], view: &View) {
+    let nproc = run.map_or(1, |r| r.processes.len()).clamp(1, 16) as u16;
+    let [head, procs, counters, plots, foot] = Layout::vertical([
+        Constraint::Length(1),
+        Constraint::Length(nproc + 3),
+        Constraint::Length(4),
+        Constraint::Min(8),
+        Constraint::Length(1),
+    ])
+    .areas(f.area());
+    let index = run
+        .and_then(|r| runs.iter().position(|x| *x == r.run_id))
+        .map_or(String::new(), |i| format!(" ({} of {})", i + 1, runs.len()));
+    let mut title = vec![
+        Span::styled("pixelstage top", Style::new().add_modifier(Modifier::BOLD)),
+        Span::raw(match run {
+            Some(r) => format!("  run {}{index}", r.run_id),
+            None => "  no run going: waiting for one".to_string(),
+        }),
+    ];
+    if let Some(t) = run.and_then(|r| r.latest) {
+        title.push(Span::raw(format!(
+            "  t = {:.3} s",
+            t.stamp.t_ns as f64 * 1e-9
+        )));
+    }
+    if let Some(r) = run {
+        title.push(Span::raw(format!("  telemetry {:.0} Hz", r.telemetry_hz())));
+        if !r.alive {
+            title.push(Span::styled("  ENDED", Style::new().fg(Color::Red)));
+        }
+    }
+    if view.paused {
+        title.push(Span::styled(
+            "  PAUSED",
+            Style::new().fg(Color::Black).bg(Color::Yellow),
+        ));
+    }
+    title.push(Span::raw(format!("  refresh {:.1} Hz", view.refresh_hz())));
+    f.render_widget(Paragraph::new(Line::from(title)), head);
+
+    let Some(run) = run else {
+        f.render_widget(
+            Paragraph::new(view.message.as_str()).block(Block::bordered().title("processes")),
+            procs,
+        );
+        keys(f, foot);
+        return;
+    };
+    // Processes, with their newest heartbeat.
+    let mono = pixelstage_interfaces::time::monotonic_ns();
+    let mut rows = Vec::new();
+    for p in &run.processes {
+        let b = run.beats.get(&p.name).map(|h| status::beat_status(h, mono));
+        let lat = b.as_ref().and_then(|b| {
+            b.latency
+                .iter()
+                .max_by_key(|(_, l)| l.samples)
+                .map(|(k, l)| format!("{k} p50 {:.0} / p99 {:.0} us", l.p50_us, l.p99_us))
+        });
+        let state_style = match p.state {
+            "alive" => Style::new().fg(Color::Green),
+            "dead" => Style::new().fg(Color::Red),
+            _ => Style::new(),
+        };
+        rows.push(Row::new(vec![
+            Cell::from(p.name.clone()),
+            Cell::from(p.state).style(state_style),
+            Cell::from(p.pid.to_string()),
+            Cell::from(b.as_ref().map_or("-".into(), |b| b.generation.to_string())),
+            Cell::from(b.as_ref().map_or("-".into(), |b| b.restarts.to_string())),
+            Cell::from(
+                b.as_ref()
+                    .map_or("-".into(), |b| format!("{:.0}", b.rate_hz)),
+            ),
+            Cell::from(lat.unwrap_or_else(|| "-".into())),
+        ]));
+    }
+    let table = Table::new(
+        rows,
+        [
+            Constraint::Length(18),
+            Constraint::Length(6),
+            Constraint::Length(8),
+            Constraint::Length(4),
+            Constraint::Length(9),
+            Constraint::Length(8),
+            Constraint::Min(20),
+        ],
+    )
+    .header(
+        Row::new(vec![
+            "process",
+            "state",
+            "pid",
+            "gen",
+            "restarts",
+            "rate Hz",
+            "latency (most samples)",
+        ])
+        .style(Style::new().add_modifier(Modifier::BOLD)),
+    )
+    .block(Block::bordered().title("processes"));
+    f.render_widget(table, procs);
+
+    // The servo loop's counters and the error over the window.
+    let errs: Vec<f64> = run
+        .points
+        .iter()
+        .map(|p| p.err[0].hypot(p.err[1]))
+        .collect();
+    let rms = (errs
+        .iter()
+        .filter(|e| e.is_finite())
+        .map(|e| e * e)
+        .sum::<f64>()
+        / errs.len().max(1) as f64)
+        .sqrt();
+    let emax = errs
+        .iter()
+        .copied()
+        .filter(|e| e.is_finite())
+        .fold(0.0, f64::max);
+    let against = if run.against_truth {
+        "true"
+    } else {
+        "measured"
+    };
+    let lines = match run.latest {
+        Some(t) => {
+            let (w, c) = watchdog_name(t.watchdog);
+            vec![
+                Line::from(vec![
+                    Span::raw("watchdog: "),
+                    Span::styled(w, Style::new().fg(c).add_modifier(Modifier::BOLD)),
+                    Span::raw(format!(
+                        "   measurements {}  rejected {}  missed ticks {}  models adopted {}  tick late {:.1} us",
+                        t.measurements,
+                        t.rejected,
+                        t.missed_ticks,
+                        t.models_adopted,
+                        t.tick_late_ns as f64 * 1e-3
+                    )),
+                ]),
+                Line::from(format!(
+                    "tracking error (commanded - {against}) over the last {:.1} s: now {} um, RMS {} um, max {} um",
+                    view.window_s,
+                    fmt_num(errs.last().copied().unwrap_or(f64::NAN)),
+                    fmt_num(rms),
+                    fmt_num(emax)
+                )),
+            ]
+        }
+        None => vec![Line::from("no telemetry yet")],
+    };
+    f.render_widget(
+        Paragraph::new(lines).block(Block::bordered().title("servo loop")),
+        counters,
+    );
+
+    // Live plots.
+    let [left, right] =
+        Layout::horizontal([Constraint::Percentage(55), Constraint::Percentage(45)]).areas(plots);
+    let width = left.width.max(10) as usize * 2;
+    let ex: Vec<(f64, f64)> = thin(&run.points, width)
+        .map(|p| (p.t_s, p.err[0]))
+        .collect();
+    let ey: Vec<(f64, f64)> = thin(&run.points, width)
+        .map(|p| (p.t_s, p.err[1]))
+        .collect();
+    let tb = bounds(run.points.iter().map(|p| p.t_s));
+    let eb = bounds(ex.iter().chain(&ey).map(|p| p.1));
+    let chart = Chart::new(vec![
+        Dataset::default()
+            .name("x")
+            .marker(Marker::Braille)
+            .graph_type(GraphType::Line)
+            .style(Style::new().fg(Color::Cyan))
+            .data(&ex),
+        Dataset::default()
+            .name("y")
+            .marker(Marker::Braille)
+            .graph_type(GraphType::Line)
+            .style(Style::new().fg(Color::Magenta))
+            .data(&ey),
+    ])
+    .block(Block::bordered().title(format!("tracking error (commanded - {against}), um")))
+    .x_axis(
+        Axis::default()
+            .title("t (s)")
+            .bounds(tb)
+            .labels([fmt_num(tb[0]), fmt_num(tb[1])]),
+    )
+    .y_axis(
+        Axis::default()
+            .bounds(eb)
+            .labels([fmt_num(eb[0]), fmt_num(eb[1])]),
+    );
+    f.render_widget(chart, left);
+    let width = right.width.max(10) as usize * 2;
+    let cmd: Vec<(f64, f64)> = thin(&run.points, width)
+        .map(|p| (p.cmd[0], p.cmd[1]))
+        .collect();
+    let meas: Vec<(f64, f64)> = thin(&run.points, width)
+        .filter(|p| p.meas.iter().all(|v| v.is_finite()))
+        .map(|p| (p.meas[0], p.meas[1]))
+        .collect();
+    let xb = bounds(cmd.iter().chain(&meas).map(|p| p.0));
+    let yb = bounds(cmd.iter().chain(&meas).map(|p| p.1));
+    let xy = Chart::new(vec![
+        Dataset::default()
+            .name("commanded")
+            .marker(Marker::Braille)
+            .graph_type(GraphType::Scatter)
+            .style(Style::new().fg(Color::Blue))
+            .data(&cmd),
+        Dataset::default()
+            .name("measured")
+            .marker(Marker::Braille)
+            .graph_type(GraphType::Scatter)
+            .style(Style::new().fg(Color::Red))
+            .data(&meas),
+    ])
+    .block(Block::bordered().title("position, um (x right, y up)"))
+    .x_axis(
+        Axis::default()
+            .bounds(xb)
+            .labels([fmt_num(xb[0]), fmt_num(xb[1])]),
+    )
+    .y_axis(
+        Axis::default()
+            .bounds(yb)
+            .labels([fmt_num(yb[0]), fmt_num(yb[1])]),
+    );
+    f.render_widget(xy, right);
+    keys(f, foot);
+}
+
+fn keys(f: &mut Frame, area: Rect) {
+    f.render_widget(
+        Paragraph::new("keys: p/space pause   n next run   q/Esc quit").dim(),
+        area,
+    );
+}
+
+/// Refresh statistics written with `--stats`.
+#[derive(Debug, serde::Serialize)]
+struct Stats {
+    frames: u64,
+    seconds: f64,
+    refresh_hz: f64,
+    runs_seen: Vec<String>,
+}
+
+/// `pixelstage top`.
+pub fn top(args: &TopArgs) -> Result<()> {
+    ipc::quiet_logs();
+    if let Some(id) = &args.run_id {
+        if !status::runs().contains(id) {
+            anyhow::bail!("no run {id:?} is going (see `pixelstage status`)");
+        }
+    }
+    let mut terminal = ratatui::try_init().context("cannot set up the terminal")?;
+    let r = run_screen(&mut terminal, args);
+    ratatui::restore();
+    let stats = r?;
+    if let Some(file) = &args.stats {
+        crate::record::write_atomic(file, &serde_json::to_string_pretty(&stats)?)?;
+    }
+    Ok(())
+}
+
+fn run_screen(terminal: &mut ratatui::DefaultTerminal, args: &TopArgs) -> Result<Stats> {
+    let period = Duration::from_secs_f64(1.0 / args.hz);
+    let mut view = View {
+        paused: false,
+        frames: 0,
+        started: Instant::now(),
+        drawn: VecDeque::new(),
+        message: String::new(),
+        window_s: args.window_s,
+    };
+    let mut runs = status::runs();
+    let mut runs_at = Instant::now();
+    let mut seen = Vec::new();
+    let mut want = args.run_id.clone().or_else(|| runs.first().cloned());
+    let mut run: Option<Attached> = None;
+    let mut tried_at: Option<Instant> = None;
+    'screen: loop {
+        let due = Instant::now() + period;
+        if runs_at.elapsed() >= Duration::from_secs(1) {
+            runs = status::runs();
+            runs_at = Instant::now();
+            if want.is_none() {
+                want = runs.first().cloned();
+            }
+        }
+        // Attach to the run wanted (again each second while it is not there yet).
+        if run.as_ref().map(|r| &r.run_id) != want.as_ref() {
+            if let Some(id) = &want {
+                if tried_at.is_none_or(|t| t.elapsed() >= Duration::from_secs(1)) {
+                    tried_at = Some(Instant::now());
+                    run = None;
+                    match Attached::new(id) {
+                        Ok(a) => {
+                            if !seen.contains(id) {
+                                seen.push(id.clone());
+                            }
+                            run = Some(a);
+                            view.message.clear();
+                        }
+                        Err(e) => view.message = format!("attaching to run {id}: {e:#}"),
+                    }
+                }
+            }
+        }
+        if !view.paused {
+            if let Some(r) = run.as_mut() {
+                r.drain(args.window_s)?;
+            }
+        }
+        terminal
+            .draw(|f| draw(f, run.as_ref(), &runs, &view))
+            .context("draw the screen")?;
+        view.frames += 1;
+        let now = Instant::now();
+        view.drawn.push_back(now);
+        while view
+            .drawn
+            .front()
+            .is_some_and(|t| now.duration_since(*t) > Duration::from_secs(1))
+        {
+            view.drawn.pop_front();
+        }
+        // Keys until the next refresh is due.
+        loop {
+            let left = due.saturating_duration_since(Instant::now());
+            if left.is_zero() || !event::poll(left).context("read the terminal")? {
+                break;
+            }
+            let Event::Key(k) = event::read().context("read the terminal")? else {
+                continue;
+            };
+            if k.kind != KeyEventKind::Press {
+                continue;
+            }
+            match k.code {
+                KeyCode::Char('q') | KeyCode::Esc => break 'screen,
+                KeyCode::Char('c') if k.modifiers.contains(KeyModifiers::CONTROL) => break 'screen,
+                KeyCode::Char('p') | KeyCode::Char(' ') => view.paused = !view.paused,
+                KeyCode::Char('n') | KeyCode::Tab => {
+                    runs = status::runs();
+                    runs_at = Instant::now();
+                    if !runs.is_empty() {
+                        let i = want
+                            .as_ref()
+                            .and_then(|w| runs.iter().position(|r| r == w))
+                            .map_or(0, |i| (i + 1) % runs.len());
+                        want = Some(runs[i].clone());
+                        tried_at = None;
+                    }
+                }
+                _ => {}
+            }
+        }
+    }
+    let seconds = view.started.elapsed().as_secs_f64();
+    Ok(Stats {
+        frames: view.frames,
+        seconds,
+        refresh_hz: view.frames as f64 / seconds.max(1e-9),
+        runs_seen: seen,
+    })
+}
