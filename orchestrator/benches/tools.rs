@@ -7,9 +7,9 @@
 //! - The report of a default run: how long `pixelstage report RUN_DIR` takes and
 //!   how much report.html weighs.
 //!
-//! Run: `cargo bench -p pixelstage --bench tools` (about two minutes; needs tmux).
+//! Run: `cargo bench -p pixelstage --bench tools` (about four minutes; needs tmux, and Chromium for the report's load time).
 //! Writes target/bench-tools/results.md and results.json. `TOOLS_ROUNDS` sets how
-//! many times each pair of runs is repeated (2; the medians are reported).
+//! many times each pair of runs is repeated (3; the medians are reported).
 
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -23,17 +23,55 @@ fn json(p: &Path) -> serde_json::Value {
 
 fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(f64::total_cmp);
-    if v.is_empty() {
-        return f64::NAN;
+    match v.len() {
+        0 => f64::NAN,
+        n if n % 2 == 1 => v[n / 2],
+        n => (v[n / 2 - 1] + v[n / 2]) / 2.0,
     }
-    v[v.len() / 2]
+}
+
+/// Seconds headless Chromium takes to load `url` and print its DOM (None without
+/// Chromium).
+fn chromium_load(url: &str, profile: &Path) -> Option<f64> {
+    let t0 = Instant::now();
+    let o = Command::new("chromium")
+        .args([
+            "--headless",
+            "--no-sandbox",
+            "--disable-gpu",
+            "--disable-quic",
+            "--no-first-run",
+            "--disable-background-networking",
+            "--disable-component-update",
+            "--disable-sync",
+            "--dump-dom",
+        ])
+        .arg(format!("--user-data-dir={}", profile.display()))
+        .arg(url)
+        .stderr(Stdio::null())
+        .output()
+        .ok()?;
+    let s = t0.elapsed().as_secs_f64();
+    (o.status.success()
+        && String::from_utf8_lossy(&o.stdout).contains("data-images-loaded")
+            == url.ends_with("report.html"))
+    .then_some(s)
 }
 
 fn start_run(exe: &str, id: &str, clock: &str, secs: f64, out: &Path) -> Child {
+    // "fifo": the realtime launch file with SCHED_FIFO priorities.
+    let launch = if clock == "fifo" {
+        "realtime-supervised"
+    } else {
+        "sim"
+    };
+    let clock = if clock == "fifo" { "realtime" } else { clock };
     Command::new(exe)
         .args([
             "run",
             "--quiet",
+            "--launch",
+            launch,
             "--clock",
             clock,
             "--run-id",
@@ -105,6 +143,7 @@ impl Top {
         }
         let _ = Command::new("tmux")
             .args(["-L", &self.socket, "kill-server"])
+            .stderr(Stdio::null())
             .status();
         json(&self.stats)["refresh_hz"].as_f64().unwrap_or(f64::NAN)
     }
@@ -133,7 +172,14 @@ fn one(
     // top stays until the run has ended (it shows "ENDED"), then quits.
     let st = run.wait().expect("wait");
     let hz = top.map_or(f64::NAN, Top::quit);
-    assert!(st.success(), "{tag}: {st}");
+    if !st.success() {
+        let mut err = String::new();
+        if let Some(mut e) = run.stderr.take() {
+            use std::io::Read as _;
+            let _ = e.read_to_string(&mut err);
+        }
+        panic!("{tag}: {st}: {err}");
+    }
     (json(&out.join("summary.json")), hz)
 }
 
@@ -145,12 +191,13 @@ fn main() {
     let rounds: usize = std::env::var("TOOLS_ROUNDS")
         .ok()
         .and_then(|v| v.parse().ok())
-        .unwrap_or(2usize)
+        .unwrap_or(3usize)
         .clamp(1, 20);
 
     // Lockstep: 60 s simulated, alternately without and with top.
     let (mut speed, mut hz_ls) = ([Vec::new(), Vec::new()], Vec::new());
     // Realtime: 8 s, the same.
+    let (mut late_f, mut lat_f) = ([Vec::new(), Vec::new()], [Vec::new(), Vec::new()]);
     let (mut late, mut lat, mut hz_rt) = (
         [Vec::new(), Vec::new()],
         [Vec::new(), Vec::new()],
@@ -184,6 +231,18 @@ fn main() {
             if with {
                 hz_rt.push(hz);
             }
+            eprintln!(
+                "tools bench: round {} of {rounds}, realtime with SCHED_FIFO, top {}",
+                r + 1,
+                if with { "attached" } else { "not attached" }
+            );
+            let (s, _) = one(exe, &root, &format!("rf{r}{w}"), "fifo", 8.0, with);
+            late_f[w].push(s["tick_jitter"]["p99_us"].as_f64().unwrap_or(f64::NAN));
+            lat_f[w].push(
+                s["latency"]["measurement@motion"]["p99_us"]
+                    .as_f64()
+                    .unwrap_or(f64::NAN),
+            );
         }
     }
     // The report of a default run.
@@ -212,12 +271,25 @@ fn main() {
     let report_bytes = std::fs::metadata(dflt.join("report.html"))
         .map(|m| m.len())
         .unwrap_or(0);
+    // Chromium loading it, against Chromium loading an empty page (its start).
+    let blank = root.join("blank.html");
+    std::fs::write(&blank, "<!DOCTYPE html><html><body></body></html>").expect("blank page");
+    let (mut load, mut load_blank) = (Vec::new(), Vec::new());
+    for k in 0..5 {
+        let profile = root.join(format!("chromium-{k}"));
+        let url = |p: &Path| format!("file://{}", p.canonicalize().unwrap().display());
+        load_blank.extend(chromium_load(&url(&blank), &profile));
+        load.extend(chromium_load(&url(&dflt.join("report.html")), &profile));
+    }
 
     let (s0, s1) = (median(speed[0].clone()), median(speed[1].clone()));
     let (l0, l1) = (median(late[0].clone()), median(late[1].clone()));
     let (q0, q1) = (median(lat[0].clone()), median(lat[1].clone()));
+    let (lf0, lf1) = (median(late_f[0].clone()), median(late_f[1].clone()));
+    let (qf0, qf1) = (median(lat_f[0].clone()), median(lat_f[1].clone()));
     let (hls, hrt) = (median(hz_ls.clone()), median(hz_rt.clone()));
     let rep = median(report_s.clone());
+    let (ld, lb) = (median(load.clone()), median(load_blank.clone()));
     let mut md = String::new();
     let _ = writeln!(
         md,
@@ -242,12 +314,20 @@ fn main() {
         "| realtime, 8 s: measurement latency at motion p99 | {q0:.1} us | {q1:.1} us | {:.2} |",
         q1 / q0
     );
+    let _ = writeln!(md, "| realtime with SCHED_FIFO (launch realtime-supervised), 8 s: servo tick lateness p99 | {lf0:.1} us | {lf1:.1} us | {:.2} |", lf1 / lf0);
+    let _ = writeln!(md, "| realtime with SCHED_FIFO, 8 s: measurement latency at motion p99 | {qf0:.1} us | {qf1:.1} us | {:.2} |", qf1 / qf0);
     let _ = writeln!(md, "\ntop refreshed its screen at {hls:.2} Hz attached to the lockstep runs and {hrt:.2} Hz attached to the realtime runs (asked for 10 Hz).\n");
     let _ = writeln!(
         md,
         "The report of the default run (10 s lockstep, {run_wall:.2} s wall): `pixelstage report` took {rep:.3} s (median of 5, the whole command; {:.2}x the run's own wall time), report.html weighs {:.0} kB.",
         rep / run_wall,
         report_bytes as f64 / 1024.0
+    );
+    let _ = writeln!(
+        md,
+        "\nHeadless Chromium loading it and printing its DOM once every image had loaded: {ld:.3} s, against {lb:.3} s for an empty page (Chromium's own start): the report costs {:.3} s more ({} loads each, medians).",
+        ld - lb,
+        load.len()
     );
     print!("{md}");
     std::fs::write(root.join("results.md"), &md).expect("write results.md");
@@ -256,9 +336,12 @@ fn main() {
         "lockstep_sim_s_per_wall_s": {"without_top": speed[0], "with_top": speed[1]},
         "realtime_tick_late_p99_us": {"without_top": late[0], "with_top": late[1]},
         "realtime_measurement_latency_p99_us": {"without_top": lat[0], "with_top": lat[1]},
+        "fifo_tick_late_p99_us": {"without_top": late_f[0], "with_top": late_f[1]},
+        "fifo_measurement_latency_p99_us": {"without_top": lat_f[0], "with_top": lat_f[1]},
         "top_refresh_hz": {"lockstep": hz_ls, "realtime": hz_rt},
         "report_s": report_s,
         "report_bytes": report_bytes,
+        "chromium_load_s": {"report": load, "empty_page": load_blank},
         "default_run_wall_s": run_wall,
     });
     std::fs::write(

@@ -25,6 +25,9 @@ use ratatui::Frame;
 
 use crate::status::{self, ProcessStatus};
 
+/// The nice value top runs at where SCHED_IDLE is refused.
+pub const NICE: i32 = 19;
+
 /// `pixelstage top`'s arguments.
 #[derive(Debug, Clone, clap::Args)]
 pub struct TopArgs {
@@ -120,7 +123,24 @@ impl Attached {
     }
 
     /// Take what arrived; forget points older than `window_s` before the newest.
-    fn drain(&mut self, window_s: f64) -> Result<()> {
+    fn drain(&mut self, window_s: f64, keep: bool) -> Result<()> {
+        if !keep {
+            // Paused: taken and dropped, so that the publishers' samples come back
+            // to them a few at a time rather than all at once on resuming.
+            while self
+                .telemetry
+                .receive()
+                .map_err(|e| anyhow!("receive telemetry: {e:?}"))?
+                .is_some()
+            {}
+            while self
+                .heartbeats
+                .receive()
+                .map_err(|e| anyhow!("receive heartbeats: {e:?}"))?
+                .is_some()
+            {}
+            return Ok(());
+        }
         let mut n = 0u64;
         while let Some(s) = self
             .telemetry
@@ -516,6 +536,16 @@ pub fn top(args: &TopArgs) -> Result<()> {
             anyhow::bail!("no run {id:?} is going (see `pixelstage status`)");
         }
     }
+    // A monitor yields to what it monitors: SCHED_IDLE, so that any process of
+    // the run (realtime scheduled or not) that wakes takes the CPU from top at
+    // once; where that is refused, the lowest nice value.
+    // SAFETY: scheduling calls on this process only, with a valid parameter.
+    unsafe {
+        let param = libc::sched_param { sched_priority: 0 };
+        if libc::sched_setscheduler(0, libc::SCHED_IDLE, &param) != 0 {
+            libc::setpriority(libc::PRIO_PROCESS, 0, NICE);
+        }
+    }
     let mut terminal = ratatui::try_init().context("cannot set up the terminal")?;
     let r = run_screen(&mut terminal, args);
     ratatui::restore();
@@ -570,10 +600,8 @@ fn run_screen(terminal: &mut ratatui::DefaultTerminal, args: &TopArgs) -> Result
                 }
             }
         }
-        if !view.paused {
-            if let Some(r) = run.as_mut() {
-                r.drain(args.window_s)?;
-            }
+        if let Some(r) = run.as_mut() {
+            r.drain(args.window_s, !view.paused)?;
         }
         terminal
             .draw(|f| draw(f, run.as_ref(), &runs, &view))
@@ -591,7 +619,10 @@ fn run_screen(terminal: &mut ratatui::DefaultTerminal, args: &TopArgs) -> Result
         // Keys until the next refresh is due.
         loop {
             let left = due.saturating_duration_since(Instant::now());
-            if left.is_zero() || !event::poll(left).context("read the terminal")? {
+            if left.is_zero() {
+                break;
+            }
+            if !event::poll(left).context("read the terminal")? {
                 break;
             }
             let Event::Key(k) = event::read().context("read the terminal")? else {
