@@ -8,13 +8,15 @@
 //! coordinate systems 1-6, whose offsets are zero until `G10 L2 Pn X.. Y..` sets
 //! them in the program: an absolute end point is the program's coordinate plus the
 //! offset of the system in force), `G61` (exact stop: every move starts and ends
-//! at rest, which is how pixelstage moves), `G90`/`G91` (absolute / incremental),
+//! at rest, the default) and `G64 P` (blending: the corner between two `G0`/`G1`
+//! lines is cut by a tangent arc at most P from the corner, travelled without
+//! stopping at the speed its curvature allows under the acceleration limit; arcs
+//! and dwells still stop), `G90`/`G91` (absolute / incremental),
 //! `G94` (feed per minute), `F` (feed, per minute), `N` line numbers, a program
 //! number `O1234` on a line of its own, `( )` and `;` comments, `%` lines, and the
 //! program-flow words `M0 M1 M2 M30` and spindle words `M3 M4 M5` (accepted, no
-//! effect on a stage). `G64` (blending) and O-word subroutines and flow control
-//! (`o100 sub`, `call`, `if`, `while`) are refused by name: post the program with
-//! exact stops and without subroutines.
+//! effect on a stage). O-word subroutines and flow control (`o100 sub`, `call`,
+//! `if`, `while`) are refused by name: post the program without subroutines.
 //! Motion modes and `F` are modal. The stage starts at (0, 0). Anything else, an
 //! arc whose radius is inconsistent, or a feed move before any `F`, is an error
 //! naming the line and the column of the word.
@@ -62,6 +64,9 @@ pub struct Move {
     pub speed_um_s: f64,
     /// Time waited (`G4`), s; 0 for a move.
     pub dwell_s: f64,
+    /// `G64 P` in force: how far a corner with the next move may be cut, um (0:
+    /// exact stop, `G61`).
+    pub blend_um: f64,
     /// Source line.
     pub line: usize,
     /// Column of the source word (the last coordinate, or `G4`).
@@ -129,16 +134,235 @@ pub fn trajectory(
     amax: f64,
     t_start: f64,
 ) -> Result<Trajectory, GcodeError> {
+    let moves = parse(text, file, limits)?;
     let mut b = Builder::new(amax, t_start);
-    parse_into(text, file, limits, |m| {
-        match m.geom {
-            // A dwell: its geometry is the point.
-            Geom::Line { p0, .. } if m.dwell_s > 0.0 => b.push_dwell(p0, m.dwell_s),
-            g => b.push_move(g, m.speed_um_s),
+    let at = |m: &Move, e: crate::path::PathBound| GcodeError {
+        file: file.to_string(),
+        line: m.line,
+        col: m.col,
+        message: e.to_string(),
+    };
+    if moves.iter().all(|m| m.blend_um == 0.0) {
+        for m in &moves {
+            match m.geom {
+                // A dwell: its geometry is the point.
+                Geom::Line { p0, .. } if m.dwell_s > 0.0 => b.push_dwell(p0, m.dwell_s),
+                g => b.push_move(g, m.speed_um_s),
+            }
+            .map_err(|e| at(m, e))?;
         }
-        .map_err(|e| e.to_string())
-    })?;
+        return Ok(b.build());
+    }
+    for (m, geom, profile) in blend::plan(&moves, amax) {
+        match profile {
+            None => b.push_dwell(geom_start(&geom), m.dwell_s),
+            Some(p) => b.push_profile(geom, p),
+        }
+        .map_err(|e| at(m, e))?;
+    }
     Ok(b.build())
+}
+
+fn geom_start(g: &Geom) -> [f64; 2] {
+    match *g {
+        Geom::Line { p0, .. } => p0,
+        Geom::Arc { center, r, a0, .. } => [center[0] + r * a0.cos(), center[1] + r * a0.sin()],
+        Geom::Samples => [0.0, 0.0],
+    }
+}
+
+/// `G64`: the corners between lines cut by tangent arcs, and a speed plan that
+/// carries the speed through them.
+mod blend {
+    use super::Move;
+    use crate::path::{Geom, Trapezoid};
+
+    /// Directions closer than this, rad, meet tangentially (arcs from I J or R
+    /// meet their lines to rounding).
+    const TANGENT_RAD: f64 = 1e-4;
+
+    /// The blend at the corner after a move.
+    #[derive(Debug, Clone, Copy)]
+    struct Corner {
+        /// How far back from the corner each line is cut, um.
+        cut: f64,
+        /// The arc that replaces the corner (none for lines in a row).
+        arc: Option<Geom>,
+        /// Fastest speed through the corner, um/s.
+        vmax: f64,
+    }
+
+    fn line(m: &Move) -> Option<([f64; 2], [f64; 2])> {
+        match m.geom {
+            Geom::Line { p0, p1 } if m.dwell_s == 0.0 && p0 != p1 => Some((p0, p1)),
+            _ => None,
+        }
+    }
+
+    /// A move's direction at its start and at its end, and its length (lines and
+    /// arcs, not dwells).
+    fn tangents(m: &Move) -> Option<([f64; 2], [f64; 2], f64)> {
+        if m.dwell_s > 0.0 {
+            return None;
+        }
+        match m.geom {
+            Geom::Line { p0, p1 } if p0 != p1 => {
+                let (d, l) = unit(p0, p1);
+                Some((d, d, l))
+            }
+            Geom::Arc { r, a0, sweep, .. } if r > 0.0 && sweep != 0.0 => {
+                let dir = sweep.signum();
+                let t = |a: f64| [-a.sin() * dir, a.cos() * dir];
+                Some((t(a0), t(a0 + sweep), r * sweep.abs()))
+            }
+            _ => None,
+        }
+    }
+
+    fn unit(p0: [f64; 2], p1: [f64; 2]) -> ([f64; 2], f64) {
+        let (dx, dy) = (p1[0] - p0[0], p1[1] - p0[1]);
+        let l = dx.hypot(dy);
+        ([dx / l, dy / l], l)
+    }
+
+    /// The corner between moves `a` and `b` when both are blended: passed at speed
+    /// where they meet tangentially (lines in a row, a line and an arc tangent to
+    /// it), cut by an arc between two lines; none (a stop) otherwise.
+    fn corner(a: &Move, b: &Move, amax: f64) -> Option<Corner> {
+        if a.blend_um == 0.0 || b.blend_um == 0.0 {
+            return None;
+        }
+        let ((_, d1, _), (d2, _, _)) = (tangents(a)?, tangents(b)?);
+        let cos = (d1[0] * d2[0] + d1[1] * d2[1]).clamp(-1.0, 1.0);
+        let turn = cos.acos();
+        let feed = a.speed_um_s.min(b.speed_um_s);
+        if turn < TANGENT_RAD {
+            return Some(Corner {
+                cut: 0.0,
+                arc: None,
+                vmax: feed,
+            });
+        }
+        let ((a0, a1), (b0, b1)) = (line(a)?, line(b)?);
+        let ((_, l1), (_, l2)) = (unit(a0, a1), unit(b0, b1));
+        // Nearly back on itself: a stop.
+        if turn > std::f64::consts::PI - 1e-3 {
+            return None;
+        }
+        let tol = a.blend_um.min(b.blend_um);
+        let half = turn / 2.0;
+        // The arc tangent to both lines whose middle is `tol` from the corner,
+        // smaller where it would take more than half of either line.
+        let mut r = tol / (1.0 / half.cos() - 1.0);
+        let mut cut = r * half.tan();
+        let room = 0.5 * l1.min(l2);
+        if cut > room {
+            cut = room;
+            r = cut / half.tan();
+        }
+        let side = (d1[0] * d2[1] - d1[1] * d2[0]).signum();
+        let start = [a1[0] - d1[0] * cut, a1[1] - d1[1] * cut];
+        let center = [start[0] - side * d1[1] * r, start[1] + side * d1[0] * r];
+        let a0 = (start[1] - center[1]).atan2(start[0] - center[0]);
+        Some(Corner {
+            cut,
+            arc: Some(Geom::Arc {
+                center,
+                r,
+                a0,
+                sweep: side * turn,
+            }),
+            vmax: feed.min((amax * r).sqrt()),
+        })
+    }
+
+    /// Each piece to travel: its move, its geometry, and its profile (none: a
+    /// dwell).
+    pub(super) fn plan(moves: &[Move], amax: f64) -> Vec<(&Move, Geom, Option<Trapezoid>)> {
+        let n = moves.len();
+        let corners: Vec<Option<Corner>> = (0..n.saturating_sub(1))
+            .map(|k| corner(&moves[k], &moves[k + 1], amax))
+            .collect();
+        let cut_before = |k: usize| {
+            k.checked_sub(1)
+                .and_then(|j| corners[j])
+                .map_or(0.0, |c| c.cut)
+        };
+        let cut_after = |k: usize| corners.get(k).copied().flatten().map_or(0.0, |c| c.cut);
+        // Length of each move after its corners are cut (lines; others unchanged).
+        let len: Vec<f64> = (0..n)
+            .map(|k| match tangents(&moves[k]) {
+                Some((_, _, l)) => (l - cut_before(k) - cut_after(k)).max(0.0),
+                None => 0.0,
+            })
+            .collect();
+        // Speed at each corner: its own limit, then what deceleration to the
+        // stops after it (backwards) and acceleration from those before it
+        // (forwards) allow over the lines between.
+        let mut v: Vec<f64> = corners.iter().map(|c| c.map_or(0.0, |c| c.vmax)).collect();
+        for j in (0..v.len()).rev() {
+            let next = v.get(j + 1).copied().unwrap_or(0.0);
+            v[j] = v[j].min((next * next + 2.0 * amax * len[j + 1]).sqrt());
+        }
+        for j in 0..v.len() {
+            let prev = j.checked_sub(1).map_or(0.0, |i| v[i]);
+            v[j] = v[j].min((prev * prev + 2.0 * amax * len[j]).sqrt());
+        }
+        let mut out = Vec::with_capacity(n * 2);
+        for (k, m) in moves.iter().enumerate() {
+            if m.dwell_s > 0.0 {
+                out.push((m, m.geom, None));
+                continue;
+            }
+            let v_in = k.checked_sub(1).map_or(0.0, |j| v[j]);
+            let v_out = v.get(k).copied().unwrap_or(0.0);
+            match line(m) {
+                Some((p0, p1)) => {
+                    let (d, _) = unit(p0, p1);
+                    let (c0, c1) = (cut_before(k), cut_after(k));
+                    let g = Geom::Line {
+                        p0: [p0[0] + d[0] * c0, p0[1] + d[1] * c0],
+                        p1: [p1[0] - d[0] * c1, p1[1] - d[1] * c1],
+                    };
+                    if len[k] > 0.0 {
+                        out.push((
+                            m,
+                            g,
+                            Some(Trapezoid::between(len[k], v_in, v_out, m.speed_um_s, amax)),
+                        ));
+                    }
+                }
+                None => out.push((
+                    m,
+                    m.geom,
+                    Some(Trapezoid::between(len[k], v_in, v_out, m.speed_um_s, amax)),
+                )),
+            }
+            if let Some(Corner {
+                arc: Some(g), vmax, ..
+            }) = corners.get(k).copied().flatten()
+            {
+                let l = super::geom_len(&g);
+                if l > 0.0 {
+                    let p = if v_out > 0.0 {
+                        Trapezoid::constant(l, v_out)
+                    } else {
+                        Trapezoid::new(l, vmax.max(1e-3), amax)
+                    };
+                    out.push((m, g, Some(p)));
+                }
+            }
+        }
+        out
+    }
+}
+
+fn geom_len(g: &Geom) -> f64 {
+    match *g {
+        Geom::Line { p0, p1 } => (p1[0] - p0[0]).hypot(p1[1] - p0[1]),
+        Geom::Arc { r, sweep, .. } => r * sweep.abs(),
+        Geom::Samples => 0.0,
+    }
 }
 
 /// A word of a line: letter, value, 1-based column, the number as written.
@@ -173,6 +397,8 @@ fn parse_into(
     // Work offsets of G54..G59, um (set by G10 L2), and the system in force.
     let mut offsets = [[0.0f64; 2]; 6];
     let mut wcs = 0usize;
+    // G64 P: the corner tolerance in force, um (0: G61, exact stop).
+    let mut blend_um = 0.0f64;
     let mut words = Vec::with_capacity(MAX_WORDS);
     let mut last_line = 0;
     for (i, raw) in text.lines().enumerate() {
@@ -198,6 +424,7 @@ fn parse_into(
         let mut p_word: Option<Word> = None;
         let mut l_word: Option<Word> = None;
         let mut g10: Option<Word> = None;
+        let mut g64: Option<Word> = None;
         let mut motion_col = 0;
         let mut new_mode = None;
         let mut feed_word: Option<Word> = None;
@@ -211,7 +438,9 @@ fn parse_into(
                     Some(20) => new_mode = Some(Mode::Cw),
                     Some(30) => new_mode = Some(Mode::Ccw),
                     Some(40) => dwell = Some(*w),
-                    Some(170) | Some(610) | Some(940) => {}
+                    Some(170) | Some(940) => {}
+                    Some(610) => blend_um = 0.0,
+                    Some(640) => g64 = Some(*w),
                     Some(t @ (540 | 550 | 560 | 570 | 580 | 590)) => wcs = (t as usize - 540) / 10,
                     Some(100) => g10 = Some(*w),
                     Some(t @ (180 | 190)) => {
@@ -221,15 +450,6 @@ fn parse_into(
                                 "{}: the {} plane; the stage moves in the XY plane only (G17)",
                                 w.shown(),
                                 if t == 180 { "XZ" } else { "YZ" }
-                            ),
-                        ))
-                    }
-                    Some(640) => {
-                        return Err(err(
-                            col,
-                            format!(
-                                "{}: blending between moves is not supported; pixelstage stops exactly at each end point (G61): post the program with exact stops",
-                                w.shown()
                             ),
                         ))
                     }
@@ -313,12 +533,42 @@ fn parse_into(
                     geom: Geom::Line { p0: pos, p1: pos },
                     speed_um_s: 0.0,
                     dwell_s: p.value,
+                    blend_um: 0.0,
                     line,
                     col: g4.col,
                 })
                 .map_err(|m| err(g4.col, m))?;
                 any = true;
             }
+            continue;
+        }
+        if let Some(g) = g64 {
+            if let Some(w) = words.iter().find(|w| !matches!(w.letter, 'G' | 'P' | 'N')) {
+                return Err(err(
+                    w.col,
+                    format!("{}: G64 takes P only, on a line of its own", w.shown()),
+                ));
+            }
+            let Some(p) = p_word else {
+                return Err(err(
+                    g.col,
+                    "G64 needs P, how far a corner may be cut (program units)".to_string(),
+                ));
+            };
+            let tol = p.value * scale;
+            if !(MIN_BLEND_UM..=MAX_BLEND_UM).contains(&tol) {
+                return Err(err(
+                    p.col,
+                    format!(
+                        "G64 {}: {} mm, outside {} .. {} mm",
+                        p.shown(),
+                        num(tol / 1000.0),
+                        num(MIN_BLEND_UM / 1000.0),
+                        num(MAX_BLEND_UM / 1000.0)
+                    ),
+                ));
+            }
+            blend_um = tol;
             continue;
         }
         if let Some(g) = g10 {
@@ -421,6 +671,7 @@ fn parse_into(
                 geom,
                 speed_um_s: speed,
                 dwell_s: 0.0,
+                blend_um,
                 line,
                 col: motion_col,
             })
@@ -439,6 +690,11 @@ fn parse_into(
     }
     Ok(())
 }
+
+/// Smallest and largest corner tolerance of `G64 P`, um (0.1 um .. 1 mm).
+pub const MIN_BLEND_UM: f64 = 0.1;
+/// See [`MIN_BLEND_UM`].
+pub const MAX_BLEND_UM: f64 = 1000.0;
 
 /// Most a work offset (`G10 L2`) may be, um (10 m).
 pub const MAX_OFFSET_UM: f64 = 1e7;
@@ -1105,12 +1361,10 @@ mod tests {
             "{x}"
         );
         assert!(e("G19 G1 X1 F60\n").message.contains("G19: the YZ plane"));
-        let x = e("G64 P0.01\nG1 X1 F60\n");
-        assert!(
-            x.message
-                .contains("G64: blending between moves is not supported"),
-            "{x}"
-        );
+        assert!(e("G64\nG1 X1 F60\n").message.contains("G64 needs P"));
+        let x = e("G64 P5\nG1 X1 F60\n");
+        assert!(x.message.contains("G64 P5: 5.000 mm, outside "), "{x}");
+        assert!(e("G64 X1 P0.01\n").message.contains("X1: G64 takes P only"));
         // O words: a program number alone is fine; subroutines are refused by name.
         assert_eq!(m("%\nO1234 (bracket)\nG1 X1 F60\n%\n").len(), 1);
         let x = e("G1 X1 F60\n  o100 sub\nG1 X2\no100 endsub\n");
@@ -1122,5 +1376,79 @@ mod tests {
         );
         assert!(e("O200 call\n").message.contains("O-word o200 call"));
         assert!(e("O\n").message.contains("O-word"));
+    }
+
+    #[test]
+    fn g64_cuts_corners_within_its_tolerance_and_does_not_stop_there() {
+        let amax = 20_000.0;
+        let sq = "G21 G90 G64 P0.01\nG1 X2 Y0 F600\nY2\nX0\nY0\n";
+        let t = trajectory(sq, "sq.nc", &travel(), amax, 0.0).unwrap();
+        let exact = trajectory(
+            &sq.replace("G64 P0.01", "G61"),
+            "sq.nc",
+            &travel(),
+            amax,
+            0.0,
+        )
+        .unwrap();
+        // Faster than stopping at every corner (2.474 s against 2.530 s).
+        assert!(
+            t.duration_s() < exact.duration_s() - 0.03,
+            "{} {}",
+            t.duration_s(),
+            exact.duration_s()
+        );
+        let dt = 1e-4;
+        let n = (t.duration_s() / dt) as usize;
+        let (mut near, mut slowest) = (f64::INFINITY, f64::INFINITY);
+        let mut last = t.sample(0.0);
+        for k in 1..=n {
+            let tk = k as f64 * dt;
+            let s = t.sample(tk);
+            // Continuous position and velocity, acceleration within the limit.
+            let dp = (s.pos[0] - last.pos[0]).hypot(s.pos[1] - last.pos[1]);
+            let dv = (s.vel[0] - last.vel[0]).hypot(s.vel[1] - last.vel[1]);
+            assert!(dp <= 10_000.0 * dt + 1e-9, "t = {tk}: jump {dp} um");
+            assert!(
+                dv <= amax * dt * 1.01 + 1e-9,
+                "t = {tk}: speed jump {dv} um/s"
+            );
+            assert!(
+                s.acc[0].hypot(s.acc[1]) <= amax * (1.0 + 1e-9),
+                "t = {tk}: {:?}",
+                s.acc
+            );
+            near = near.min((s.pos[0] - 2000.0).hypot(s.pos[1]));
+            if tk > 0.3 && tk < t.duration_s() - 0.3 {
+                slowest = slowest.min(s.vel[0].hypot(s.vel[1]));
+            }
+            last = s;
+        }
+        // The corner (2, 0) is passed 10 um inside, at sqrt(a r) = 695 um/s.
+        assert!((near - 10.0).abs() < 0.05, "nearest the corner: {near} um");
+        assert!(slowest > 650.0, "slowest between the ends: {slowest} um/s");
+        let end = t.sample(t.duration_s() + 1.0);
+        assert!(end.pos[0].abs() < 1e-6 && end.pos[1].abs() < 1e-6 && end.vel == [0.0, 0.0]);
+        // The speed where a program's path first reaches x = 1 mm.
+        let speed_at_1mm = |program: &str| {
+            let t = trajectory(program, "p.nc", &travel(), amax, 0.0).unwrap();
+            let tk = (0..40_000)
+                .map(|k| k as f64 * dt)
+                .find(|&tk| t.sample(tk).pos[0] >= 1000.0 - 1e-9)
+                .unwrap();
+            let v = t.sample(tk).vel;
+            v[0].hypot(v[1])
+        };
+        // Lines in a row, and a line and an arc tangent to it: no stop between
+        // them. An arc that turns away from the line still starts from rest.
+        let v = speed_at_1mm("G21 G64 P0.01\nG1 X1 F600\nX2\n");
+        assert!(v > 6000.0, "lines in a row: {v}");
+        let v = speed_at_1mm("G21 G64 P0.01\nG1 X1 F600\nG3 X2 Y1 I0 J1\n");
+        assert!(v > 5000.0, "through the tangent join: {v}");
+        let v = speed_at_1mm("G21 G64 P0.01\nG1 X1 F600\nG3 X1 Y2 I-1 J1\n");
+        assert!(v < 5.0, "from rest: {v}");
+        // G61 ends the blending.
+        let m = parse("G21 G64 P0.01\nG1 X1 F600\nG61\nX2\n", "m.nc", &travel()).unwrap();
+        assert_eq!((m[0].blend_um, m[1].blend_um), (10.0, 0.0));
     }
 }

@@ -231,6 +231,12 @@ pub struct Trapezoid {
     pub t_acc: f64,
     /// Time at peak speed, s.
     pub t_cruise: f64,
+    /// Speed at the start, um/s (0: from rest).
+    pub v0: f64,
+    /// Speed at the end, um/s (0: to rest).
+    pub v1: f64,
+    /// Time decelerating, s (`t_acc` when both ends are at rest).
+    pub t_dec: f64,
 }
 
 impl Trapezoid {
@@ -246,6 +252,9 @@ impl Trapezoid {
                 a: amax,
                 t_acc: v / amax,
                 t_cruise: 0.0,
+                v0: 0.0,
+                v1: 0.0,
+                t_dec: v / amax,
             }
         } else {
             Self {
@@ -254,28 +263,94 @@ impl Trapezoid {
                 a: amax,
                 t_acc: vmax / amax,
                 t_cruise: (len - 2.0 * d_acc) / vmax,
+                v0: 0.0,
+                v1: 0.0,
+                t_dec: vmax / amax,
             }
+        }
+    }
+
+    /// The fastest profile over `len` from speed `v0` to speed `v1` under `vmax`
+    /// and `amax` (`v0`, `v1` at most `vmax`, and reachable from each other over
+    /// `len`: |v1² - v0²| <= 2 amax len; the caller's speed plan sees to it, and a
+    /// slight excess from rounding is absorbed).
+    pub fn between(len: f64, v0: f64, v1: f64, vmax: f64, amax: f64) -> Self {
+        let (v0, v1) = (v0.clamp(0.0, vmax), v1.clamp(0.0, vmax));
+        let peak = ((2.0 * amax * len + v0 * v0 + v1 * v1) / 2.0).sqrt();
+        let v = peak.min(vmax).max(v0).max(v1);
+        let d_acc = (v * v - v0 * v0) / (2.0 * amax);
+        let d_dec = (v * v - v1 * v1) / (2.0 * amax);
+        let cruise = ((len - d_acc - d_dec) / v.max(1e-12)).max(0.0);
+        Self {
+            len,
+            v,
+            a: amax,
+            t_acc: (v - v0) / amax,
+            t_cruise: cruise,
+            v0,
+            v1,
+            t_dec: (v - v1) / amax,
+        }
+    }
+
+    /// A constant speed `v` over `len` (a blend between two moves).
+    pub fn constant(len: f64, v: f64) -> Self {
+        Self {
+            len,
+            v,
+            a: 0.0,
+            t_acc: 0.0,
+            t_cruise: len / v,
+            v0: v,
+            v1: v,
+            t_dec: 0.0,
         }
     }
 
     /// Total time, s.
     pub fn duration(&self) -> f64 {
-        2.0 * self.t_acc + self.t_cruise
+        if self.t_dec == self.t_acc {
+            2.0 * self.t_acc + self.t_cruise
+        } else {
+            self.t_acc + self.t_cruise + self.t_dec
+        }
     }
 
     /// (distance, speed, tangential acceleration) at time `t` into the piece.
     pub fn at(&self, t: f64) -> (f64, f64, f64) {
         let t = t.clamp(0.0, self.duration());
-        let d_acc = 0.5 * self.a * self.t_acc * self.t_acc;
+        if self.v0 == 0.0 && self.v1 == 0.0 {
+            // From rest to rest (every move but a blended one), as it always was.
+            let d_acc = 0.5 * self.a * self.t_acc * self.t_acc;
+            return if t < self.t_acc {
+                (0.5 * self.a * t * t, self.a * t, self.a)
+            } else if t < self.t_acc + self.t_cruise {
+                (d_acc + self.v * (t - self.t_acc), self.v, 0.0)
+            } else if t < self.duration() {
+                let r = self.duration() - t;
+                (self.len - 0.5 * self.a * r * r, self.a * r, -self.a)
+            } else {
+                (self.len, 0.0, 0.0)
+            };
+        }
+        let d_acc = self.v0 * self.t_acc + 0.5 * self.a * self.t_acc * self.t_acc;
         if t < self.t_acc {
-            (0.5 * self.a * t * t, self.a * t, self.a)
+            (
+                self.v0 * t + 0.5 * self.a * t * t,
+                self.v0 + self.a * t,
+                self.a,
+            )
         } else if t < self.t_acc + self.t_cruise {
             (d_acc + self.v * (t - self.t_acc), self.v, 0.0)
         } else if t < self.duration() {
             let r = self.duration() - t;
-            (self.len - 0.5 * self.a * r * r, self.a * r, -self.a)
+            (
+                self.len - (self.v1 * r + 0.5 * self.a * r * r),
+                self.v1 + self.a * r,
+                -self.a,
+            )
         } else {
-            (self.len, 0.0, 0.0)
+            (self.len, self.v1, 0.0)
         }
     }
 }
@@ -492,6 +567,11 @@ impl Builder {
         self.push(geom, profile)
     }
 
+    /// A piece with a profile of the caller's (a blended move's).
+    pub fn push_profile(&mut self, geom: Geom, profile: Trapezoid) -> Result<(), PathBound> {
+        self.push(geom, profile)
+    }
+
     /// Hold still at `at` um for `s` seconds.
     pub fn push_dwell(&mut self, at: [f64; 2], s: f64) -> Result<(), PathBound> {
         let profile = Trapezoid {
@@ -500,6 +580,9 @@ impl Builder {
             a: 0.0,
             t_acc: 0.0,
             t_cruise: s,
+            v0: 0.0,
+            v1: 0.0,
+            t_dec: 0.0,
         };
         self.push(Geom::Line { p0: at, p1: at }, profile)
     }
