@@ -546,8 +546,20 @@ pub fn top(args: &TopArgs) -> Result<()> {
             libc::setpriority(libc::PRIO_PROCESS, 0, NICE);
         }
     }
-    let mut terminal = ratatui::try_init().context("cannot set up the terminal")?;
+    // The screen's bytes go out in one write per refresh (a buffer in front of
+    // stdout, flushed by ratatui at the end of each frame): each write to a
+    // terminal costs the kernel's tty work, which runs at ordinary priority.
+    ratatui::crossterm::terminal::enable_raw_mode().context("cannot set up the terminal")?;
+    let mut out = std::io::BufWriter::with_capacity(1 << 18, std::io::stdout());
+    ratatui::crossterm::execute!(out, ratatui::crossterm::terminal::EnterAlternateScreen)
+        .context("cannot set up the terminal")?;
+    let mut terminal = ratatui::Terminal::new(ratatui::backend::CrosstermBackend::new(out))
+        .context("cannot set up the terminal")?;
     let r = run_screen(&mut terminal, args);
+    // Everything drawn goes out before the terminal is given back.
+    let _ = terminal.show_cursor();
+    let _ = std::io::Write::flush(terminal.backend_mut());
+    drop(terminal);
     ratatui::restore();
     let stats = r?;
     if let Some(file) = &args.stats {
@@ -556,7 +568,10 @@ pub fn top(args: &TopArgs) -> Result<()> {
     Ok(())
 }
 
-fn run_screen(terminal: &mut ratatui::DefaultTerminal, args: &TopArgs) -> Result<Stats> {
+type Screen =
+    ratatui::Terminal<ratatui::backend::CrosstermBackend<std::io::BufWriter<std::io::Stdout>>>;
+
+fn run_screen(terminal: &mut Screen, args: &TopArgs) -> Result<Stats> {
     let period = Duration::from_secs_f64(1.0 / args.hz);
     let mut view = View {
         paused: false,
