@@ -446,33 +446,15 @@ fn draw(f: &mut Frame, run: Option<&Attached>, runs: &[String], view: &View) {
         .collect();
     let tb = bounds(run.points.iter().map(|p| p.t_s));
     let eb = bounds(ex.iter().chain(&ey).map(|p| p.1));
-    let chart = Chart::new(vec![
-        Dataset::default()
-            .name("x")
-            .marker(Marker::Braille)
-            .graph_type(GraphType::Line)
-            .style(Style::new().fg(Color::Cyan))
-            .data(&ex),
-        Dataset::default()
-            .name("y")
-            .marker(Marker::Braille)
-            .graph_type(GraphType::Line)
-            .style(Style::new().fg(Color::Magenta))
-            .data(&ey),
-    ])
-    .block(Block::bordered().title(format!("tracking error (commanded - {against}), um")))
-    .x_axis(
-        Axis::default()
-            .title("t (s)")
-            .bounds(tb)
-            .labels([fmt_num(tb[0]), fmt_num(tb[1])]),
+    let errors = chart(
+        [("x", Color::Cyan, &ex), ("y", Color::Magenta, &ey)],
+        GraphType::Line,
+        format!("tracking error (commanded - {against}), um"),
+        tb,
+        eb,
     )
-    .y_axis(
-        Axis::default()
-            .bounds(eb)
-            .labels([fmt_num(eb[0]), fmt_num(eb[1])]),
-    );
-    f.render_widget(chart, left);
+    .x_axis(axis(tb).title("t (s)"));
+    f.render_widget(errors, left);
     let width = right.width.max(10) as usize * 2;
     let cmd: Vec<(f64, f64)> = thin(&run.points, width)
         .map(|p| (p.cmd[0], p.cmd[1]))
@@ -483,33 +465,53 @@ fn draw(f: &mut Frame, run: Option<&Attached>, runs: &[String], view: &View) {
         .collect();
     let xb = bounds(cmd.iter().chain(&meas).map(|p| p.0));
     let yb = bounds(cmd.iter().chain(&meas).map(|p| p.1));
-    let xy = Chart::new(vec![
-        Dataset::default()
-            .name("commanded")
-            .marker(Marker::Braille)
-            .graph_type(GraphType::Scatter)
-            .style(Style::new().fg(Color::Blue))
-            .data(&cmd),
-        Dataset::default()
-            .name("measured")
-            .marker(Marker::Braille)
-            .graph_type(GraphType::Scatter)
-            .style(Style::new().fg(Color::Red))
-            .data(&meas),
-    ])
-    .block(Block::bordered().title("position, um (x right, y up)"))
-    .x_axis(
-        Axis::default()
-            .bounds(xb)
-            .labels([fmt_num(xb[0]), fmt_num(xb[1])]),
-    )
-    .y_axis(
-        Axis::default()
-            .bounds(yb)
-            .labels([fmt_num(yb[0]), fmt_num(yb[1])]),
+    let xy = chart(
+        [
+            ("commanded", Color::Blue, &cmd),
+            ("measured", Color::Red, &meas),
+        ],
+        GraphType::Scatter,
+        "position, um (x right, y up)".to_string(),
+        xb,
+        yb,
     );
     f.render_widget(xy, right);
     keys(f, foot);
+}
+
+/// An axis over `b` labelled at its ends.
+fn axis<'a>(b: [f64; 2]) -> Axis<'a> {
+    Axis::default()
+        .bounds(b)
+        .labels([fmt_num(b[0]), fmt_num(b[1])])
+}
+
+/// One series of a chart: its name, colour and points.
+type Series<'a> = (&'a str, Color, &'a [(f64, f64)]);
+
+/// A braille chart of two named series.
+fn chart<'a>(
+    series: [Series<'a>; 2],
+    kind: GraphType,
+    title: String,
+    xb: [f64; 2],
+    yb: [f64; 2],
+) -> Chart<'a> {
+    let sets = series
+        .into_iter()
+        .map(|(name, c, d)| {
+            Dataset::default()
+                .name(name)
+                .marker(Marker::Braille)
+                .graph_type(kind)
+                .style(Style::new().fg(c))
+                .data(d)
+        })
+        .collect();
+    Chart::new(sets)
+        .block(Block::bordered().title(title))
+        .x_axis(axis(xb))
+        .y_axis(axis(yb))
 }
 
 fn keys(f: &mut Frame, area: Rect) {
