@@ -132,8 +132,8 @@ impl Top {
         }
     }
 
-    /// Quit it; its refresh rate, Hz.
-    fn quit(self) -> f64 {
+    /// Quit it; its refresh rate, Hz, and the bytes it wrote per refresh.
+    fn quit(self) -> (f64, f64) {
         let _ = Command::new("tmux")
             .args(["-L", &self.socket, "send-keys", "-t", "top", "q"])
             .status();
@@ -145,7 +145,9 @@ impl Top {
             .args(["-L", &self.socket, "kill-server"])
             .stderr(Stdio::null())
             .status();
-        json(&self.stats)["refresh_hz"].as_f64().unwrap_or(f64::NAN)
+        let j = json(&self.stats);
+        let f = |k: &str| j[k].as_f64().unwrap_or(f64::NAN);
+        (f("refresh_hz"), f("bytes_per_refresh"))
     }
 }
 
@@ -157,7 +159,7 @@ fn one(
     clock: &str,
     secs: f64,
     with_top: bool,
-) -> (serde_json::Value, f64) {
+) -> (serde_json::Value, (f64, f64)) {
     let id: String = format!("b{tag}{}", std::process::id())
         .chars()
         .filter(char::is_ascii_alphanumeric)
@@ -171,7 +173,7 @@ fn one(
     });
     // top stays until the run has ended (it shows "ENDED"), then quits.
     let st = run.wait().expect("wait");
-    let hz = top.map_or(f64::NAN, Top::quit);
+    let hz = top.map_or((f64::NAN, f64::NAN), Top::quit);
     if !st.success() {
         let mut err = String::new();
         if let Some(mut e) = run.stderr.take() {
@@ -196,6 +198,7 @@ fn main() {
 
     // Lockstep: 60 s simulated, alternately without and with top.
     let (mut speed, mut hz_ls) = ([Vec::new(), Vec::new()], Vec::new());
+    let mut bytes = Vec::new();
     // Realtime: 8 s, the same.
     let (mut late_f, mut lat_f) = ([Vec::new(), Vec::new()], [Vec::new(), Vec::new()]);
     let (mut late, mut lat, mut hz_rt) = (
@@ -214,7 +217,8 @@ fn main() {
             let (s, hz) = one(exe, &root, &format!("ls{r}{w}"), "lockstep", 60.0, with);
             speed[w].push(s["sim_s_per_wall_s"].as_f64().unwrap_or(f64::NAN));
             if with {
-                hz_ls.push(hz);
+                hz_ls.push(hz.0);
+                bytes.push(hz.1);
             }
             eprintln!(
                 "tools bench: round {} of {rounds}, realtime, top {}",
@@ -229,7 +233,8 @@ fn main() {
                     .unwrap_or(f64::NAN),
             );
             if with {
-                hz_rt.push(hz);
+                hz_rt.push(hz.0);
+                bytes.push(hz.1);
             }
             eprintln!(
                 "tools bench: round {} of {rounds}, realtime with SCHED_FIFO, top {}",
@@ -288,6 +293,14 @@ fn main() {
     let (lf0, lf1) = (median(late_f[0].clone()), median(late_f[1].clone()));
     let (qf0, qf1) = (median(lat_f[0].clone()), median(lat_f[1].clone()));
     let (hls, hrt) = (median(hz_ls.clone()), median(hz_rt.clone()));
+    let per_refresh = median(bytes.clone());
+    // Each realtime figure with its spread over the rounds: under ordinary
+    // scheduling it moves with everything else the machine does.
+    let range = |v: &[f64]| {
+        let lo = v.iter().copied().fold(f64::INFINITY, f64::min);
+        let hi = v.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        format!("{lo:.1}-{hi:.1}")
+    };
     let rep = median(report_s.clone());
     let (ld, lb) = (median(load.clone()), median(load_blank.clone()));
     let mut md = String::new();
@@ -306,17 +319,21 @@ fn main() {
     );
     let _ = writeln!(
         md,
-        "| realtime, 8 s: servo tick lateness p99 | {l0:.1} us | {l1:.1} us | {:.2} |",
+        "| realtime, 8 s: servo tick lateness p99 | {l0:.1} us ({}) | {l1:.1} us ({}) | {:.2} |",
+        range(&late[0]),
+        range(&late[1]),
         l1 / l0
     );
     let _ = writeln!(
         md,
-        "| realtime, 8 s: measurement latency at motion p99 | {q0:.1} us | {q1:.1} us | {:.2} |",
+        "| realtime, 8 s: measurement latency at motion p99 | {q0:.1} us ({}) | {q1:.1} us ({}) | {:.2} |",
+        range(&lat[0]),
+        range(&lat[1]),
         q1 / q0
     );
     let _ = writeln!(md, "| realtime with SCHED_FIFO (launch realtime-supervised), 8 s: servo tick lateness p99 | {lf0:.1} us | {lf1:.1} us | {:.2} |", lf1 / lf0);
     let _ = writeln!(md, "| realtime with SCHED_FIFO, 8 s: measurement latency at motion p99 | {qf0:.1} us | {qf1:.1} us | {:.2} |", qf1 / qf0);
-    let _ = writeln!(md, "\ntop refreshed its screen at {hls:.2} Hz attached to the lockstep runs and {hrt:.2} Hz attached to the realtime runs (asked for 10 Hz).\n");
+    let _ = writeln!(md, "\ntop refreshed its screen at {hls:.2} Hz attached to the lockstep runs and {hrt:.2} Hz attached to the realtime runs (asked for 10 Hz), writing {per_refresh:.0} bytes to the terminal per refresh (median).\n");
     let _ = writeln!(
         md,
         "The report of the default run (10 s lockstep, {run_wall:.2} s wall): `pixelstage report` took {rep:.3} s (median of 5, the whole command; {:.2}x the run's own wall time), report.html weighs {:.0} kB.",
@@ -333,6 +350,7 @@ fn main() {
     std::fs::write(root.join("results.md"), &md).expect("write results.md");
     let j = serde_json::json!({
         "rounds": rounds,
+        "top_bytes_per_refresh": bytes,
         "lockstep_sim_s_per_wall_s": {"without_top": speed[0], "with_top": speed[1]},
         "realtime_tick_late_p99_us": {"without_top": late[0], "with_top": late[1]},
         "realtime_measurement_latency_p99_us": {"without_top": lat[0], "with_top": lat[1]},

@@ -142,7 +142,7 @@ fn wait(run: &str, at: &mut Instant, sink: &mut dyn Sink) -> Result<bool> {
     if !sink.message(serde_json::Value::Null, None)? {
         return Ok(false);
     }
-    Ok(crate::status::runs().iter().any(|r| r == run))
+    Ok(crate::status::going(run))
 }
 
 /// The pixels of a MONO8 frame as an image (its rows without their stride's padding).

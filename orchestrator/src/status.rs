@@ -51,6 +51,21 @@ pub fn runs() -> Vec<String> {
         .collect()
 }
 
+/// Whether run `id` still goes: a node of it that is alive and is not only
+/// watching it (`top`, `status`, `echo` / `hz`, `swap`, or an unnamed one such as
+/// a Python script's). An observer alone keeps a run's domain listed, not going.
+pub fn going(id: &str) -> bool {
+    processes(id).is_ok_and(|ps| {
+        ps.iter()
+            .any(|p| p.state == "alive" && !is_observer(&p.name))
+    })
+}
+
+/// The node names of the tools that attach to a run to watch it.
+pub fn is_observer(name: &str) -> bool {
+    name.is_empty() || matches!(name, "top" | "status" | "swap-cli") || name.starts_with("echo-")
+}
+
 /// Live nodes in run `id`'s domain.
 fn alive_nodes(id: &str) -> usize {
     let Ok(cfg) = ipc::run_config(id) else {

@@ -65,6 +65,9 @@ fn parse_window(s: &str) -> Result<f64, String> {
 /// One telemetry sample as the plots keep it.
 #[derive(Debug, Clone, Copy)]
 struct Point {
+    /// Its place in the run's telemetry since top attached (for a thinning that
+    /// keeps the same points from one refresh to the next).
+    seq: u64,
     t_s: f64,
     /// Tracking error: commanded - true (simulation) or commanded - measured, um.
     err: [f64; 2],
@@ -89,6 +92,9 @@ struct Attached {
     /// The error is against the true position (a simulation) or the measured one.
     against_truth: bool,
     alive: bool,
+    received: u64,
+    /// The plots' axes, kept from one refresh to the next.
+    axes: Axes,
 }
 
 /// Most telemetry points kept for the plots (a lockstep run at 10x real time
@@ -119,6 +125,8 @@ impl Attached {
             arrivals: VecDeque::new(),
             against_truth: true,
             alive: true,
+            received: 0,
+            axes: Axes::default(),
         })
     }
 
@@ -154,7 +162,9 @@ impl Attached {
             let against_truth = truth.iter().all(|v| v.is_finite());
             self.against_truth = against_truth;
             let other = if against_truth { truth } else { meas };
+            self.received += 1;
             self.points.push_back(Point {
+                seq: self.received,
                 t_s: t.stamp.t_ns as f64 * 1e-9,
                 err: [t.cmd_x_um - other[0], t.cmd_y_um - other[1]],
                 cmd: [t.cmd_x_um, t.cmd_y_um],
@@ -192,8 +202,7 @@ impl Attached {
         }
         if now.duration_since(self.listed_at) >= Duration::from_secs(1) {
             self.processes = status::processes(&self.run_id).unwrap_or_default();
-            self.processes
-                .retain(|p| p.name != "top" && p.name != "status");
+            self.processes.retain(|p| !status::is_observer(&p.name));
             self.alive = self.processes.iter().any(|p| p.state == "alive");
             self.listed_at = now;
         }
@@ -245,23 +254,107 @@ fn watchdog_name(w: u64) -> (&'static str, Color) {
     }
 }
 
-/// Every `n`-th point, at most about `max` of them.
-fn thin(points: &VecDeque<Point>, max: usize) -> impl Iterator<Item = &Point> {
-    let every = points.len() / max.max(1) + 1;
-    points.iter().step_by(every)
+/// The plots' axes, kept from one refresh to the next: a refresh then changes
+/// only the cells where points came or went, and each changed cell costs the
+/// terminal (and the kernel's tty layer, at ordinary priority) work.
+#[derive(Debug, Default, Clone, Copy)]
+struct Axes {
+    err: Option<[f64; 2]>,
+    x: Option<[f64; 2]>,
+    y: Option<[f64; 2]>,
 }
 
-fn bounds(vals: impl Iterator<Item = f64>) -> [f64; 2] {
+/// The smallest step of the 1-2-5 series that is at least `v` (> 0).
+fn nice_step(v: f64) -> f64 {
+    let v = v.max(1e-9);
+    let e = 10f64.powf(v.log10().floor());
+    [1.0, 2.0, 5.0, 10.0]
+        .into_iter()
+        .map(|m| m * e)
+        .find(|s| *s >= v * (1.0 - 1e-12))
+        .unwrap_or(10.0 * e)
+}
+
+fn extent(vals: impl Iterator<Item = f64>) -> Option<[f64; 2]> {
     let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
     for v in vals.filter(|v| v.is_finite()) {
         lo = lo.min(v);
         hi = hi.max(v);
     }
-    if !lo.is_finite() {
-        return [-1.0, 1.0];
+    lo.is_finite().then_some([lo, hi])
+}
+
+/// Bounds for the data: `prev` while it holds them and they fill at least a
+/// quarter of it, else new ones on a 1-2-5 grid, half a step of margin each side.
+fn sticky(prev: Option<[f64; 2]>, vals: impl Iterator<Item = f64>) -> [f64; 2] {
+    let Some([lo, hi]) = extent(vals) else {
+        return prev.unwrap_or([-1.0, 1.0]);
+    };
+    if let Some([a, b]) = prev {
+        if a <= lo && hi <= b && hi - lo >= 0.25 * (b - a) {
+            return [a, b];
+        }
     }
-    let pad = ((hi - lo) * 0.05).max(1e-3);
-    [lo - pad, hi + pad]
+    let span = (hi - lo).max(1e-3 * lo.abs().max(hi.abs())).max(1e-3);
+    let q = nice_step(span / 5.0);
+    [
+        ((lo - 0.5 * q) / q).floor() * q,
+        ((hi + 0.5 * q) / q).ceil() * q,
+    ]
+}
+
+/// The time axis: `window` wide, moved on in quarters of it, so that between
+/// moves new points only add to its right end.
+fn sweep(newest: f64, window: f64) -> [f64; 2] {
+    let step = window / 4.0;
+    let right = ((newest / step).floor() + 1.0) * step;
+    [right - window, right]
+}
+
+/// The lowest and the highest of `value` in each `bin`-wide slice of time from
+/// `from` on: a plot of them shows every excursion, and the slices (fixed in
+/// time) keep their points from one refresh to the next but for the newest.
+fn envelope(
+    points: &VecDeque<Point>,
+    from: f64,
+    bin: f64,
+    value: impl Fn(&Point) -> f64,
+) -> Vec<(f64, f64)> {
+    let mut out = Vec::new();
+    let mut cur: Option<(i64, f64, f64)> = None;
+    let flush = |c: (i64, f64, f64), out: &mut Vec<(f64, f64)>| {
+        let t = c.0 as f64 * bin;
+        out.push((t, c.1));
+        if c.2 != c.1 {
+            out.push((t, c.2));
+        }
+    };
+    for p in points.iter().filter(|p| p.t_s >= from) {
+        let v = value(p);
+        if !v.is_finite() {
+            continue;
+        }
+        let k = (p.t_s / bin).floor() as i64;
+        cur = match cur {
+            Some(c) if c.0 == k => Some((k, c.1.min(v), c.2.max(v))),
+            Some(c) => {
+                flush(c, &mut out);
+                Some((k, v, v))
+            }
+            None => Some((k, v, v)),
+        };
+    }
+    if let Some(c) = cur {
+        flush(c, &mut out);
+    }
+    out
+}
+
+/// About `max` of the points: those whose place in the telemetry is a multiple
+/// of a power of two, so that the same ones are kept from refresh to refresh.
+fn thin(points: &VecDeque<Point>, max: usize) -> impl Iterator<Item = &Point> {
+    let every = (points.len() / max.max(1) + 1).next_power_of_two() as u64;
+    points.iter().filter(move |p| p.seq % every == 0)
 }
 
 fn fmt_num(v: f64) -> String {
@@ -274,8 +367,8 @@ fn fmt_num(v: f64) -> String {
     }
 }
 
-fn draw(f: &mut Frame, run: Option<&Attached>, runs: &[String], view: &View) {
-    let nproc = run.map_or(1, |r| r.processes.len()).clamp(1, 16) as u16;
+fn draw(f: &mut Frame, run: Option<&mut Attached>, runs: &[String], view: &View) {
+    let nproc = run.as_deref().map_or(1, |r| r.processes.len()).clamp(1, 16) as u16;
     let [head, procs, counters, plots, foot] = Layout::vertical([
         Constraint::Length(1),
         Constraint::Length(nproc + 3),
@@ -285,22 +378,23 @@ fn draw(f: &mut Frame, run: Option<&Attached>, runs: &[String], view: &View) {
     ])
     .areas(f.area());
     let index = run
+        .as_deref()
         .and_then(|r| runs.iter().position(|x| *x == r.run_id))
         .map_or(String::new(), |i| format!(" ({} of {})", i + 1, runs.len()));
     let mut title = vec![
         Span::styled("pixelstage top", Style::new().add_modifier(Modifier::BOLD)),
-        Span::raw(match run {
+        Span::raw(match run.as_deref() {
             Some(r) => format!("  run {}{index}", r.run_id),
             None => "  no run going: waiting for one".to_string(),
         }),
     ];
-    if let Some(t) = run.and_then(|r| r.latest) {
+    if let Some(t) = run.as_deref().and_then(|r| r.latest) {
         title.push(Span::raw(format!(
             "  t = {:.3} s",
             t.stamp.t_ns as f64 * 1e-9
         )));
     }
-    if let Some(r) = run {
+    if let Some(r) = run.as_deref() {
         title.push(Span::raw(format!("  telemetry {:.0} Hz", r.telemetry_hz())));
         if !r.alive {
             title.push(Span::styled("  ENDED", Style::new().fg(Color::Red)));
@@ -437,15 +531,13 @@ fn draw(f: &mut Frame, run: Option<&Attached>, runs: &[String], view: &View) {
     // Live plots.
     let [left, right] =
         Layout::horizontal([Constraint::Percentage(55), Constraint::Percentage(45)]).areas(plots);
-    let width = left.width.max(10) as usize * 2;
-    let ex: Vec<(f64, f64)> = thin(&run.points, width)
-        .map(|p| (p.t_s, p.err[0]))
-        .collect();
-    let ey: Vec<(f64, f64)> = thin(&run.points, width)
-        .map(|p| (p.t_s, p.err[1]))
-        .collect();
-    let tb = bounds(run.points.iter().map(|p| p.t_s));
-    let eb = bounds(ex.iter().chain(&ey).map(|p| p.1));
+    let newest = run.points.back().map_or(0.0, |p| p.t_s);
+    let tb = sweep(newest, view.window_s);
+    let bin = view.window_s / (left.width.max(10) as f64 * 2.0);
+    let ex = envelope(&run.points, tb[0], bin, |p| p.err[0]);
+    let ey = envelope(&run.points, tb[0], bin, |p| p.err[1]);
+    let eb = sticky(run.axes.err, ex.iter().chain(&ey).map(|p| p.1));
+    run.axes.err = Some(eb);
     let errors = chart(
         [("x", Color::Cyan, &ex), ("y", Color::Magenta, &ey)],
         GraphType::Line,
@@ -463,8 +555,10 @@ fn draw(f: &mut Frame, run: Option<&Attached>, runs: &[String], view: &View) {
         .filter(|p| p.meas.iter().all(|v| v.is_finite()))
         .map(|p| (p.meas[0], p.meas[1]))
         .collect();
-    let xb = bounds(cmd.iter().chain(&meas).map(|p| p.0));
-    let yb = bounds(cmd.iter().chain(&meas).map(|p| p.1));
+    let xb = sticky(run.axes.x, cmd.iter().chain(&meas).map(|p| p.0));
+    let yb = sticky(run.axes.y, cmd.iter().chain(&meas).map(|p| p.1));
+    run.axes.x = Some(xb);
+    run.axes.y = Some(yb);
     let xy = chart(
         [
             ("commanded", Color::Blue, &cmd),
@@ -527,7 +621,29 @@ struct Stats {
     frames: u64,
     seconds: f64,
     refresh_hz: f64,
+    /// Bytes written to the terminal, and the writes they took, per refresh.
+    bytes_per_refresh: f64,
+    writes_per_refresh: f64,
     runs_seen: Vec<String>,
+}
+
+/// The terminal's output, counted.
+struct Counted {
+    out: std::io::Stdout,
+    /// Bytes and writes, shared with the refresh loop.
+    counts: std::rc::Rc<std::cell::Cell<[u64; 2]>>,
+}
+
+impl std::io::Write for Counted {
+    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        let n = self.out.write(buf)?;
+        let [b, w] = self.counts.get();
+        self.counts.set([b + n as u64, w + 1]);
+        Ok(n)
+    }
+    fn flush(&mut self) -> std::io::Result<()> {
+        self.out.flush()
+    }
 }
 
 /// `pixelstage top`.
@@ -552,12 +668,17 @@ pub fn top(args: &TopArgs) -> Result<()> {
     // stdout, flushed by ratatui at the end of each frame): each write to a
     // terminal costs the kernel's tty work, which runs at ordinary priority.
     ratatui::crossterm::terminal::enable_raw_mode().context("cannot set up the terminal")?;
-    let mut out = std::io::BufWriter::with_capacity(1 << 18, std::io::stdout());
+    let counts = std::rc::Rc::new(std::cell::Cell::new([0u64; 2]));
+    let counted = Counted {
+        out: std::io::stdout(),
+        counts: counts.clone(),
+    };
+    let mut out = std::io::BufWriter::with_capacity(1 << 18, counted);
     ratatui::crossterm::execute!(out, ratatui::crossterm::terminal::EnterAlternateScreen)
         .context("cannot set up the terminal")?;
     let mut terminal = ratatui::Terminal::new(ratatui::backend::CrosstermBackend::new(out))
         .context("cannot set up the terminal")?;
-    let r = run_screen(&mut terminal, args);
+    let r = run_screen(&mut terminal, args, &counts);
     // Everything drawn goes out before the terminal is given back.
     let _ = terminal.show_cursor();
     let _ = std::io::Write::flush(terminal.backend_mut());
@@ -570,10 +691,13 @@ pub fn top(args: &TopArgs) -> Result<()> {
     Ok(())
 }
 
-type Screen =
-    ratatui::Terminal<ratatui::backend::CrosstermBackend<std::io::BufWriter<std::io::Stdout>>>;
+type Screen = ratatui::Terminal<ratatui::backend::CrosstermBackend<std::io::BufWriter<Counted>>>;
 
-fn run_screen(terminal: &mut Screen, args: &TopArgs) -> Result<Stats> {
+fn run_screen(
+    terminal: &mut Screen,
+    args: &TopArgs,
+    counts: &std::cell::Cell<[u64; 2]>,
+) -> Result<Stats> {
     let period = Duration::from_secs_f64(1.0 / args.hz);
     let mut view = View {
         paused: false,
@@ -621,7 +745,7 @@ fn run_screen(terminal: &mut Screen, args: &TopArgs) -> Result<Stats> {
             r.drain(args.window_s, !view.paused)?;
         }
         terminal
-            .draw(|f| draw(f, run.as_ref(), &runs, &view))
+            .draw(|f| draw(f, run.as_mut(), &runs, &view))
             .context("draw the screen")?;
         view.frames += 1;
         let now = Instant::now();
@@ -669,10 +793,86 @@ fn run_screen(terminal: &mut Screen, args: &TopArgs) -> Result<Stats> {
         }
     }
     let seconds = view.started.elapsed().as_secs_f64();
+    let [bytes, writes] = counts.get();
+    let per = |n: u64| n as f64 / view.frames.max(1) as f64;
     Ok(Stats {
         frames: view.frames,
         seconds,
         refresh_hz: view.frames as f64 / seconds.max(1e-9),
+        bytes_per_refresh: per(bytes),
+        writes_per_refresh: per(writes),
         runs_seen: seen,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn pts(n: u64, dt: f64) -> VecDeque<Point> {
+        (0..n)
+            .map(|k| {
+                let t = k as f64 * dt;
+                Point {
+                    seq: k + 1,
+                    t_s: t,
+                    err: [(t * 7.0).sin(), (t * 3.0).cos()],
+                    cmd: [t * 100.0, 0.0],
+                    meas: [f64::NAN; 2],
+                }
+            })
+            .collect()
+    }
+
+    #[test]
+    fn the_axes_stay_put_while_the_data_fit_them_and_move_when_they_do_not() {
+        assert_eq!(nice_step(0.3), 0.5);
+        assert_eq!(nice_step(1.0), 1.0);
+        assert_eq!(nice_step(0.0011), 0.002);
+        let b = sticky(None, [0.2, 1.7].into_iter());
+        assert!(b[0] <= 0.2 && b[1] >= 1.7 && b[1] - b[0] < 3.0, "{b:?}");
+        // Data that move within them keep them.
+        assert_eq!(sticky(Some(b), [0.3, 1.5].into_iter()), b);
+        // Data beyond them, or filling too little of them, move them.
+        let wider = sticky(Some(b), [0.2, 4.0].into_iter());
+        assert!(wider[1] >= 4.0, "{wider:?}");
+        let tiny = sticky(Some(b), [1.0, 1.01].into_iter());
+        assert!(tiny[1] - tiny[0] < 0.1 && tiny[0] <= 1.0 && tiny[1] >= 1.01);
+        // No data: the previous ones.
+        assert_eq!(sticky(Some(b), std::iter::empty()), b);
+        // The time axis moves in quarters of the window.
+        assert_eq!(sweep(3.1, 10.0), [-5.0, 5.0]);
+        assert_eq!(sweep(4.9, 10.0), [-5.0, 5.0]);
+        assert_eq!(sweep(5.0, 10.0), [-2.5, 7.5]);
+    }
+
+    #[test]
+    fn new_points_change_only_the_newest_slice_of_the_plots() {
+        let all = pts(5000, 1e-3);
+        let mut some = all.clone();
+        some.truncate(4000);
+        let (a, b) = (
+            envelope(&all, 0.0, 0.05, |p| p.err[0]),
+            envelope(&some, 0.0, 0.05, |p| p.err[0]),
+        );
+        // Every slice but the last of the shorter is the same in the longer.
+        let last_t = b.last().unwrap().0;
+        let kept: Vec<_> = b.iter().filter(|p| p.0 < last_t).collect();
+        assert!(kept.len() > 100);
+        for (x, y) in kept.iter().zip(&a) {
+            assert_eq!(**x, *y);
+        }
+        // The envelope holds each slice's extremes.
+        let hi = a.iter().map(|p| p.1).fold(f64::MIN, f64::max);
+        assert_eq!(hi, all.iter().map(|p| p.err[0]).fold(f64::MIN, f64::max));
+        // The thinned XY points are the same ones while the count stays.
+        let t1: Vec<u64> = thin(&some, 300).map(|p| p.seq).collect();
+        let mut moved = some.clone();
+        moved.pop_front();
+        moved.push_back(all[4000]);
+        let t2: Vec<u64> = thin(&moved, 300).map(|p| p.seq).collect();
+        assert!(t1.len() <= 300 && t1.len() > 100, "{}", t1.len());
+        let common = t1.iter().filter(|s| t2.contains(s)).count();
+        assert!(common + 1 >= t1.len(), "{common} of {}", t1.len());
+    }
 }

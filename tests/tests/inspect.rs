@@ -75,8 +75,29 @@ fn echo_and_hz_read_the_channels_of_a_running_run() {
         assert!((lo..hi).contains(&rate), "{channel}: {text}");
         assert!(text.contains("interval mean"), "{text}");
     }
+    // Without --seconds or --count they follow the run to its end, and end with
+    // it: two of them attached at once do not keep each other going.
+    let quiet = || std::process::Stdio::null();
+    let mut watchers: Vec<std::process::Child> = ["hz", "echo"]
+        .iter()
+        .map(|cmd| {
+            pixelstage()
+                .args([cmd, "measurement", "--run-id", &id])
+                .stdout(quiet())
+                .stderr(quiet())
+                .spawn()
+                .unwrap()
+        })
+        .collect();
     let (o, text) = finish(child);
     assert!(o.status.success(), "{text}");
+    for w in &mut watchers {
+        assert!(
+            wait_until(Duration::from_secs(10), || w.try_wait().unwrap().is_some()),
+            "an hz or echo outlived the run it watched"
+        );
+        assert!(w.wait().unwrap().success());
+    }
     // No run: a clear error.
     let o = pixelstage()
         .args(["echo", "display", "--run-id", &id])

@@ -100,3 +100,52 @@ fn every_run_leaves_a_self_contained_report_with_frames_and_pixelstage_report_re
         "{err}"
     );
 }
+
+#[test]
+fn a_step_run_reports_its_step_response() {
+    let _g = serial();
+    let dir = scratch("report-step");
+    let out = dir.join("out");
+    let o = run(&[
+        "--launch",
+        "step-pi-100ms",
+        "--duration",
+        "2",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert_eq!(summary(&out)["path"], "step");
+    // The plot exists, is a real PNG of the size the others have, and is in the
+    // report with its title.
+    use image::GenericImageView as _;
+    let png = image::open(out.join("step.png")).expect("step.png is a PNG");
+    assert!(
+        png.width() >= 600 && png.height() >= 300,
+        "{:?}",
+        png.dimensions()
+    );
+    // Not blank: the commanded and true curves draw in more than one colour.
+    let rgb = png.to_rgb8();
+    let mut colours = std::collections::BTreeSet::new();
+    for p in rgb.pixels() {
+        colours.insert(p.0);
+    }
+    assert!(colours.len() > 8, "{} colours", colours.len());
+    let html = std::fs::read_to_string(out.join("report.html")).unwrap();
+    let at = html
+        .find("Step response")
+        .expect("the report names the step response");
+    assert!(
+        html[at..].contains("src=\"data:image/png;base64,"),
+        "with its image after the title"
+    );
+    // A run of another path has none.
+    let plain = dir.join("plain");
+    let o = run(&["--duration", "1", "--out", plain.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(!plain.join("step.png").exists());
+    assert!(!std::fs::read_to_string(plain.join("report.html"))
+        .unwrap()
+        .contains("Step response"));
+}
