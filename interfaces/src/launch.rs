@@ -539,6 +539,22 @@ pub enum PiFormKind {
     Parallel,
 }
 
+/// A test signal added to the drive commands, for identifying the plant.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ExcitationKind {
+    /// None (every ordinary run).
+    None,
+    /// A constant `excitation_v` from `excitation_start_s` on.
+    Step,
+    /// A sine of `excitation_v` swept linearly from `excitation_f0_hz` to
+    /// `excitation_f1_hz` over `excitation_sweep_s`, repeated.
+    Chirp,
+    /// A pseudo-random binary sequence of +-`excitation_v`, one bit per
+    /// `excitation_bit_ms` (a 15-bit maximal-length shift register).
+    Prbs,
+}
+
 /// What the servo loop feeds back.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
@@ -639,6 +655,21 @@ pub struct MotionSection {
     pub inertia_step_s: f64,
     /// Simulation: the factor of `inertia_step_s`.
     pub inertia_factor: f64,
+    /// A test signal added to both axes' drive commands (identification runs:
+    /// `pixelstage identify`).
+    pub excitation: ExcitationKind,
+    /// Its amplitude, V.
+    pub excitation_v: f64,
+    /// When it starts, s.
+    pub excitation_start_s: f64,
+    /// The chirp's first frequency, Hz.
+    pub excitation_f0_hz: f64,
+    /// The chirp's last frequency, Hz.
+    pub excitation_f1_hz: f64,
+    /// The chirp's sweep time, s.
+    pub excitation_sweep_s: f64,
+    /// The PRBS's bit time, ms.
+    pub excitation_bit_ms: f64,
 }
 
 impl Default for MotionSection {
@@ -663,6 +694,13 @@ impl Default for MotionSection {
             dob_hz: 0.0,
             inertia_step_s: 0.0,
             inertia_factor: 2.0,
+            excitation: ExcitationKind::None,
+            excitation_v: 1.0,
+            excitation_start_s: 0.5,
+            excitation_f0_hz: 0.5,
+            excitation_f1_hz: 100.0,
+            excitation_sweep_s: 8.0,
+            excitation_bit_ms: 20.0,
         }
     }
 }
@@ -2112,6 +2150,46 @@ impl Launch {
             0.1..=10.0,
             "must be 0.1 to 10",
         )?;
+        for (k, v, r, why) in [
+            (
+                "excitation_v",
+                m.excitation_v,
+                0.0..=m.drive_limit_v,
+                "must be 0 to the drive limit, V",
+            ),
+            (
+                "excitation_start_s",
+                m.excitation_start_s,
+                0.0..=1e6,
+                "must be 0 to 1e6 s",
+            ),
+            (
+                "excitation_f0_hz",
+                m.excitation_f0_hz,
+                0.0..=500.0,
+                "must be 0 to 500 Hz (the servo tick's Nyquist frequency at 1 kHz)",
+            ),
+            (
+                "excitation_f1_hz",
+                m.excitation_f1_hz,
+                0.0..=500.0,
+                "must be 0 to 500 Hz (the servo tick's Nyquist frequency at 1 kHz)",
+            ),
+            (
+                "excitation_sweep_s",
+                m.excitation_sweep_s,
+                0.01..=1e6,
+                "must be 0.01 to 1e6 s",
+            ),
+            (
+                "excitation_bit_ms",
+                m.excitation_bit_ms,
+                1.0..=60_000.0,
+                "must be 1 to 60000 ms",
+            ),
+        ] {
+            c.within("motion", k, v, r, why)?;
+        }
         Ok(())
     }
 
@@ -2715,6 +2793,12 @@ mod tests {
             ("motion", "dob_hz", &["-1.0", "101.0"]),
             ("motion", "inertia_step_s", &["-1.0", "2e6"]),
             ("motion", "inertia_factor", &["0.0", "11.0"]),
+            ("motion", "excitation_v", &["-1.0", "12.5", "nan"]),
+            ("motion", "excitation_start_s", &["-1.0", "inf"]),
+            ("motion", "excitation_f0_hz", &["-1.0", "501.0"]),
+            ("motion", "excitation_f1_hz", &["1e9"]),
+            ("motion", "excitation_sweep_s", &["0.0", "1e7"]),
+            ("motion", "excitation_bit_ms", &["0.5", "1e5"]),
             ("stage", "squareness_urad", &["1e5"]),
             ("stage", "straightness_x_um", &["1e4"]),
             ("stage", "straightness_y_um", &["-1e4"]),

@@ -40,6 +40,7 @@ pub const BUILTINS: &[Builtin] = &[
     builtin!("paper-fig15-tau300", "paths/fig15.csv"),
     builtin!("step-pi-100ms"),
     builtin!("step-smith-100ms"),
+    builtin!("identify"),
     builtin!("three-hosts"),
     builtin!("sim-binaries"),
 ];

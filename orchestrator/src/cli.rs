@@ -161,6 +161,12 @@ enum Command {
     /// restarts, rate, latency), the servo loop's counters and watchdog, and plots
     /// of the tracking error and the positions. Keys: p pause, n next run, q quit.
     Top(crate::top::TopArgs),
+    /// Identify each axis's plant from a recorded run (the paper's Fig. 13): fits
+    /// Eq. 12's third-order form to the drive and the position of every tick, with
+    /// and without an imposed integrator; prints the coefficients, poles,
+    /// continuous parameters and fit, writes identify.json and identify.png. Record
+    /// such a run with `pixelstage run --launch identify`.
+    Identify(crate::identify::IdentifyArgs),
     /// Print a shell's completion script for pixelstage (to source, or to put in
     /// the shell's completion folder).
     Completions {
@@ -561,6 +567,20 @@ pub fn main_entry() -> ExitCode {
                 }
             }
         }
+        Command::Identify(a) => match crate::identify::identify(&a) {
+            Ok((res, dest)) => {
+                print!("{}", crate::identify::describe(&res));
+                println!(
+                    "wrote {0}/identify.json and {0}/identify.png",
+                    dest.display()
+                );
+                ExitCode::SUCCESS
+            }
+            Err(e) => {
+                eprintln!("error: {e:#}");
+                ExitCode::FAILURE
+            }
+        },
         Command::Top(a) => match crate::top::top(&a) {
             Ok(()) => ExitCode::SUCCESS,
             Err(e) => {
@@ -759,7 +779,7 @@ mod tests {
     const UNITS: &[&str] = &[
         "s", "ms", "us", "ns", "um", "mm", "Hz", "deg", "px", "V", "%", "bytes", "kB", "MB",
         "inputs", "runs", "messages", "frames", "samples", "seconds", "count", "rad", "min",
-        "ratio", "number",
+        "ratio", "number", "nm", "pm",
     ];
 
     fn numeric(p: &ValueParser) -> bool {

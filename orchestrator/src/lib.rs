@@ -21,6 +21,7 @@ pub mod faults;
 pub mod floor;
 pub mod fuzz;
 pub mod graph;
+pub mod identify;
 pub mod latency;
 pub mod locate_eval;
 pub mod plan_cli;

@@ -280,6 +280,18 @@ fn num(v: f64) -> String {
     }
 }
 
+/// The true position (um) and the drive (V) to six decimals (1 pm, 1 uV): an
+/// identification from the trace (`pixelstage identify`) reads the plant's
+/// fastest pole in the first few nanometres of each move, which 0.1 nm rounding
+/// would blur by about 1 % of its coefficients.
+fn fine(v: f64) -> String {
+    if v.is_finite() {
+        format!("{v:.6}")
+    } else {
+        String::new()
+    }
+}
+
 impl Recorder {
     /// Start `trace.csv` in `dir`; `total_ticks` sizes the kept series.
     pub fn create(dir: &Path, total_ticks: u64, duration_s: f64) -> Result<Self> {
@@ -343,14 +355,14 @@ impl Recorder {
             t_s,
             num(t.cmd_x_um),
             num(t.cmd_y_um),
-            num(t.true_x_um),
-            num(t.true_y_um),
+            fine(t.true_x_um),
+            fine(t.true_y_um),
             num(t.meas_x_um),
             num(t.meas_y_um),
             num(ex),
             num(ey),
-            num(t.u_x_v),
-            num(t.u_y_v)
+            fine(t.u_x_v),
+            fine(t.u_y_v)
         )?;
         if ex.is_finite() && ey.is_finite() {
             self.tracking.x.add(ex);

@@ -34,6 +34,13 @@ pub fn read_trace(file: &Path) -> Result<Vec<Row>> {
     let size = size_within(file, MAX_TRACE_BYTES)?;
     // About 70 bytes a row: keep every k-th so that at most MAX_ROWS remain.
     let every = (size / 70 / MAX_ROWS as u64 + 1) as usize;
+    read_trace_rows(file, every, usize::MAX)
+}
+
+/// Every `every`-th row of a trace, the first `max_rows` of them at most.
+pub fn read_trace_rows(file: &Path, every: usize, max_rows: usize) -> Result<Vec<Row>> {
+    size_within(file, MAX_TRACE_BYTES)?;
+    let every = every.max(1);
     let f = std::fs::File::open(file).with_context(|| format!("cannot read {}", file.display()))?;
     let mut rows = Vec::new();
     use std::io::BufRead as _;
@@ -51,6 +58,9 @@ pub fn read_trace(file: &Path) -> Result<Vec<Row>> {
         }
         if (i - 1) % every != 0 {
             continue;
+        }
+        if rows.len() >= max_rows {
+            break;
         }
         let f: Vec<&str> = line.split(',').collect();
         if f.len() < 11 {

@@ -245,6 +245,29 @@ impl View {
     }
 }
 
+/// A process's scheduling policy and priority, as `top` shows it.
+fn sched_of(pid: i64) -> (String, bool) {
+    let Ok(pid) = libc::pid_t::try_from(pid) else {
+        return ("?".into(), false);
+    };
+    // SAFETY: queries of another process's scheduling, with a valid out-parameter.
+    let policy = unsafe { libc::sched_getscheduler(pid) };
+    let mut param = libc::sched_param { sched_priority: 0 };
+    let prio = if unsafe { libc::sched_getparam(pid, &mut param) } == 0 {
+        param.sched_priority
+    } else {
+        0
+    };
+    match policy {
+        libc::SCHED_FIFO => (format!("FIFO {prio}"), true),
+        libc::SCHED_RR => (format!("RR {prio}"), true),
+        libc::SCHED_OTHER => ("other".into(), false),
+        libc::SCHED_BATCH => ("batch".into(), false),
+        libc::SCHED_IDLE => ("idle".into(), false),
+        _ => ("?".into(), false),
+    }
+}
+
 fn watchdog_name(w: u64) -> (&'static str, Color) {
     match w {
         0 => ("acting on measurements", Color::Green),
@@ -372,7 +395,7 @@ fn draw(f: &mut Frame, run: Option<&mut Attached>, runs: &[String], view: &View)
     let [head, procs, counters, plots, foot] = Layout::vertical([
         Constraint::Length(1),
         Constraint::Length(nproc + 3),
-        Constraint::Length(4),
+        Constraint::Length(5),
         Constraint::Min(8),
         Constraint::Length(1),
     ])
@@ -433,10 +456,12 @@ fn draw(f: &mut Frame, run: Option<&mut Attached>, runs: &[String], view: &View)
             "dead" => Style::new().fg(Color::Red),
             _ => Style::new(),
         };
+        let (sched, _) = sched_of(p.pid);
         rows.push(Row::new(vec![
             Cell::from(p.name.clone()),
             Cell::from(p.state).style(state_style),
             Cell::from(p.pid.to_string()),
+            Cell::from(sched),
             Cell::from(b.as_ref().map_or("-".into(), |b| b.generation.to_string())),
             Cell::from(b.as_ref().map_or("-".into(), |b| b.restarts.to_string())),
             Cell::from(
@@ -452,6 +477,7 @@ fn draw(f: &mut Frame, run: Option<&mut Attached>, runs: &[String], view: &View)
             Constraint::Length(18),
             Constraint::Length(6),
             Constraint::Length(8),
+            Constraint::Length(8),
             Constraint::Length(4),
             Constraint::Length(9),
             Constraint::Length(8),
@@ -463,6 +489,7 @@ fn draw(f: &mut Frame, run: Option<&mut Attached>, runs: &[String], view: &View)
             "process",
             "state",
             "pid",
+            "sched",
             "gen",
             "restarts",
             "rate Hz",
@@ -496,6 +523,25 @@ fn draw(f: &mut Frame, run: Option<&mut Attached>, runs: &[String], view: &View)
     } else {
         "measured"
     };
+    // Whether the servo loop is realtime scheduled: if not, its tick lateness
+    // shows every other process that wakes on the machine (top and the terminal
+    // it draws in included).
+    let motion_sched = run
+        .processes
+        .iter()
+        .find(|p| p.name.starts_with("motion") && p.state == "alive")
+        .map(|p| sched_of(p.pid));
+    let sched_line = match &motion_sched {
+        Some((s, true)) => Line::from(format!(
+            "servo loop scheduled {s}: its timing is kept from the processes below it"
+        ))
+        .style(Style::new().fg(Color::Green)),
+        Some((s, false)) => Line::from(format!(
+            "servo loop under ordinary scheduling ({s}): its tick lateness shows every process that wakes on this machine; rt_priority in the launch file makes it realtime"
+        ))
+        .style(Style::new().fg(Color::Yellow)),
+        None => Line::from("servo loop: no motion process on this machine"),
+    };
     let lines = match run.latest {
         Some(t) => {
             let (w, c) = watchdog_name(t.watchdog);
@@ -519,6 +565,7 @@ fn draw(f: &mut Frame, run: Option<&mut Attached>, runs: &[String], view: &View)
                     fmt_num(rms),
                     fmt_num(emax)
                 )),
+                sched_line,
             ]
         }
         None => vec![Line::from("no telemetry yet")],

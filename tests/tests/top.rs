@@ -128,6 +128,11 @@ fn top_shows_a_running_run_live_pauses_switches_runs_and_quits() {
         "{screen}"
     );
     assert!(screen.contains("position, um"), "{screen}");
+    // The runs are not realtime scheduled, and top says so.
+    assert!(
+        screen.contains("servo loop under ordinary scheduling (other)"),
+        "{screen}"
+    );
     assert!(screen.contains("alive"), "{screen}");
     assert!(!screen.contains("PAUSED"), "{screen}");
     // The time moves on ...

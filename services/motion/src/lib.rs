@@ -8,6 +8,7 @@
 
 pub mod controller;
 pub mod dcmotor;
+pub mod excite;
 pub mod margins;
 pub mod model;
 pub mod plant;

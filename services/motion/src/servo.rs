@@ -409,6 +409,8 @@ pub struct ServoLoop<S: StageIo = SimStage> {
     /// The first tick this loop ran (or was offered a measurement at): it has no
     /// command for the times before it.
     started_at: Option<u64>,
+    /// The test signal added to the drive (identification runs).
+    excite: crate::excite::Excitation,
 }
 
 impl ServoLoop<SimStage> {
@@ -524,6 +526,7 @@ impl<S: StageIo> ServoLoop<S> {
             hold: [0.0; 2],
             now_tick: 0,
             started_at: None,
+            excite: crate::excite::Excitation::from_motion(m, tick_s),
         }
     }
 
@@ -681,6 +684,13 @@ impl<S: StageIo> ServoLoop<S> {
             dist[i] = axis.dob.as_mut().map_or(0.0, |o| o.update(enc[i] * 1e-3));
             drive[i] = axis.pi.update(err * 1e-3, self.tick_s, ff - dist[i]);
             out.ctrl_err[i] = err;
+        }
+        // The test signal, on top of what the controller asks for while the loop
+        // acts (not while it holds on the encoders).
+        if self.excite.is_on() && self.watch != Watch::Holding {
+            for (i, d) in drive.iter_mut().enumerate() {
+                *d += self.excite.at(i, tick);
+            }
         }
         // Out to the stage; what its drive realised is what the loop goes on from.
         let applied = self.stage.drive(drive);
