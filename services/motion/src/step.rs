@@ -358,10 +358,198 @@ impl StepMetrics {
     }
 }
 
+/// How a rise time is read off a step response.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+pub enum RiseDef {
+    /// From 10 % to 90 % of the reference level.
+    TenToNinety,
+    /// From 5 % to 95 %.
+    FiveToNinetyFive,
+    /// From the time origin to the first time the output reaches 100 %.
+    OriginToHundred,
+}
+
+/// What the bands and percentages are relative to.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+pub enum LevelDef {
+    /// The commanded step (1 for a unit step).
+    Target,
+    /// The response's own final value (the mean of its last 5 %).
+    Final,
+}
+
+/// Where times are counted from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+pub enum OriginDef {
+    /// The step of the reference (t = 0).
+    Step,
+    /// The end of the feedback delay (t = tau): when the loop first sees the move.
+    DelayEnd,
+}
+
+/// One complete definition of rise and settling time: every choice a table of
+/// step-response figures leaves to its reader.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct TimingDef {
+    pub rise: RiseDef,
+    /// Settling band, fraction of the step (0.02: 2 %).
+    pub band: f64,
+    pub level: LevelDef,
+    pub origin: OriginDef,
+}
+
+impl TimingDef {
+    /// Every combination: three rise definitions, 2 % and 5 % bands, two levels,
+    /// two origins.
+    pub fn all() -> Vec<TimingDef> {
+        let mut v = Vec::new();
+        for rise in [
+            RiseDef::TenToNinety,
+            RiseDef::FiveToNinetyFive,
+            RiseDef::OriginToHundred,
+        ] {
+            for band in [0.02, 0.05] {
+                for level in [LevelDef::Target, LevelDef::Final] {
+                    for origin in [OriginDef::Step, OriginDef::DelayEnd] {
+                        v.push(TimingDef {
+                            rise,
+                            band,
+                            level,
+                            origin,
+                        });
+                    }
+                }
+            }
+        }
+        v
+    }
+
+    /// A short name, e.g. "10-90 %, 2 % band of the target, from the step".
+    pub fn name(&self) -> String {
+        let rise = match self.rise {
+            RiseDef::TenToNinety => "rise 10-90 %",
+            RiseDef::FiveToNinetyFive => "rise 5-95 %",
+            RiseDef::OriginToHundred => "rise to 100 %",
+        };
+        let level = match self.level {
+            LevelDef::Target => "target",
+            LevelDef::Final => "final value",
+        };
+        let origin = match self.origin {
+            OriginDef::Step => "from the step",
+            OriginDef::DelayEnd => "from the end of the delay",
+        };
+        format!(
+            "{rise}, {:.0} % band, of the {level}, {origin}",
+            self.band * 100.0
+        )
+    }
+
+    /// Rise and settling time of the unit-step response `y` (from 0, sampled every
+    /// `tick_s`, the feedback delayed by `delay_s`), s; NaN where the response
+    /// never gets there.
+    pub fn measure(&self, y: &[f64], tick_s: f64, delay_s: f64) -> (f64, f64) {
+        let n = y.len();
+        if n == 0 {
+            return (f64::NAN, f64::NAN);
+        }
+        let level = match self.level {
+            LevelDef::Target => 1.0,
+            LevelDef::Final => {
+                let tail = &y[n - (n / 20).max(1)..];
+                tail.iter().sum::<f64>() / tail.len() as f64
+            }
+        };
+        let origin = match self.origin {
+            OriginDef::Step => 0.0,
+            OriginDef::DelayEnd => delay_s,
+        };
+        let first = |frac: f64| {
+            y.iter()
+                .position(|&v| v >= frac * level)
+                .map(|k| k as f64 * tick_s)
+        };
+        let rise = match self.rise {
+            RiseDef::TenToNinety => first(0.9).zip(first(0.1)).map(|(b, a)| b - a),
+            RiseDef::FiveToNinetyFive => first(0.95).zip(first(0.05)).map(|(b, a)| b - a),
+            RiseDef::OriginToHundred => first(1.0).map(|t| t - origin),
+        };
+        let settle = match y
+            .iter()
+            .rposition(|&v| ((v - level) / level).abs() > self.band)
+        {
+            None => Some(0.0),
+            Some(k) if k + 1 < n => Some((k + 1) as f64 * tick_s - origin),
+            Some(_) => None,
+        };
+        (rise.unwrap_or(f64::NAN), settle.unwrap_or(f64::NAN))
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::controller::{Pi, SmithModel};
+
+    #[test]
+    fn each_timing_definition_reads_its_own_rise_and_settling() {
+        // A first-order response 1 - exp(-t / 0.1) at 1 ms, settling at 1.02.
+        let y: Vec<f64> = (0..3000)
+            .map(|k| 1.02 * (1.0 - (-(k as f64) * 1e-3 / 0.1).exp()))
+            .collect();
+        let def = |rise, band, level, origin| TimingDef {
+            rise,
+            band,
+            level,
+            origin,
+        };
+        let (r, s) = def(RiseDef::TenToNinety, 0.02, LevelDef::Final, OriginDef::Step)
+            .measure(&y, 1e-3, 0.1);
+        // ln(9) tau and ln(50) tau for a first-order response.
+        assert!(
+            (r - 0.2197).abs() < 2e-3 && (s - 0.3912).abs() < 2e-3,
+            "{r} {s}"
+        );
+        let (_, s_from_delay) = def(
+            RiseDef::TenToNinety,
+            0.02,
+            LevelDef::Final,
+            OriginDef::DelayEnd,
+        )
+        .measure(&y, 1e-3, 0.1);
+        assert!((s - s_from_delay - 0.1).abs() < 1e-9);
+        // Of the target 1, the 2 % band is entered when y first passes 0.98.
+        let (r, s) = def(
+            RiseDef::OriginToHundred,
+            0.02,
+            LevelDef::Target,
+            OriginDef::Step,
+        )
+        .measure(&y, 1e-3, 0.1);
+        let t98 = -0.1 * (1.0 - 0.98 / 1.02f64).ln();
+        let t100 = -0.1 * (1.0 - 1.0 / 1.02f64).ln();
+        assert!((s - t98).abs() < 2e-3 && (r - t100).abs() < 2e-3, "{r} {s}");
+        let (r, _) = def(
+            RiseDef::FiveToNinetyFive,
+            0.05,
+            LevelDef::Final,
+            OriginDef::Step,
+        )
+        .measure(&y, 1e-3, 0.1);
+        assert!((r - 0.1 * 19f64.ln()).abs() < 2e-3, "{r}");
+        // Never settled: NaN.
+        let ramp: Vec<f64> = (0..100).map(|k| k as f64 * 0.05).collect();
+        assert!(def(
+            RiseDef::TenToNinety,
+            0.02,
+            LevelDef::Target,
+            OriginDef::Step
+        )
+        .measure(&ramp, 1e-3, 0.0)
+        .1
+        .is_nan());
+        assert_eq!(TimingDef::all().len(), 24);
+    }
 
     /// The paper's loop written out by hand (as these simulations were before they
     /// ran on the servo loop): the error is the reference now minus the delayed
