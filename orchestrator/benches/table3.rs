@@ -15,7 +15,7 @@
 use std::fmt::Write as _;
 use std::path::PathBuf;
 
-use pixelstage::report::{plot_series, Series, PALETTE};
+use pixelstage::report::{plot_series, timed, Series, PALETTE};
 use pixelstage_motion::model::AxisModel;
 use pixelstage_motion::step::{simulate, ControllerKind, StepConfig, TimingDef};
 
@@ -170,12 +170,7 @@ fn main() {
         .enumerate()
         .map(|(k, (y, (name, ..)))| Series {
             label: name,
-            points: y
-                .iter()
-                .enumerate()
-                .step_by(5)
-                .map(|(i, v)| (i as f64 * 1e-3, *v))
-                .collect(),
+            points: timed(y, 1e-3, 0, 5),
             color: PALETTE[k],
             markers: false,
         })

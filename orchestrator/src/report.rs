@@ -211,6 +211,17 @@ pub struct Series<'a> {
     pub markers: bool,
 }
 
+/// A signal sampled every `tick_s` as plot points: every `every`-th sample from
+/// index `from` on, against its time.
+pub fn timed(y: &[f64], tick_s: f64, from: usize, every: usize) -> Vec<(f64, f64)> {
+    y.iter()
+        .enumerate()
+        .skip(from)
+        .step_by(every.max(1))
+        .map(|(i, v)| (i as f64 * tick_s, *v))
+        .collect()
+}
+
 /// A simple x-y plot of several series into a PNG.
 pub fn plot_series(
     file: &Path,

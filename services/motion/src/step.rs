@@ -71,6 +71,12 @@ pub struct StepConfig {
     pub drive_limit_v: f64,
     /// A step added to the fed-back measurement: (tick it starts, size in mm).
     pub disturbance: Option<(usize, f64)>,
+    /// The tick the disturbance is taken away again (a pulse: two events), if any.
+    pub disturbance_end: Option<usize>,
+    /// Gaussian noise added to the fed-back measurement from a tick on: (tick,
+    /// standard deviation in mm, seed). The paper's Fig. 31 injects noise after
+    /// 2.5 s.
+    pub feedback_noise: Option<(usize, f64, u64)>,
 }
 
 impl StepConfig {
@@ -89,6 +95,8 @@ impl StepConfig {
             step_mm: 1.0,
             drive_limit_v: f64::INFINITY,
             disturbance: None,
+            disturbance_end: None,
+            feedback_noise: None,
         }
     }
 
@@ -202,10 +210,15 @@ pub fn simulate(c: &StepConfig, mut estimator: Option<&mut dyn ModelEstimator>) 
     for k in 0..n {
         let tick = (k + d) as u64;
         let y = servo.stage.plant.output();
-        let dist = match c.disturbance {
-            Some((at, size)) if k >= at => size,
+        let mut dist = match c.disturbance {
+            Some((at, size)) if k >= at && c.disturbance_end.is_none_or(|end| k < end) => size,
             _ => 0.0,
         };
+        if let Some((at, sd, seed)) = c.feedback_noise {
+            if k >= at {
+                dist += sd * gaussian(seed, k as u64);
+            }
+        }
         fed.push(y + dist);
         servo.stage.offset_mm = dist;
         if d > 0 {
@@ -358,6 +371,22 @@ impl StepMetrics {
     }
 }
 
+/// A standard normal value that depends on `seed` and `k` alone (SplitMix64
+/// hashes, Box-Muller): the same noise on every run and every machine.
+fn gaussian(seed: u64, k: u64) -> f64 {
+    let mix = |mut z: u64| {
+        z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^ (z >> 31)
+    };
+    let a = mix(seed ^ k.wrapping_mul(2));
+    let b = mix(a ^ k.wrapping_mul(2).wrapping_add(1));
+    let u1 = ((a >> 11) as f64 + 0.5) / (1u64 << 53) as f64;
+    let u2 = (b >> 11) as f64 / (1u64 << 53) as f64;
+    (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
+}
+
 /// How a rise time is read off a step response.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
 pub enum RiseDef {
@@ -490,6 +519,41 @@ impl TimingDef {
 mod tests {
     use super::*;
     use crate::controller::{Pi, SmithModel};
+
+    #[test]
+    fn a_disturbance_pulse_and_feedback_noise_reach_the_fed_back_signal_only_when_asked() {
+        let mut c = StepConfig::paper(ControllerKind::Smith, 16.0, 0.5, 100);
+        c.ticks = 4000;
+        c.disturbance = Some((1500, 0.05));
+        c.disturbance_end = Some(2500);
+        let r = simulate(&c, None);
+        // Moved by the disturbance (the other way), and back after it ends.
+        assert!((r.y[2400] - (1.0 - 0.05)).abs() < 0.006, "{}", r.y[2400]);
+        assert!((r.y[3900] - 1.0).abs() < 0.006, "{}", r.y[3900]);
+        assert!(r.y[1499] > 0.99 && r.y[2499] < 0.96);
+        // Noise from a tick on: the same each run, none before.
+        let mut n = StepConfig::paper(ControllerKind::Smith, 16.0, 0.5, 100);
+        n.ticks = 3000;
+        n.feedback_noise = Some((2000, 1e-3, 7));
+        let (a, b) = (simulate(&n, None), simulate(&n, None));
+        assert_eq!(a.feedback, b.feedback);
+        let clean = simulate(
+            &StepConfig {
+                feedback_noise: None,
+                ..n.clone()
+            },
+            None,
+        );
+        assert_eq!(a.y[..2050], clean.y[..2050]);
+        assert_ne!(a.y[2200..], clean.y[2200..]);
+        let g: Vec<f64> = (0..20_000).map(|k| gaussian(3, k)).collect();
+        let mean = g.iter().sum::<f64>() / g.len() as f64;
+        let var = g.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / g.len() as f64;
+        assert!(
+            mean.abs() < 0.03 && (var - 1.0).abs() < 0.05,
+            "{mean} {var}"
+        );
+    }
 
     #[test]
     fn each_timing_definition_reads_its_own_rise_and_settling() {

@@ -40,6 +40,15 @@ impl Identifier {
         }
     }
 
+    /// An identifier with the estimator configured by `config` (for example the
+    /// innovation gate off), otherwise as [`Identifier::new`].
+    pub fn with_config(config: EstimatorConfig, every: u32, min_change: f64) -> Self {
+        Self {
+            kf: KalmanArx::new(config, [1e-9; crate::sysid::NP]),
+            ..Self::new(every, min_change)
+        }
+    }
+
     /// The current estimate.
     pub fn model(&self) -> AxisModel {
         self.kf.model()
