@@ -167,6 +167,11 @@ enum Command {
     /// continuous parameters and fit, writes identify.json and identify.png. Record
     /// such a run with `pixelstage run --launch identify`.
     Identify(crate::identify::IdentifyArgs),
+    /// Run the paper's experiments in the paper's own settings (lockstep and
+    /// in-process, a few minutes) and write a reproduction report: for each table
+    /// and figure the paper's value, ours, the difference, the plot, the command and
+    /// a verdict (report.html, report.json, report.md).
+    Paper(crate::paper::PaperArgs),
     /// Print a shell's completion script for pixelstage (to source, or to put in
     /// the shell's completion folder).
     Completions {
@@ -573,6 +578,22 @@ pub fn main_entry() -> ExitCode {
                 println!(
                     "wrote {0}/identify.json and {0}/identify.png",
                     dest.display()
+                );
+                ExitCode::SUCCESS
+            }
+            Err(e) => {
+                eprintln!("error: {e:#}");
+                ExitCode::FAILURE
+            }
+        },
+        Command::Paper(a) => match crate::paper::paper(&a) {
+            Ok((ex, dir)) => {
+                for e in &ex {
+                    println!("{:<48} {}", e.name, e.difference);
+                }
+                println!(
+                    "wrote {0}/report.html, report.json, report.md",
+                    dir.display()
                 );
                 ExitCode::SUCCESS
             }

@@ -24,6 +24,7 @@ pub mod graph;
 pub mod identify;
 pub mod latency;
 pub mod locate_eval;
+pub mod paper;
 pub mod plan_cli;
 pub mod procs;
 pub mod record;

@@ -1,0 +1,89 @@
+//! `pixelstage paper` (issue 17 item 1, so far): the paper's experiments in its own
+//! settings and the reproduction report.
+
+mod common;
+
+use common::*;
+
+#[test]
+fn paper_writes_a_reproduction_report_with_a_verdict_per_experiment() {
+    let _g = serial();
+    let dir = scratch("paper");
+    let out = dir.join("all");
+    let o = pixelstage()
+        .args(["paper", "--out"])
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let j: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("report.json")).unwrap()).unwrap();
+    let ex = j["experiments"].as_array().unwrap();
+    let names: Vec<&str> = ex.iter().map(|e| e["name"].as_str().unwrap()).collect();
+    for n in [
+        "Table 3",
+        "Fig. 13",
+        "Figs. 31-35",
+        "Fig. 36",
+        "Figs. 15-22",
+    ] {
+        assert!(names.iter().any(|x| x.starts_with(n)), "{n}: {names:?}");
+    }
+    for e in ex {
+        let v = e["verdict"].as_str().unwrap();
+        assert!(
+            ["reproduced", "in_kind", "not_reproducible", "not_run_here"].contains(&v),
+            "{e}"
+        );
+        assert!(!e["reason"].as_str().unwrap().is_empty(), "{e}");
+    }
+    // The measured figures behind them: Table 3's closest definition and the
+    // identification of Eq. 12.
+    let t3 = &ex[0];
+    assert!(t3["difference"].as_str().unwrap().contains("worst"), "{t3}");
+    let worst = j["measured"]["table3"]["definitions"][0]["worst_pct"]
+        .as_f64()
+        .unwrap();
+    assert!(worst > 0.0 && worst < 20.0, "{worst}");
+    assert_eq!(
+        t3["verdict"],
+        if worst <= 10.0 {
+            "reproduced"
+        } else {
+            "in_kind"
+        }
+    );
+    let id = &j["measured"]["fig13"][0]["with_integrator"];
+    assert!(
+        id["max_coefficient_error_pct"].as_f64().unwrap() < 1.0,
+        "{id}"
+    );
+    // One self-contained page, a plot per experiment run.
+    let html = std::fs::read_to_string(out.join("report.html")).unwrap();
+    assert_eq!(html.matches("src=\"data:image/png;base64,").count(), 4);
+    assert!(html.contains("not run by this command yet"));
+
+    // --only: that experiment alone.
+    let one = dir.join("one");
+    let o = pixelstage()
+        .args(["paper", "--only", "table 3", "--out"])
+        .arg(&one)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let j: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(one.join("report.json")).unwrap()).unwrap();
+    assert_eq!(j["experiments"].as_array().unwrap().len(), 1);
+    assert!(!one.join("fig13").exists());
+    let o = pixelstage()
+        .args(["paper", "--only", "Fig. 99", "--out"])
+        .arg(dir.join("none"))
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    assert!(
+        String::from_utf8_lossy(&o.stderr).contains("no experiment of that name"),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+}
