@@ -60,7 +60,7 @@ fn paper_writes_a_reproduction_report_with_a_verdict_per_experiment() {
     );
     // One self-contained page, a plot per experiment run.
     let html = std::fs::read_to_string(out.join("report.html")).unwrap();
-    assert_eq!(html.matches("src=\"data:image/png;base64,").count(), 4);
+    assert_eq!(html.matches("src=\"data:image/png;base64,").count(), 5);
     assert!(html.contains("not run by this command yet"));
 
     // --only: that experiment alone.

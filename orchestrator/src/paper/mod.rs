@@ -6,10 +6,12 @@
 //!
 //! Covered so far: Table 3 (Figs. 27-28) under every definition of rise and
 //! settling ([`table3`]), Fig. 13 / Eq. 12 (offline identification of a recorded
-//! run, [`crate::identify`]), Figs. 31-35 and Fig. 36 ([`msp`]). The others are
+//! run, [`crate::identify`]), Fig. 30 ([`fig30`]), Figs. 31-35 and Fig. 36
+//! ([`msp`]). The others are
 //! listed in the report as not yet run by this command, with where the project
 //! measures them today.
 
+pub mod fig30;
 pub mod msp;
 pub mod table3;
 
@@ -107,11 +109,6 @@ fn not_yet() -> Vec<Experiment> {
             "R^2 0.9931 / 0.9962 of the 2 um displacement commands",
             "docs/vision.md",
         ),
-        e(
-            "Fig. 30 (hardware square wave, delay on the encoder feedback)",
-            "the Smith predictor's 4.5 % overshoot on hardware",
-            "docs/control.md (a plant gain of 1.27 matches it)",
-        ),
     ]
 }
 
@@ -201,9 +198,10 @@ pub fn paper(args: &PaperArgs) -> Result<(Vec<Experiment>, PathBuf)> {
     std::fs::create_dir_all(&out).with_context(|| format!("cannot create {}", out.display()))?;
     let only = args.only.as_deref();
     type Runner = fn(&Path) -> Result<Section>;
-    let groups: [(&str, &[&str], Runner); 3] = [
+    let groups: [(&str, &[&str], Runner); 4] = [
         ("table3", &["Table 3", "Figs. 27-28"], table3::run),
         ("fig13", &["Fig. 13", "Eq. 12"], fig13),
+        ("fig30", &["Fig. 30"], fig30::run),
         ("msp", &["Figs. 31-35", "Fig. 36"], msp::run),
     ];
     let mut experiments = Vec::new();
@@ -245,7 +243,7 @@ pub fn paper(args: &PaperArgs) -> Result<(Vec<Experiment>, PathBuf)> {
     let md = md.replacen("\n\n", &format!("\n\n{summary}\n"), 1);
     if experiments.is_empty() {
         bail!(
-            "--only {:?}: no experiment of that name (Table 3, Fig. 13, Figs. 31-35, Fig. 36)",
+            "--only {:?}: no experiment of that name (Table 3, Fig. 13, Fig. 30, Figs. 31-35, Fig. 36)",
             only.unwrap_or("")
         );
     }
