@@ -10,11 +10,5 @@ use std::path::PathBuf;
 fn main() {
     let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../target/bench-paper-msp");
     let s = pixelstage::paper::msp::run(&root).expect("Figs. 31-36");
-    print!("{}", s.markdown);
-    std::fs::write(root.join("results.md"), &s.markdown).expect("results.md");
-    std::fs::write(
-        root.join("results.json"),
-        serde_json::to_string_pretty(&s.json).unwrap(),
-    )
-    .expect("results.json");
+    pixelstage::paper::write_bench(&root, &s).expect("results");
 }

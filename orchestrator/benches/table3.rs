@@ -10,11 +10,5 @@ use std::path::PathBuf;
 fn main() {
     let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../target/bench-table3");
     let s = pixelstage::paper::table3::run(&root).expect("Table 3");
-    print!("{}", s.markdown);
-    std::fs::write(root.join("results.md"), &s.markdown).expect("results.md");
-    std::fs::write(
-        root.join("results.json"),
-        serde_json::to_string_pretty(&s.json).unwrap(),
-    )
-    .expect("results.json");
+    pixelstage::paper::write_bench(&root, &s).expect("results");
 }

@@ -86,6 +86,8 @@ struct Attached {
     latest: Option<Telemetry>,
     beats: BTreeMap<String, Heartbeat>,
     processes: Vec<ProcessStatus>,
+    /// Each process's scheduling policy (by pid), listed with the processes.
+    scheds: BTreeMap<i64, (String, bool)>,
     listed_at: Instant,
     /// Telemetry arrivals of the last second (wall clock), for its rate.
     arrivals: VecDeque<(Instant, u64)>,
@@ -112,7 +114,7 @@ impl Attached {
             .subscriber_builder()
             .create()
             .map_err(|e| anyhow!("subscribe to the heartbeats of run {run_id}: {e:?}"))?;
-        Ok(Self {
+        let mut a = Self {
             run_id: run_id.to_string(),
             _node: node,
             telemetry,
@@ -120,14 +122,17 @@ impl Attached {
             points: VecDeque::new(),
             latest: None,
             beats: BTreeMap::new(),
-            processes: status::processes(run_id).unwrap_or_default(),
+            processes: Vec::new(),
+            scheds: BTreeMap::new(),
             listed_at: Instant::now(),
             arrivals: VecDeque::new(),
             against_truth: true,
             alive: true,
             received: 0,
             axes: Axes::default(),
-        })
+        };
+        a.list();
+        Ok(a)
     }
 
     /// Take what arrived; forget points older than `window_s` before the newest.
@@ -201,12 +206,23 @@ impl Attached {
             self.arrivals.pop_front();
         }
         if now.duration_since(self.listed_at) >= Duration::from_secs(1) {
-            self.processes = status::processes(&self.run_id).unwrap_or_default();
-            self.processes.retain(|p| !status::is_observer(&p.name));
-            self.alive = self.processes.iter().any(|p| p.state == "alive");
-            self.listed_at = now;
+            self.list();
         }
         Ok(())
+    }
+
+    /// The run's processes (its observers left out), their scheduling, and
+    /// whether any is alive: once a second.
+    fn list(&mut self) {
+        self.processes = status::processes(&self.run_id).unwrap_or_default();
+        self.processes.retain(|p| !status::is_observer(&p.name));
+        self.scheds = self
+            .processes
+            .iter()
+            .map(|p| (p.pid, sched_of(p.pid)))
+            .collect();
+        self.alive = self.processes.iter().any(|p| p.state == "alive");
+        self.listed_at = Instant::now();
     }
 
     fn telemetry_hz(&self) -> f64 {
@@ -456,7 +472,7 @@ fn draw(f: &mut Frame, run: Option<&mut Attached>, runs: &[String], view: &View)
             "dead" => Style::new().fg(Color::Red),
             _ => Style::new(),
         };
-        let (sched, _) = sched_of(p.pid);
+        let sched = run.scheds.get(&p.pid).map_or("?", |s| s.0.as_str());
         rows.push(Row::new(vec![
             Cell::from(p.name.clone()),
             Cell::from(p.state).style(state_style),
@@ -530,7 +546,7 @@ fn draw(f: &mut Frame, run: Option<&mut Attached>, runs: &[String], view: &View)
         .processes
         .iter()
         .find(|p| p.name.starts_with("motion") && p.state == "alive")
-        .map(|p| sched_of(p.pid));
+        .and_then(|p| run.scheds.get(&p.pid));
     let sched_line = match &motion_sched {
         Some((s, true)) => Line::from(format!(
             "servo loop scheduled {s}: its timing is kept from the processes below it"

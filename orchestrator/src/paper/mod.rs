@@ -188,6 +188,18 @@ fn fig13(dir: &Path) -> Result<Section> {
     })
 }
 
+/// A bench's results: `section`'s tables printed and written to
+/// `root`/results.md, its figures to results.json.
+pub fn write_bench(root: &Path, section: &Section) -> Result<()> {
+    print!("{}", section.markdown);
+    std::fs::write(root.join("results.md"), &section.markdown)?;
+    std::fs::write(
+        root.join("results.json"),
+        serde_json::to_string_pretty(&section.json)?,
+    )?;
+    Ok(())
+}
+
 /// Run the experiments asked for; writes DIR/report.html, report.json and
 /// report.md, and returns the experiments and the folder.
 pub fn paper(args: &PaperArgs) -> Result<(Vec<Experiment>, PathBuf)> {
@@ -217,9 +229,7 @@ pub fn paper(args: &PaperArgs) -> Result<(Vec<Experiment>, PathBuf)> {
         md += &s.markdown;
         md += "\n";
         json.insert((*key).into(), s.json);
-        experiments.extend(s.experiments.into_iter().filter(|e| {
-            only.is_none() || wanted(only, &e.name) || names.iter().any(|n| wanted(only, n))
-        }));
+        experiments.extend(s.experiments.into_iter().filter(|e| wanted(only, &e.name)));
     }
     if only.is_none() {
         experiments.extend(not_yet());
