@@ -242,8 +242,15 @@ pub enum PlannerKind {
     Plain,
     /// The predictive planner, smooth correction.
     Smooth,
-    /// The predictive planner, instantaneous correction.
+    /// The predictive planner, instantaneous correction as printed
+    /// (`x^_c = x^_v - e^_c`).
     Instantaneous,
+    /// The predictive planner, instantaneous correction read sign-consistently
+    /// (`x^_c = x^_v + e^_c`: the correcting point on the display position).
+    Consistent,
+    /// The paper's baseline (section 6, Step 2, Fig. 17): the display updated once
+    /// every tau and held in between, the setpoint the held point (no velocity).
+    Held,
     /// The path played through a simulation of the servo loop on the nominal plant
     /// model before the run, the setpoint corrected until the simulated stage
     /// follows it (iterative learning on the model).

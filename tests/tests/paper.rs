@@ -1,5 +1,6 @@
-//! `pixelstage paper` (issue 17 item 1, so far): the paper's experiments in its own
-//! settings and the reproduction report.
+//! `pixelstage paper` (issue 17 items 1 and 2): the paper's experiments in its own
+//! settings and the reproduction report; the predictive planner against the
+//! paper's held display, on the servo its stability condition picks.
 
 mod common;
 
@@ -58,9 +59,54 @@ fn paper_writes_a_reproduction_report_with_a_verdict_per_experiment() {
         id["max_coefficient_error_pct"].as_f64().unwrap() < 1.0,
         "{id}"
     );
+    // Figs. 15-22: the smooth planner at least 10x better than the held display at
+    // both delays, stable there, on a servo the condition chose; the project's PI
+    // too slow for it (the planner diverges on it); the swept stability agrees
+    // with the analytic prediction in nearly every run.
+    let pl = &j["measured"]["planner"];
+    for r in pl["held_over_smooth"].as_array().unwrap() {
+        assert!(r.as_f64().unwrap() >= 10.0, "{pl}");
+    }
+    let table = pl["table"].as_array().unwrap();
+    let smooth = table
+        .iter()
+        .find(|r| r["setting"].as_str().unwrap().contains("smooth"))
+        .unwrap();
+    for e in smooth["errors"].as_array().unwrap() {
+        assert!(e["at_rest_rms_um"].as_f64().unwrap() < 5.0, "{e}");
+    }
+    let sweep = pl["sweep"].as_array().unwrap();
+    let agree = sweep
+        .iter()
+        .flat_map(|r| [&r["smooth"], &r["instantaneous"], &r["consistent"]])
+        .filter(|c| c["stable"] == c["predicted_stable"])
+        .count();
+    assert!(
+        agree * 10 >= sweep.len() * 3 * 9,
+        "{agree} of {}",
+        3 * sweep.len()
+    );
+    for r in sweep {
+        if r["servo"].as_str().unwrap().starts_with("PI") {
+            assert_eq!(r["smooth"]["stable"], false, "{r}");
+        } else {
+            // The sign-consistent reading on every Smith predictor, as the
+            // analysis has it (stable for any servo that converges).
+            assert_eq!(r["consistent"]["stable"], true, "{r}");
+        }
+    }
+    // The sign-consistent reading stable on the chosen servo at both delays.
+    let consistent = table
+        .iter()
+        .find(|r| r["setting"].as_str().unwrap().contains("sign-consistent"))
+        .unwrap();
+    for e in consistent["errors"].as_array().unwrap() {
+        assert!(e["at_rest_rms_um"].as_f64().unwrap() < 5.0, "{e}");
+    }
+
     // One self-contained page, a plot per experiment run.
     let html = std::fs::read_to_string(out.join("report.html")).unwrap();
-    assert_eq!(html.matches("src=\"data:image/png;base64,").count(), 5);
+    assert_eq!(html.matches("src=\"data:image/png;base64,").count(), 7);
     assert!(html.contains("not run by this command yet"));
 
     // --only: that experiment alone.

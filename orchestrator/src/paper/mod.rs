@@ -6,13 +6,15 @@
 //!
 //! Covered so far: Table 3 (Figs. 27-28) under every definition of rise and
 //! settling ([`table3`]), Fig. 13 / Eq. 12 (offline identification of a recorded
-//! run, [`crate::identify`]), Fig. 30 ([`fig30`]), Figs. 31-35 and Fig. 36
+//! run, [`crate::identify`]), Figs. 15-22 (the predictive planner and its
+//! stability boundary, [`planner`]), Fig. 30 ([`fig30`]), Figs. 31-35 and Fig. 36
 //! ([`msp`]). The others are
 //! listed in the report as not yet run by this command, with where the project
 //! measures them today.
 
 pub mod fig30;
 pub mod msp;
+pub mod planner;
 pub mod table3;
 
 use std::path::{Path, PathBuf};
@@ -98,18 +100,11 @@ fn not_yet() -> Vec<Experiment> {
         described: String::new(),
         command: "-".into(),
     };
-    vec![
-        e(
-            "Figs. 15-22 (predictive planner)",
-            "the planner's smooth and instantaneous corrections on the Fig. 15 path",
-            "docs/planning.md, cargo bench --bench planning",
-        ),
-        e(
-            "Figs. 25-26 (2 um commands)",
-            "R^2 0.9931 / 0.9962 of the 2 um displacement commands",
-            "docs/vision.md",
-        ),
-    ]
+    vec![e(
+        "Figs. 25-26 (2 um commands)",
+        "R^2 0.9931 / 0.9962 of the 2 um displacement commands",
+        "docs/vision.md",
+    )]
 }
 
 fn wanted(only: Option<&str>, name: &str) -> bool {
@@ -210,11 +205,12 @@ pub fn paper(args: &PaperArgs) -> Result<(Vec<Experiment>, PathBuf)> {
     std::fs::create_dir_all(&out).with_context(|| format!("cannot create {}", out.display()))?;
     let only = args.only.as_deref();
     type Runner = fn(&Path) -> Result<Section>;
-    let groups: [(&str, &[&str], Runner); 4] = [
+    let groups: [(&str, &[&str], Runner); 5] = [
         ("table3", &["Table 3", "Figs. 27-28"], table3::run),
         ("fig13", &["Fig. 13", "Eq. 12"], fig13),
         ("fig30", &["Fig. 30"], fig30::run),
         ("msp", &["Figs. 31-35", "Fig. 36"], msp::run),
+        ("planner", &["Figs. 15-22"], planner::run),
     ];
     let mut experiments = Vec::new();
     let mut json = serde_json::Map::new();
@@ -253,7 +249,7 @@ pub fn paper(args: &PaperArgs) -> Result<(Vec<Experiment>, PathBuf)> {
     let md = md.replacen("\n\n", &format!("\n\n{summary}\n"), 1);
     if experiments.is_empty() {
         bail!(
-            "--only {:?}: no experiment of that name (Table 3, Fig. 13, Fig. 30, Figs. 31-35, Fig. 36)",
+            "--only {:?}: no experiment of that name (Table 3, Fig. 13, Figs. 15-22, Fig. 30, Figs. 31-35, Fig. 36)",
             only.unwrap_or("")
         );
     }

@@ -14,8 +14,9 @@
 //!    predicted error `e^_c(t) = x_Dis(t) - x^_v(t)` (Eq. 18).
 //! 5. Four correcting points (Eq. 19-22): `x_c(t - 2 tau) = x_Dis - e_c` and
 //!    `x_c(t - tau)` the same (the measured positions), `x^_c(t) = x^_v(t)` (smooth
-//!    correction) or `x^_v(t) - e^_c(t)` (instantaneous), and `x_c(t + tau) =
-//!    x_Dis(t + tau)`.
+//!    correction) or `x^_v(t) - e^_c(t)` (instantaneous, as printed; its
+//!    sign-consistent reading `x^_v(t) + e^_c(t) = x_Dis(t)` is
+//!    [`Correction::Consistent`]), and `x_c(t + tau) = x_Dis(t + tau)`.
 //! 6. The virtual intermittent setpoints (Eq. 23-24): a natural cubic spline through
 //!    the four points, from t to t + tau.
 //! 7. Repeat from step 3 at t + tau.
@@ -25,8 +26,12 @@
 pub enum Correction {
     /// Through the predicted current position.
     Smooth,
-    /// Through the predicted position moved back by the predicted error.
+    /// Through the predicted position moved back by the predicted error, as
+    /// printed (`x^_v - e^_c`: twice as far from the display as the prediction).
     Instantaneous,
+    /// Through the predicted position moved by the predicted error
+    /// (`x^_v + e^_c = x_Dis(t)`: the sign-consistent reading).
+    Consistent,
 }
 
 /// The second-order predictor (Eq. 16): the next value of a sequence from its last
@@ -95,6 +100,72 @@ impl Spline4 {
         let acc = a * m0 + b * m1;
         (p, v, acc)
     }
+}
+
+/// How far the correction moves the VIS's first point from the prediction, in
+/// units of the predicted error: 1 smooth (the VIS starts at the prediction
+/// `x^_v`), 2 instantaneous as printed (`x^_v - e^_c`), 0 sign-consistent
+/// (`x^_v + e^_c`, on the display).
+fn reach(c: Correction) -> f64 {
+    match c {
+        Correction::Smooth => 1.0,
+        Correction::Instantaneous => 2.0,
+        Correction::Consistent => 0.0,
+    }
+}
+
+/// The planner's error recursion on a servo that leaves a fraction `a` of a step's
+/// error after one planner period (a first-order lag of time constant `T_s`:
+/// `a = exp(-tau / T_s)`). The stage ends each period at `x[k+1] = s[k+1] + a (x[k]
+/// - s[k])` with `s` the VIS's ends, so the error `e = x_Dis - x` obeys
+/// `e[k+1] = a (e[k] - m (3 e[k-1] - 3 e[k-2] + e[k-3]))` (plus the path's third
+/// difference), `m` 1 for the smooth correction, 2 for the printed instantaneous
+/// one and 0 for the sign-consistent one (`e[k+1] = a e[k]`). Its spectral radius:
+/// the largest root of `z^4 - a z^3 + 3 m a z^2 - 3 m a z + m a`.
+pub fn spectral_radius(c: Correction, a: f64) -> f64 {
+    let m = reach(c);
+    // The companion matrix of the characteristic polynomial.
+    let coeffs = [-a, 3.0 * m * a, -3.0 * m * a, m * a];
+    let mut cm = nalgebra::Matrix4::<f64>::zeros();
+    for (j, c) in coeffs.iter().enumerate() {
+        cm[(0, j)] = -c;
+    }
+    for i in 1..4 {
+        cm[(i, i - 1)] = 1.0;
+    }
+    cm.complex_eigenvalues()
+        .iter()
+        .map(|z| z.norm())
+        .fold(0.0, f64::max)
+}
+
+/// The range of `a` (the servo's error left after one planner period; negative
+/// when it overshoots) over which the planner's error recursion is stable
+/// (`spectral_radius < 1`), from bisection on each side of 0; an end at -1 or 1
+/// means stable up to any servo that converges at all.
+pub fn stable_range(c: Correction) -> (f64, f64) {
+    let edge = |far: f64| {
+        if spectral_radius(c, far * (1.0 - 1e-12)) < 1.0 {
+            return far;
+        }
+        let (mut inside, mut outside) = (0.0, far);
+        for _ in 0..60 {
+            let mid = 0.5 * (inside + outside);
+            if spectral_radius(c, mid) < 1.0 {
+                inside = mid;
+            } else {
+                outside = mid;
+            }
+        }
+        inside
+    };
+    (edge(-1.0), edge(1.0))
+}
+
+/// The largest `a` at which the planner's error recursion is stable (the upper
+/// end of [`stable_range`]).
+pub fn critical_a(c: Correction) -> f64 {
+    stable_range(c).1
 }
 
 /// The planner of one run: both axes.
@@ -181,6 +252,7 @@ impl PredictivePlanner {
                     let xc0 = match self.correction {
                         Correction::Smooth => xv,
                         Correction::Instantaneous => xv - e0,
+                        Correction::Consistent => xv + e0,
                     };
                     [d(t - 2.0 * tau) - e2, d(t - tau) - e1, xc0, d(t + tau)]
                 }
@@ -248,11 +320,13 @@ mod tests {
         // The path moves at 1000 um/s; the stage was measured 50 um behind it at
         // every past planner time. Smooth: the VIS starts at the predicted position
         // (behind) and ends on the path at t + tau; instantaneous starts further
-        // back (the paper's x^_v - e^_c).
+        // back (the paper's x^_v - e^_c); its sign-consistent reading starts on the
+        // display point.
         let apr = |s: f64| [1000.0 * s, 0.0];
         for (corr, start) in [
             (Correction::Smooth, 950.0),
             (Correction::Instantaneous, 900.0),
+            (Correction::Consistent, 1000.0),
         ] {
             let mut p = PredictivePlanner::new(0.1, corr, 0.0);
             for k in 0..=9 {
@@ -270,5 +344,37 @@ mod tests {
         p.update(0.3, apr);
         let (x, _, _) = p.vis(0.35).unwrap();
         assert!((x[0] - 350.0).abs() < 1e-6, "{}", x[0]);
+    }
+
+    #[test]
+    fn the_error_recursion_is_stable_below_the_critical_servo_speed_only() {
+        // Iterate e[k+1] = a (e[k] - m (3 e[k-1] - 3 e[k-2] + e[k-3])) from a unit
+        // error: it decays just below the critical a and grows just above it.
+        let run = |m: f64, a: f64| {
+            let mut e = [0.0, 0.0, 0.0, 1.0f64];
+            for _ in 0..4000 {
+                let n = a * (e[3] - m * (3.0 * e[2] - 3.0 * e[1] + e[0]));
+                e = [e[1], e[2], e[3], n];
+            }
+            e.iter().fold(0.0f64, |x, v| x.max(v.abs()))
+        };
+        for (c, m) in [(Correction::Smooth, 1.0), (Correction::Instantaneous, 2.0)] {
+            let a = critical_a(c);
+            assert!(a > 0.01 && a < 0.99, "{c:?}: {a}");
+            assert!(run(m, 0.97 * a) < 1e-3, "{c:?} below {a}");
+            assert!(run(m, 1.03 * a) > 1e3, "{c:?} above {a}");
+        }
+        // A servo that overshoots within the period (a < 0) is allowed less.
+        let (lo, hi) = stable_range(Correction::Smooth);
+        assert!(lo < 0.0 && -lo < hi, "{lo} {hi}");
+        assert!(
+            run(1.0, 0.97 * lo) < 1e-3 && run(1.0, 1.03 * lo) > 1e3,
+            "{lo}"
+        );
+        // The printed instantaneous correction needs a faster servo than the smooth.
+        assert!(critical_a(Correction::Instantaneous) < critical_a(Correction::Smooth));
+        // The sign-consistent reading: e[k+1] = a e[k], stable for every a < 1.
+        assert_eq!(stable_range(Correction::Consistent), (-1.0, 1.0));
+        assert!((spectral_radius(Correction::Consistent, 0.6) - 0.6).abs() < 1e-9);
     }
 }

@@ -89,6 +89,8 @@ struct Supervisor<'a> {
     /// `planner = "model"`: the setpoint corrected on the model before the run (and
     /// again on the identified plants with the modified Smith predictor).
     precomp: Option<crate::precomp::ModelPlanner>,
+    /// `planner = "held"`: the hold period (tau), s.
+    hold_s: Option<f64>,
 }
 
 impl Supervisor<'_> {
@@ -99,9 +101,19 @@ impl Supervisor<'_> {
         // The setpoint: the path itself, or the planner's virtual intermittent
         // setpoints (the display always shows the desired path).
         let (s, e) = match &mut self.planning {
-            None => match &self.precomp {
-                Some(pc) => (pc.sample(t, &self.path), pc.sample(t_end, &self.path)),
-                None => (desired, self.path.sample(t_end)),
+            None => match (&self.precomp, self.hold_s) {
+                (Some(pc), _) => (pc.sample(t, &self.path), pc.sample(t_end, &self.path)),
+                // The display held for tau: the point of the last update, at rest,
+                // to the end of this display period (the next update is a step).
+                (None, Some(h)) => {
+                    let held = crate::path::State {
+                        pos: self.path.sample((t / h + 1e-9).floor() * h).pos,
+                        vel: [0.0; 2],
+                        acc: [0.0; 2],
+                    };
+                    (held, held)
+                }
+                (None, None) => (desired, self.path.sample(t_end)),
             },
             Some(pl) => {
                 let planner = &mut pl.planner;
@@ -201,18 +213,20 @@ pub fn run(ctx: &Ctx) -> Result<()> {
             None
         },
         precomp,
+        hold_s: (ctx.spec.path.planner == PlannerKind::Held)
+            .then(|| ctx.spec.tau_ticks().max(1) as f64 * ctx.spec.tick_ns() as f64 * 1e-9),
         planning: match ctx.spec.path.planner {
-            PlannerKind::Plain | PlannerKind::Model => None,
+            PlannerKind::Plain | PlannerKind::Model | PlannerKind::Held => None,
             kind => {
                 let l = &ctx.spec;
                 let every = l.tau_ticks().max(1);
                 Some(Planning {
                     planner: PredictivePlanner::new(
                         every as f64 * l.tick_ns() as f64 * 1e-9,
-                        if kind == PlannerKind::Smooth {
-                            Correction::Smooth
-                        } else {
-                            Correction::Instantaneous
+                        match kind {
+                            PlannerKind::Smooth => Correction::Smooth,
+                            PlannerKind::Consistent => Correction::Consistent,
+                            _ => Correction::Instantaneous,
                         },
                         l.path.planner_step_um,
                     ),
