@@ -314,6 +314,9 @@ pub struct DisplaySection {
     pub pattern: PatternKind,
     /// Crosshair line width, LCD pixels.
     pub line_px: u32,
+    /// Width of the crosshair's vertical line in stripes (0: three per `line_px`,
+    /// whole pixels; 1: the paper's one-stripe line of Table 1).
+    pub line_stripes: u32,
     /// Crosshair arm half-length, LCD pixels.
     pub arm_px: u32,
     /// Show the crosshair's four reference elements.
@@ -345,6 +348,7 @@ impl Default for DisplaySection {
             stripe_weight: [1.0, 1.0, 1.0],
             pattern: PatternKind::Crosshair,
             line_px: 1,
+            line_stripes: 0,
             arm_px: 10,
             reference_elements: true,
             ref_offset_px: 5,
@@ -1871,6 +1875,13 @@ impl Launch {
             1..=64,
             "must be 1 to 64",
         )?;
+        c.int(
+            "display",
+            "line_stripes",
+            d.line_stripes as u64,
+            0..=192,
+            "must be 0 (three per line_px) or 1 to 192",
+        )?;
         if d.arm_px < d.line_px * 2 {
             return Err(c.fail(
                 "display",
@@ -2833,6 +2844,7 @@ mod tests {
             ("camera", "quadrature", &["0", "7"]),
             ("camera", "flat_field_frames", &["10001"]),
             ("display", "line_px", &["0", "65"]),
+            ("display", "line_stripes", &["193"]),
             ("display", "arm_px", &["0", "1", "65", "10000"]),
             ("display", "ref_offset_px", &["0", "64", "10000"]),
             ("display", "ref_size_px", &["0", "65", "10000"]),

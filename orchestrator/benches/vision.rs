@@ -29,22 +29,7 @@ fn std_dev(v: &[f64]) -> f64 {
     (v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / (v.len() as f64 - 1.0)).sqrt()
 }
 
-/// Least-squares line y = a x + b; returns (a, b, R^2).
-fn linear_fit(p: &[(f64, f64)]) -> (f64, f64, f64) {
-    let n = p.len() as f64;
-    let (sx, sy) = (
-        p.iter().map(|q| q.0).sum::<f64>(),
-        p.iter().map(|q| q.1).sum::<f64>(),
-    );
-    let (mx, my) = (sx / n, sy / n);
-    let sxx: f64 = p.iter().map(|q| (q.0 - mx).powi(2)).sum();
-    let sxy: f64 = p.iter().map(|q| (q.0 - mx) * (q.1 - my)).sum();
-    let a = sxy / sxx;
-    let b = my - a * mx;
-    let ss_res: f64 = p.iter().map(|q| (q.1 - (a * q.0 + b)).powi(2)).sum();
-    let ss_tot: f64 = p.iter().map(|q| (q.1 - my).powi(2)).sum();
-    (a, b, 1.0 - ss_res / ss_tot)
-}
+use pixelstage::paper::commands::linear_fit;
 
 struct Bench {
     r: Renderer,

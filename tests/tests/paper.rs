@@ -27,6 +27,7 @@ fn paper_writes_a_reproduction_report_with_a_verdict_per_experiment() {
         "Figs. 31-35",
         "Fig. 36",
         "Figs. 15-22",
+        "Figs. 25-26",
     ] {
         assert!(names.iter().any(|x| x.starts_with(n)), "{n}: {names:?}");
     }
@@ -104,10 +105,33 @@ fn paper_writes_a_reproduction_report_with_a_verdict_per_experiment() {
         assert!(e["at_rest_rms_um"].as_f64().unwrap() < 5.0, "{e}");
     }
 
+    // Figs. 25-26 on Table 1's one-stripe line: every code reads 2 um commands at
+    // 2 um per command within 1 % on both axes, R^2 above 0.999 from single frames
+    // and 0.9999 from the mean of ten; the paper's bases, which cannot make 2 um
+    // steps by mixing their states along the line, fall far short of that.
+    let cmds = j["measured"]["commands"].as_array().unwrap();
+    let one_stripe = |basis: &str| {
+        cmds.iter()
+            .find(|r| r["line_stripes"] == 1 && r["basis"] == basis)
+            .unwrap()
+    };
+    let full = one_stripe("full");
+    for a in 0..2 {
+        let slope = full["single"][a][0].as_f64().unwrap();
+        assert!((slope - 2.0).abs() < 0.02, "{full}");
+        assert!(full["single"][a][1].as_f64().unwrap() > 0.999, "{full}");
+        assert!(
+            full["mean_of_10"][a][1].as_f64().unwrap() > 0.9999,
+            "{full}"
+        );
+    }
+    let paper = one_stripe("paper");
+    assert!(paper["single"][1][1].as_f64().unwrap() < full["single"][1][1].as_f64().unwrap());
+
     // One self-contained page, a plot per experiment run.
     let html = std::fs::read_to_string(out.join("report.html")).unwrap();
-    assert_eq!(html.matches("src=\"data:image/png;base64,").count(), 7);
-    assert!(html.contains("not run by this command yet"));
+    assert_eq!(html.matches("src=\"data:image/png;base64,").count(), 8);
+    assert!(!html.contains("not run by this command yet"));
 
     // --only: that experiment alone.
     let one = dir.join("one");

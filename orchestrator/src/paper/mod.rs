@@ -12,6 +12,7 @@
 //! listed in the report as not yet run by this command, with where the project
 //! measures them today.
 
+pub mod commands;
 pub mod fig30;
 pub mod msp;
 pub mod planner;
@@ -83,28 +84,6 @@ pub struct PaperArgs {
     /// "Fig. 13"); default: all.
     #[arg(long)]
     pub only: Option<String>,
-}
-
-/// The experiments not yet run by this command, and where they are measured.
-fn not_yet() -> Vec<Experiment> {
-    let e = |name: &str, paper: &str, where_: &str| Experiment {
-        name: name.into(),
-        paper: paper.into(),
-        ours: format!("see {where_}"),
-        difference: "-".into(),
-        verdict: Verdict::NotRunHere,
-        reason: format!(
-            "measured elsewhere in the project ({where_}), not yet in its own setting here"
-        ),
-        plot: None,
-        described: String::new(),
-        command: "-".into(),
-    };
-    vec![e(
-        "Figs. 25-26 (2 um commands)",
-        "R^2 0.9931 / 0.9962 of the 2 um displacement commands",
-        "docs/vision.md",
-    )]
 }
 
 fn wanted(only: Option<&str>, name: &str) -> bool {
@@ -205,12 +184,13 @@ pub fn paper(args: &PaperArgs) -> Result<(Vec<Experiment>, PathBuf)> {
     std::fs::create_dir_all(&out).with_context(|| format!("cannot create {}", out.display()))?;
     let only = args.only.as_deref();
     type Runner = fn(&Path) -> Result<Section>;
-    let groups: [(&str, &[&str], Runner); 5] = [
+    let groups: [(&str, &[&str], Runner); 6] = [
         ("table3", &["Table 3", "Figs. 27-28"], table3::run),
         ("fig13", &["Fig. 13", "Eq. 12"], fig13),
         ("fig30", &["Fig. 30"], fig30::run),
         ("msp", &["Figs. 31-35", "Fig. 36"], msp::run),
         ("planner", &["Figs. 15-22"], planner::run),
+        ("commands", &["Figs. 25-26"], commands::run),
     ];
     let mut experiments = Vec::new();
     let mut json = serde_json::Map::new();
@@ -226,9 +206,6 @@ pub fn paper(args: &PaperArgs) -> Result<(Vec<Experiment>, PathBuf)> {
         md += "\n";
         json.insert((*key).into(), s.json);
         experiments.extend(s.experiments.into_iter().filter(|e| wanted(only, &e.name)));
-    }
-    if only.is_none() {
-        experiments.extend(not_yet());
     }
     // The summary table first (docs/paper.md is this table).
     let mut summary = String::from(
@@ -249,7 +226,7 @@ pub fn paper(args: &PaperArgs) -> Result<(Vec<Experiment>, PathBuf)> {
     let md = md.replacen("\n\n", &format!("\n\n{summary}\n"), 1);
     if experiments.is_empty() {
         bail!(
-            "--only {:?}: no experiment of that name (Table 3, Fig. 13, Figs. 15-22, Fig. 30, Figs. 31-35, Fig. 36)",
+            "--only {:?}: no experiment of that name (Table 3, Fig. 13, Figs. 15-22, Figs. 25-26, Fig. 30, Figs. 31-35, Fig. 36)",
             only.unwrap_or("")
         );
     }

@@ -32,7 +32,11 @@ impl Scene {
         let target = match d.pattern {
             PatternKind::Crosshair => {
                 let spec = CrosshairSpec {
-                    line_stripes: 3 * d.line_px,
+                    line_stripes: if d.line_stripes == 0 {
+                        3 * d.line_px
+                    } else {
+                        d.line_stripes
+                    },
                     line_rows: d.line_px,
                     arm_px: d.arm_px,
                     reference_elements: d.reference_elements,

@@ -32,8 +32,8 @@ pub struct ReferenceSpec {
 pub struct CrosshairLocator {
     /// Reference elements to measure the magnification from, if shown.
     reference: Option<ReferenceSpec>,
-    /// Previous result (x, y, b, line width px) to start from.
-    track: Option<(f64, f64, f64, f64)>,
+    /// Previous result (x, y, b, line widths px) to start from.
+    track: Option<(f64, f64, f64, Widths)>,
     /// Scratch: points on the vertical line (y, x).
     vpts: Vec<(f64, f64)>,
     /// Scratch: points on the horizontal line (x, y).
@@ -145,10 +145,10 @@ impl CrosshairLocator {
         r
     }
 
-    fn refine(&mut self, img: &ImageView, x0: f64, y0: f64, b0: f64, w: f64) -> Found {
+    fn refine(&mut self, img: &ImageView, x0: f64, y0: f64, b0: f64, w: Widths) -> Found {
         // Background and contrast near the centre, where both lines cross a square of
         // about 5 line widths: a fifth of it is lit.
-        let reach = 5.0 * w + 20.0;
+        let reach = 5.0 * w.vertical.max(w.horizontal) + 20.0;
         let roi = img.clip(x0 - reach, y0 - reach, x0 + reach, y0 + reach);
         let Some((bg, hi, noise)) = histogram_stats(img, roi) else {
             return Found::failed(status::NOT_FOUND);
@@ -157,8 +157,12 @@ impl CrosshairLocator {
         if contrast < (8.0 * noise).max(10.0) {
             return Found::failed(status::LOW_CONTRAST);
         }
-        // Wide enough for a line with its side stripe or row lit (a sub-pixel command).
-        let half_win = 1.5 * w + 6.0;
+        // Wide enough for a line with its side stripe or row lit (a sub-pixel command),
+        // each line's own: Table 1's one-stripe line is a third of a row's height.
+        let half_win = Widths {
+            vertical: 1.5 * w.vertical + 6.0,
+            horizontal: 1.5 * w.horizontal + 6.0,
+        };
         let (mut x, mut y, mut b) = (x0, y0, b0);
         let mut result = Found::failed(status::FIT_FAILED);
         // From a coarse start the windows need recentring twice; from a track, once.
@@ -190,32 +194,35 @@ impl CrosshairLocator {
         x0: f64,
         y0: f64,
         b: f64,
-        w: f64,
-        half_win: f64,
+        w: Widths,
+        half_win: Widths,
         bg: f64,
         contrast: f64,
     ) {
         self.vpts.clear();
         self.hpts.clear();
-        let keep_out = 0.5 * w + half_win + 2.0;
+        // A walk along one line starts clear of the other line with its side unit
+        // lit.
+        let keep_out_v = 0.5 * w.horizontal + half_win.horizontal + 2.0;
+        let keep_out_h = 0.5 * w.vertical + half_win.vertical + 2.0;
         // Accept a cross-section if it carries at least half a line's signal and is a
         // transition, dark at both ends of the window (not the other line, which is
         // lit across the whole window).
-        let min_mass = 0.5 * w * contrast;
+        let (min_mass_v, min_mass_h) = (0.5 * w.vertical * contrast, 0.5 * w.horizontal * contrast);
         let dark = bg + 0.25 * contrast;
         let max_reach = img.width.max(img.height) as f64;
         // Vertical line: walk rows up and down from the centre until the line ends.
         for dir in [-1.0, 1.0] {
             let mut misses = 0;
-            let mut d = keep_out.ceil();
-            while d < max_reach && misses < 3 {
+            let mut d = keep_out_v.ceil();
+            let hw = half_win.vertical;
+            while d < max_reach && misses < MAX_MISSES {
                 let yy = y0 + dir * d;
                 let xc = x0 + b * (yy - y0);
                 let y = yy.round() as isize;
-                match img.centroid_row(y, xc - half_win, xc + half_win, bg) {
+                match img.centroid_row(y, xc - hw, xc + hw, bg) {
                     Some((c, m))
-                        if m > min_mass
-                            && img.ends_dark_row(y, xc - half_win, xc + half_win, dark) =>
+                        if m > min_mass_v && img.ends_dark_row(y, xc - hw, xc + hw, dark) =>
                     {
                         self.vpts.push((yy.round(), c));
                         misses = 0;
@@ -231,8 +238,9 @@ impl CrosshairLocator {
         let steep = b.atan().abs() > 15f64.to_radians();
         for dir in [-1.0, 1.0] {
             let mut misses = 0;
-            let mut d = keep_out.ceil();
-            while d < max_reach && misses < 3 {
+            let mut d = keep_out_h.ceil();
+            let (half_win, w, min_mass) = (half_win.horizontal, w.horizontal, min_mass_h);
+            while d < max_reach && misses < MAX_MISSES {
                 let found = if steep {
                     // Along the row y, the line y = y0 - b (x - x0) is crossed at
                     // x = x0 + (y0 - y) / b, a section w / |sin theta| wide.
@@ -278,9 +286,22 @@ impl CrosshairLocator {
     }
 }
 
-/// Coarse position, slope 0 and line width from the row and column profiles of
+/// Consecutive cross-sections a walk along a line may reject before it takes the
+/// line to have ended: enough to bridge the black matrix between LCD rows, where a
+/// narrow line (Table 1's one stripe) carries under half its signal for two or
+/// three camera rows.
+const MAX_MISSES: usize = 5;
+
+/// The widths of a crosshair's two lines, px.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Widths {
+    vertical: f64,
+    horizontal: f64,
+}
+
+/// Coarse position, slope 0 and line widths from the row and column profiles of
 /// the whole frame.
-fn coarse(img: &ImageView) -> Option<(f64, f64, f64, f64)> {
+fn coarse(img: &ImageView) -> Option<(f64, f64, f64, Widths)> {
     let mut cols = vec![0.0f64; img.width];
     let mut rows = vec![0.0f64; img.height];
     for (y, row_sum) in rows.iter_mut().enumerate() {
@@ -294,9 +315,15 @@ fn coarse(img: &ImageView) -> Option<(f64, f64, f64, f64)> {
     }
     let (xc, wx) = peak(&cols)?;
     let (yc, wy) = peak(&rows)?;
-    // The profiles' widths are smeared by any rotation; the line's own width is the
-    // median width of row sections across the vertical line near the centre.
-    let mut widths: Vec<f64> = [-45.0, -35.0, 35.0, 45.0]
+    // The profiles' widths are smeared by any rotation; each line's own width is the
+    // median width of its sections near the centre (rows across the vertical line,
+    // columns across the horizontal one).
+    let median = |mut v: Vec<f64>, or: f64| {
+        v.sort_by(f64::total_cmp);
+        v.get(v.len() / 2).copied().unwrap_or(or)
+    };
+    let offsets = [-45.0, -35.0, 35.0, 45.0];
+    let rows_across: Vec<f64> = offsets
         .iter()
         .filter_map(|dy| {
             let y = (yc + dy).round();
@@ -314,12 +341,32 @@ fn coarse(img: &ImageView) -> Option<(f64, f64, f64, f64)> {
             peak(&sec).map(|p| p.1)
         })
         .collect();
-    widths.sort_by(f64::total_cmp);
-    let w = widths
-        .get(widths.len() / 2)
-        .copied()
-        .unwrap_or(0.5 * (wx + wy));
-    Some((xc, yc, 0.0, w))
+    let cols_across: Vec<f64> = offsets
+        .iter()
+        .filter_map(|dx| {
+            let x = (xc + dx).round();
+            if x < 0.0 || x >= img.width as f64 {
+                return None;
+            }
+            let (a, b) = (
+                (yc - 80.0).max(0.0) as usize,
+                (yc + 80.0).min(img.height as f64 - 1.0) as usize,
+            );
+            let sec: Vec<f64> = (a..=b).map(|y| img.row(y)[x as usize] as f64).collect();
+            peak(&sec).map(|p| p.1)
+        })
+        .collect();
+    let vertical = median(rows_across, 0.5 * (wx + wy));
+    let horizontal = median(cols_across, vertical);
+    Some((
+        xc,
+        yc,
+        0.0,
+        Widths {
+            vertical,
+            horizontal,
+        },
+    ))
 }
 
 /// Peak position and full width at half maximum of a profile above its median;
@@ -427,6 +474,40 @@ mod tests {
                 f.theta_rad
             );
         }
+    }
+
+    #[test]
+    fn table_1s_one_stripe_line_is_found_and_read_with_its_side_stripe_and_row() {
+        // The paper's line (one stripe wide, a third of the horizontal line's
+        // height): the windows of each line are its own, and a walk along the
+        // narrow line bridges the black matrix between LCD rows. Commands between
+        // basis states on both axes, fresh searches, noisy frames.
+        let mut worst: f64 = 0.0;
+        for basis in [
+            pixelstage_interfaces::launch::BasisKind::Paper,
+            pixelstage_interfaces::launch::BasisKind::Full,
+        ] {
+            let mut l = Launch::parse(Launch::DEFAULT_TEXT, "sim.toml").unwrap();
+            l.display.line_stripes = 1;
+            l.display.basis = basis;
+            let mut r = Renderer::new(Camera::from_launch(&l));
+            let scene = Scene::from_launch(&l);
+            let cam = r.cam;
+            for k in 0..60u64 {
+                let (dx, dy) = (2.0 * (k % 12) as f64, -2.0 * (k % 7) as f64);
+                let img = r.render_vec(&scene.emission(dx, dy), &[Pose::default()], 9000 + k);
+                let view = ImageView::new(&img, cam.width, cam.height, cam.width).unwrap();
+                let f = CrosshairLocator::new().locate(&view);
+                assert_eq!(f.status, status::OK, "{basis:?}: command ({dx}, {dy}) um");
+                if basis == pixelstage_interfaces::launch::BasisKind::Full {
+                    let (wx, wy) = cam.unproject(f.x_px, f.y_px);
+                    worst = worst.max((wx - dx).hypot(wy - dy));
+                }
+            }
+        }
+        // With every code the commands are read to well under a micrometre (the
+        // vertical one through the side row, 13 px beyond the line's centre).
+        assert!(worst < 0.5, "worst {worst} um");
     }
 
     #[test]
@@ -565,7 +646,15 @@ mod tests {
             let (img, (u, v)) = s.frame(pose, Some(6));
             let mut loc = CrosshairLocator::new();
             // Start from a track with the right angle, as after earlier frames.
-            loc.track = Some((u + 1.0, v - 1.0, deg.to_radians().tan(), 13.0));
+            loc.track = Some((
+                u + 1.0,
+                v - 1.0,
+                deg.to_radians().tan(),
+                Widths {
+                    vertical: 13.0,
+                    horizontal: 13.0,
+                },
+            ));
             let f = loc.locate(&s.view(&img));
             assert!(f.ok(), "{deg} deg: {f:?}");
             assert!(
