@@ -507,7 +507,7 @@ pub fn run_with(root: &Path, exe: &Path) -> Result<Section> {
         TAUS[1],
         chosen[1].name()
     );
-    let cases: [(&str, &str, bool); 7] = [
+    let cases: [(&str, &str, bool); 9] = [
         (
             "display held for tau (the paper's baseline, Fig. 17)",
             "held",
@@ -533,6 +533,16 @@ pub fn run_with(root: &Path, exe: &Path) -> Result<Section> {
         (
             "model planner learning on the plant identified online (MSP)",
             "model",
+            true,
+        ),
+        (
+            "predictive planner, smooth, on the MSP (the plant identified online)",
+            "smooth",
+            true,
+        ),
+        (
+            "predictive planner, sign-consistent, on the MSP",
+            "consistent",
             true,
         ),
     ];
