@@ -172,6 +172,11 @@ enum Command {
     /// and figure the paper's value, ours, the difference, the plot, the command and
     /// a verdict (report.html, report.json, report.md).
     Paper(crate::paper::PaperArgs),
+    /// A parameter study: the cross product of `--vary section.key=v1,v2,...` (and
+    /// `--seeds K`) as lockstep runs, `--jobs N` at a time, each point's summary kept
+    /// in OUT/points, a table (sweep.csv, sweep.json) and plots of the tracking
+    /// error against each varied parameter; resumes a sweep left unfinished in OUT.
+    Sweep(crate::sweep::SweepArgs),
     /// Print a shell's completion script for pixelstage (to source, or to put in
     /// the shell's completion folder).
     Completions {
@@ -580,6 +585,28 @@ pub fn main_entry() -> ExitCode {
                     dest.display()
                 );
                 ExitCode::SUCCESS
+            }
+            Err(e) => {
+                eprintln!("error: {e:#}");
+                ExitCode::FAILURE
+            }
+        },
+        Command::Sweep(a) => match crate::sweep::sweep(&a) {
+            Ok((dir, figs)) => {
+                print!("{}", crate::sweep::describe(&a.vary, &figs));
+                let failed = figs.iter().filter(|f| f.status != "ok").count();
+                let ran = figs.iter().filter(|f| f.ran).count();
+                println!(
+                    "{} runs ({ran} run now, {} done before, {failed} failed); wrote {}/sweep.csv, sweep.json, the plots and points/",
+                    figs.len(),
+                    figs.len() - ran,
+                    dir.display()
+                );
+                if failed == 0 {
+                    ExitCode::SUCCESS
+                } else {
+                    ExitCode::FAILURE
+                }
             }
             Err(e) => {
                 eprintln!("error: {e:#}");

@@ -36,6 +36,7 @@ pub mod secure;
 pub mod snapshot;
 pub mod status;
 pub mod summary;
+pub mod sweep;
 pub mod tap;
 pub mod top;
 pub mod vision_cli;
