@@ -42,7 +42,7 @@ pub struct SweepArgs {
     /// Simulated seconds per run; default: the launch file's run.duration_s.
     #[arg(long)]
     pub duration: Option<f64>,
-    /// Runs at once (separate processes and run ids), 1 to 64.
+    /// Runs at once (separate processes and run ids), 1 to 64 runs.
     #[arg(long, default_value_t = 1)]
     pub jobs: usize,
     /// Noise seeds per point (run.seed, then +1, +2, ...), 1 to 1000.
