@@ -274,6 +274,42 @@ fn foreign() -> std::path::PathBuf {
 }
 
 #[test]
+fn the_papers_method_finds_most_foreign_crosshairs_with_lines_of_unequal_width() {
+    // The paper's method (not the default) on another renderer's crosshairs: lines
+    // of 3-9 px, unequal between the two, rotated up to 12 deg, half without
+    // reference elements. Each line windowed by its own width after a first pass
+    // with the wider one: 20 of the 24 here (19 with one width for both, which
+    // judged a 3 px line by a 9 px one's signal and read a one-stripe line's side
+    // row through a window too narrow for it).
+    let dir = foreign();
+    let mut files: Vec<_> = std::fs::read_dir(&dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| {
+            let n = p.file_name().unwrap().to_string_lossy().to_string();
+            n.starts_with("cross_") && n.ends_with(".png")
+        })
+        .collect();
+    files.sort();
+    let o = pixelstage()
+        .args(["locate", "--method", "paper", "--pattern", "crosshair"])
+        .args(&files)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let lines = json_lines(&o.stdout);
+    assert_eq!(lines.len(), 24);
+    let ok = lines.iter().filter(|l| l["status"] == "ok").count();
+    assert!(ok >= 20, "{ok} of 24");
+    for l in &lines {
+        assert_eq!(l["method"], "paper", "{l}");
+        if l["status"] != "ok" {
+            assert!(!l["reason"].as_str().unwrap_or("").is_empty(), "{l}");
+        }
+    }
+}
+
+#[test]
 fn the_foreign_frames_are_located_by_the_command_at_the_bound() {
     let dir = foreign();
     let truth: serde_json::Value =

@@ -159,15 +159,27 @@ impl CrosshairLocator {
         }
         // Wide enough for a line with its side stripe or row lit (a sub-pixel command),
         // each line's own: Table 1's one-stripe line is a third of a row's height.
-        let half_win = Widths {
+        // From a coarse start (no slope yet, the centre from smeared profiles) the
+        // first pass takes the wider line's window for both, to catch a rotated line.
+        let own = Widths {
             vertical: 1.5 * w.vertical + 6.0,
             horizontal: 1.5 * w.horizontal + 6.0,
         };
+        let wide = own.vertical.max(own.horizontal);
         let (mut x, mut y, mut b) = (x0, y0, b0);
         let mut result = Found::failed(status::FIT_FAILED);
         // From a coarse start the windows need recentring twice; from a track, once.
-        let passes = if self.track.is_some() { 2 } else { 3 };
-        for _ in 0..passes {
+        let coarse_start = self.track.is_none();
+        let passes = if coarse_start { 3 } else { 2 };
+        for pass in 0..passes {
+            let half_win = if coarse_start && pass == 0 {
+                Widths {
+                    vertical: wide,
+                    horizontal: wide,
+                }
+            } else {
+                own
+            };
             self.collect(img, x, y, b, w, half_win, bg, contrast);
             match fit_perpendicular_nr(&self.vpts, &self.hpts, x, y) {
                 Some((f, _)) => {
