@@ -73,6 +73,7 @@ pub(crate) fn report(e: &RunEnd) -> Result<Summary> {
     }
     outputs.push("report.html".to_string());
     let simulated_s = rec.ticks as f64 * launch.tick_ns() as f64 * 1e-9;
+    let cpu = cpu_times(&out.join("logs"));
     let summary = Summary {
         run_id: e.run_id.to_string(),
         launch: e.launch_name.clone(),
@@ -96,8 +97,10 @@ pub(crate) fn report(e: &RunEnd) -> Result<Summary> {
                 pid: p.child.id(),
                 program: p.plan.program.display().to_string(),
                 exit: p.exited.map_or("running".to_string(), |s| s.to_string()),
+                cpu_s: cpu.get(&p.plan.entry.name).copied(),
             })
             .collect(),
+        orchestrator_cpu_s: pixelstage_node::cpu_times().map(|(u, s)| u + s),
         measurements_received: rec.measurements,
         measurements_rejected: rec.rejected,
         setpoints_dropped: rec.bad_setpoints,
@@ -154,6 +157,10 @@ pub(crate) struct ProcessInfo {
     pub(crate) pid: u32,
     pub(crate) program: String,
     pub(crate) exit: String,
+    /// CPU time it used (user + system, over its generations), s; none if it left
+    /// no record (killed).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub(crate) cpu_s: Option<f64>,
 }
 
 /// `summary.json`: what a run did, for people and for tools.
@@ -175,6 +182,9 @@ pub(crate) struct Summary {
     pub(crate) path: String,
     pub(crate) tau_ms: f64,
     pub(crate) processes: Vec<ProcessInfo>,
+    /// CPU time of the orchestrator itself (the clock, the recorder), s.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub(crate) orchestrator_cpu_s: Option<f64>,
     pub(crate) measurements_received: u64,
     pub(crate) measurements_rejected: u64,
     /// Setpoints the servo loop dropped (older than the one it held, not finite).
@@ -242,6 +252,36 @@ pub(crate) fn error_vs_path(launch: &Launch, rows: &[record::Row]) -> Option<rec
     Some(e)
 }
 
+/// The CPU time of each process (user + system, summed over its generations), s,
+/// from the `cpu-<process>-<generation>.json` files they leave in `logs` at exit.
+pub(crate) fn cpu_times(logs: &Path) -> std::collections::BTreeMap<String, f64> {
+    let mut out = std::collections::BTreeMap::new();
+    let Ok(rd) = std::fs::read_dir(logs) else {
+        return out;
+    };
+    for e in rd.flatten() {
+        let name = e.file_name().to_string_lossy().into_owned();
+        let Some(stem) = name
+            .strip_prefix("cpu-")
+            .and_then(|n| n.strip_suffix(".json"))
+        else {
+            continue;
+        };
+        let process = stem.rsplit_once('-').map_or(stem, |(p, _)| p).to_string();
+        let j: serde_json::Value = std::fs::read(e.path())
+            .ok()
+            .and_then(|b| serde_json::from_slice(&b).ok())
+            .unwrap_or_default();
+        let (u, s) = (j["user_s"].as_f64(), j["system_s"].as_f64());
+        if let (Some(u), Some(s)) = (u, s) {
+            if u.is_finite() && s.is_finite() && u >= 0.0 && s >= 0.0 {
+                *out.entry(process).or_insert(0.0) += u + s;
+            }
+        }
+    }
+    out
+}
+
 /// The messages each process dropped, from the `bad-<process>-<generation>.json`
 /// files they leave in `logs` at exit.
 pub(crate) fn bad_messages(logs: &Path) -> std::collections::BTreeMap<String, u64> {
@@ -288,6 +328,22 @@ pub(crate) fn print_summary(s: &Summary, out: &Path) {
             .collect::<Vec<_>>()
             .join(", ")
     );
+    if s.simulated_s > 0.0 && s.processes.iter().any(|p| p.cpu_s.is_some()) {
+        let per = |c: f64| c / s.simulated_s;
+        let mut parts: Vec<String> = s
+            .processes
+            .iter()
+            .filter_map(|p| p.cpu_s.map(|c| format!("{} {:.3}", p.name, per(c))))
+            .collect();
+        if let Some(c) = s.orchestrator_cpu_s {
+            parts.push(format!("orchestrator {:.3}", per(c)));
+        }
+        println!(
+            "  CPU s per simulated s: {} (wall {:.3})",
+            parts.join(", "),
+            s.wall_s / s.simulated_s
+        );
+    }
     if !s.hosts.is_empty() {
         let hosts: Vec<String> = s
             .hosts

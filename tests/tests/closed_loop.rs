@@ -36,6 +36,22 @@ fn stage_converges_to_a_step_setpoint_under_vision_feedback() {
     uniq.sort();
     uniq.dedup();
     assert_eq!(uniq.len(), 4, "{pids:?}");
+    // Each left the CPU time it used (the run's profile by process); with the
+    // orchestrator's, no more than the machine's cores' worth of the wall time.
+    let wall = s["wall_s"].as_f64().unwrap();
+    let mut total = s["orchestrator_cpu_s"].as_f64().unwrap();
+    for p in s["processes"].as_array().unwrap() {
+        let c = p["cpu_s"]
+            .as_f64()
+            .unwrap_or_else(|| panic!("no cpu_s: {p}"));
+        assert!(c > 0.0 && c < wall * 1.5, "{p}");
+        total += c;
+    }
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get()) as f64;
+    assert!(
+        total > 0.0 && total < wall * cores * 1.1,
+        "{total} s CPU in {wall} s"
+    );
     // A frame every 20 ms from t = 20 ms, each released 100 ms after exposure.
     let m = s["measurements_received"].as_u64().unwrap();
     assert!((190..=200).contains(&m), "measurements {m}");

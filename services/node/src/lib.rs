@@ -1007,6 +1007,17 @@ fn sleep_until(t_ns: u64) {
     }
 }
 
+/// User and system CPU time this process has used so far, s (getrusage).
+pub fn cpu_times() -> Option<(f64, f64)> {
+    // SAFETY: getrusage writes one rusage into the zeroed struct it is given.
+    let mut ru: libc::rusage = unsafe { std::mem::zeroed() };
+    if unsafe { libc::getrusage(libc::RUSAGE_SELF, &mut ru) } != 0 {
+        return None;
+    }
+    let s = |t: libc::timeval| t.tv_sec as f64 + t.tv_usec as f64 * 1e-6;
+    Some((s(ru.ru_utime), s(ru.ru_stime)))
+}
+
 /// The standard `main` of a service process: logging, signals, context, then `f`.
 /// Exits non-zero with the error chain on failure.
 pub fn service_main(f: impl FnOnce(&Ctx) -> Result<()>) -> std::process::ExitCode {
@@ -1018,6 +1029,14 @@ pub fn service_main(f: impl FnOnce(&Ctx) -> Result<()>) -> std::process::ExitCod
             let p = dir.join(format!("latency-{}-{}.hlog", ctx.worker, ctx.generation));
             if let Err(e) = latency::write(&p, &ctx.worker, ctx.generation) {
                 eprintln!("warning: cannot write {}: {e}", p.display());
+            }
+            // The CPU this process used (the run's profile by process).
+            if let Some((user, system)) = cpu_times() {
+                let p = dir.join(format!("cpu-{}-{}.json", ctx.worker, ctx.generation));
+                let j = serde_json::json!({"user_s": user, "system_s": system});
+                if let Err(e) = std::fs::write(&p, j.to_string()) {
+                    eprintln!("warning: cannot write {}: {e}", p.display());
+                }
             }
             let bad = bad_messages();
             if bad.iter().any(|&n| n > 0) {
