@@ -1394,6 +1394,22 @@ impl Launch {
         self.run.tick_us * NS_PER_US
     }
 
+    /// How long a process of a lockstep run busy-polls for its next tick (and the
+    /// orchestrator for the acknowledgements) before it blocks: `run.spin_us` when
+    /// this machine has a core for every process and the orchestrator, else none.
+    /// In lockstep one process works at a time; on fewer cores the others' spinning
+    /// takes the CPU from the one that works (the default run on 2 cores: 13.1x real
+    /// time without spinning, 9.4x with 50 us, 5.4x with 200 us). The results are
+    /// the same either way: only the waiting changes.
+    pub fn lockstep_spin(&self) -> std::time::Duration {
+        let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+        if cores > self.processes.len() {
+            std::time::Duration::from_micros(self.run.spin_us)
+        } else {
+            std::time::Duration::ZERO
+        }
+    }
+
     /// Ticks in the run.
     pub fn total_ticks(&self) -> u64 {
         (self.run.duration_s * 1e9 / self.tick_ns() as f64).round() as u64
@@ -3514,5 +3530,19 @@ mod tests {
         assert_eq!(find_line(t, "a", "x"), 2);
         assert_eq!(find_line(t, "b", "y"), 3);
         assert_eq!(find_line(t, "c", "x"), 0);
+    }
+    #[test]
+    fn lockstep_processes_spin_only_with_a_core_for_each() {
+        let mut l = Launch::parse(Launch::DEFAULT_TEXT, "sim.toml").unwrap();
+        l.run.spin_us = 50;
+        let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+        // As many processes as cores (with the orchestrator, one more spinner than
+        // cores): nobody spins.
+        let one = l.processes[0].clone();
+        l.processes = vec![one.clone(); cores];
+        assert_eq!(l.lockstep_spin(), std::time::Duration::ZERO);
+        // Fewer: they spin for spin_us.
+        l.processes = vec![one; cores - 1];
+        assert_eq!(l.lockstep_spin(), std::time::Duration::from_micros(50));
     }
 }

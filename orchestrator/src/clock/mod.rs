@@ -246,7 +246,7 @@ impl Master {
             io,
             barrier: Barrier::new(
                 launch.processes.len(),
-                Duration::from_micros(launch.run.spin_us),
+                launch.lockstep_spin(),
                 Duration::from_millis(launch.run.ack_timeout_ms),
             ),
             control: sup.control,

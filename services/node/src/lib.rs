@@ -489,7 +489,7 @@ pub fn run<W: Worker>(ctx: &Ctx, worker: &mut W) -> Result<()> {
     let sup = pixelstage_interfaces::protocol::supervision::Worker::open(&ctx.node, &ctx.run_id)?;
     let ports = ClockPorts::new(ctx, sup.control)?;
     let mut beat = Beat::new(ctx, sup.heartbeat);
-    let spin = Duration::from_micros(ctx.spec.run.spin_us);
+    let spin = ctx.spec.lockstep_spin();
     let ready = Outcome {
         next_due: worker.first_due(),
         published: 0,
