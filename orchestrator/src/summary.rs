@@ -252,28 +252,35 @@ pub(crate) fn error_vs_path(launch: &Launch, rows: &[record::Row]) -> Option<rec
     Some(e)
 }
 
+/// The `<prefix>-<process>-<generation>.json` files the processes leave in `logs`
+/// at exit: each one's process name and its JSON (null if unreadable).
+fn process_files(logs: &Path, prefix: &str) -> Vec<(String, serde_json::Value)> {
+    let Ok(rd) = std::fs::read_dir(logs) else {
+        return Vec::new();
+    };
+    rd.flatten()
+        .filter_map(|e| {
+            let name = e.file_name().to_string_lossy().into_owned();
+            let stem = name
+                .strip_prefix(prefix)
+                .and_then(|n| n.strip_prefix('-'))
+                .and_then(|n| n.strip_suffix(".json"))?;
+            let process = stem.rsplit_once('-').map_or(stem, |(p, _)| p).to_string();
+            let j = std::fs::read(e.path())
+                .ok()
+                .and_then(|b| serde_json::from_slice(&b).ok())
+                .unwrap_or_default();
+            Some((process, j))
+        })
+        .collect()
+}
+
 /// The CPU time of each process (user + system, summed over its generations), s,
-/// from the `cpu-<process>-<generation>.json` files they leave in `logs` at exit.
+/// from the `cpu-<process>-<generation>.json` files.
 pub(crate) fn cpu_times(logs: &Path) -> std::collections::BTreeMap<String, f64> {
     let mut out = std::collections::BTreeMap::new();
-    let Ok(rd) = std::fs::read_dir(logs) else {
-        return out;
-    };
-    for e in rd.flatten() {
-        let name = e.file_name().to_string_lossy().into_owned();
-        let Some(stem) = name
-            .strip_prefix("cpu-")
-            .and_then(|n| n.strip_suffix(".json"))
-        else {
-            continue;
-        };
-        let process = stem.rsplit_once('-').map_or(stem, |(p, _)| p).to_string();
-        let j: serde_json::Value = std::fs::read(e.path())
-            .ok()
-            .and_then(|b| serde_json::from_slice(&b).ok())
-            .unwrap_or_default();
-        let (u, s) = (j["user_s"].as_f64(), j["system_s"].as_f64());
-        if let (Some(u), Some(s)) = (u, s) {
+    for (process, j) in process_files(logs, "cpu") {
+        if let (Some(u), Some(s)) = (j["user_s"].as_f64(), j["system_s"].as_f64()) {
             if u.is_finite() && s.is_finite() && u >= 0.0 && s >= 0.0 {
                 *out.entry(process).or_insert(0.0) += u + s;
             }
@@ -283,25 +290,12 @@ pub(crate) fn cpu_times(logs: &Path) -> std::collections::BTreeMap<String, f64> 
 }
 
 /// The messages each process dropped, from the `bad-<process>-<generation>.json`
-/// files they leave in `logs` at exit.
+/// files.
 pub(crate) fn bad_messages(logs: &Path) -> std::collections::BTreeMap<String, u64> {
     let mut out = std::collections::BTreeMap::new();
-    let Ok(rd) = std::fs::read_dir(logs) else {
-        return out;
-    };
-    for e in rd.flatten() {
-        let name = e.file_name().to_string_lossy().into_owned();
-        let Some(stem) = name
-            .strip_prefix("bad-")
-            .and_then(|n| n.strip_suffix(".json"))
-        else {
-            continue;
-        };
-        let process = stem.rsplit_once('-').map_or(stem, |(p, _)| p).to_string();
-        let per: std::collections::BTreeMap<String, u64> = std::fs::read(e.path())
-            .ok()
-            .and_then(|b| serde_json::from_slice(&b).ok())
-            .unwrap_or_default();
+    for (process, j) in process_files(logs, "bad") {
+        let per: std::collections::BTreeMap<String, u64> =
+            serde_json::from_value(j).unwrap_or_default();
         for (channel, n) in per {
             *out.entry(format!("{process} {channel}")).or_insert(0) += n;
         }
